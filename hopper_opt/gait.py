@@ -1,0 +1,834 @@
+"""Gait-level (apex) planner of Sec. 3.2: Ankarali's SLIP-T deadbeat controller.
+
+Numpy/SciPy only (no CasADi).  Everything inside is dimensionless (Table 3.4):
+m = rho_0 = g = 1, time unit lambda = sqrt(rho_0/g), speed unit sqrt(g*rho_0),
+energy unit m*g*rho_0, force unit m*g, torque unit m*g*rho_0.  The public
+:class:`GaitController` takes and returns SI values.
+
+Conventions (the project's, used everywhere):
+
+* planar, y forward, z up, angles counter-clockwise;
+* physical leg: toe - body = rho*(sin phi, -cos phi); phi > 0 puts the toe ahead;
+* virtual leg: v - body = xi*(sin psi, -cos psi), v the virtual toe on the ground;
+* F_s = -k(rho - rho_0) - d*rho' (positive when compressed) acts on the body
+  along e_r = (body - toe)/rho; the leg force on the body is
+  F = F_s*e_r - (tau/rho)*e_perp, e_perp = (cos phi, sin phi);
+* stance hip torque tau = rho*F_s*tan(psi - phi) ((3.18) with this convention's
+  sign), which makes F parallel to body - virtual toe (central force about v);
+* touchdown: physical leg at rest length at theta_td, virtual toe at
+  y_v = y_b + z_b*tan(psi_td); stride commands U = [psi_td, xi_td, xi_lo = 1].
+
+What the thesis prints and what is reconstructed (each docstring says which):
+
+* (3.23)-(3.25) Geyer's map: implemented as printed except that b uses the
+  radial form (NOTES) and the bottom time is 3*pi/(2*omega_0) (the printed
+  3*pi/omega_0 is not the minimum of sin).
+* Reconstructed: the SLIP-T stance model used by the planner.  In the virtual
+  coordinates the leg force is central, so p_psi = xi^2 psi' is conserved up to
+  gravity (Geyer neglects the gravity torque, as here).  Its radial part is
+  K_xi = F_s/cos(psi - phi) ~= kappa*(l(psi) - xi), where l(psi) is the virtual
+  leg length at which the physical spring is at rest for the current psi
+  (exact geometry, both toes on the ground).  l(psi_td) = xi_td and l grows as
+  the body passes the virtual toe: the hip work is W = int K_xi * dl/dt dt.
+  Linearising l in time (secant rate over the predicted stance) gives Geyer's
+  radial solution plus a ramp; Geyer's map is the special case l = 1.
+  The thesis's (1 - rho) ~= (1 - xi) of (3.32) treats the virtual leg as
+  pre-compressed at touchdown (Table 3.7) and underestimates the hip work by
+  one to two orders of magnitude (NOTES), so it is not used.
+* Reconstructed: (3.28) as the mechanical-energy difference
+  dE = E(desired apex) - E(current apex) + E_loss, E = z + |v|^2/2 per unit mass.
+* Reconstructed: E_loss = c*int rho'^2 dt along the approximate stance plus
+  the inelastic toe impact 0.5*m_t*|v_td|^2, plus a bias learnt stride to
+  stride from the measured apex energies (:meth:`GaitController.observe`).
+* Reconstructed: the speed map uses the direction of the predicted liftoff
+  velocity and its magnitude from the energy balance E_lo = E_td + W - E_loss.
+* (3.11) with the sign: theta_td = sign(psi_td)*arccos(xi_td*cos(psi_td)).
+* Reconstructed: psi_td and xi_td are solved together by alternating the 1-D
+  solves of (3.36) (speed) and W(xi_td) = dE (energy), starting from the
+  neutral angle (3.34); the thesis solves xi_td at the neutral angle only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq, minimize_scalar
+
+__all__ = [
+    "Scaling",
+    "BallisticResult",
+    "GeyerStance",
+    "SlipTStance",
+    "ApexPrediction",
+    "StrideCommands",
+    "GaitController",
+    "apex_to_touchdown",
+    "liftoff_to_apex",
+    "geyer_stance_map",
+    "polar_from_cartesian",
+    "cartesian_from_polar",
+    "slipt_stance_map",
+    "touchdown_velocity",
+    "hip_work",
+    "solve_xi_td",
+    "predict_apex",
+    "neutral_angle",
+    "stance_hip_torque",
+    "virtual_toe_y",
+    "touchdown_angle",
+]
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(32)
+
+
+def _check_positive(**values: float) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+
+
+# ----------------------------------------------------------------------------
+# Scaling (Table 3.4)
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Dimensionless scaling of Table 3.4 (m = rho_0 = g = 1).
+
+    m [kg] (the body mass the planner sees), rho_0 [m] (leg rest length),
+    g [m/s^2].  Time unit lambda = sqrt(rho_0/g) (3.7), speed unit
+    rho_0/lambda = sqrt(g*rho_0), energy unit m*g*rho_0, force unit m*g.
+    """
+
+    m: float
+    rho_0: float
+    g: float
+
+    def __post_init__(self) -> None:
+        _check_positive(m=self.m, rho_0=self.rho_0, g=self.g)
+
+    @property
+    def lam(self) -> float:
+        """Time unit lambda = sqrt(rho_0/g) [s], (3.7)."""
+        return math.sqrt(self.rho_0 / self.g)
+
+    @property
+    def speed_unit(self) -> float:
+        """rho_0/lambda = sqrt(g*rho_0) [m/s]."""
+        return math.sqrt(self.g * self.rho_0)
+
+    @property
+    def energy_unit(self) -> float:
+        """m*g*rho_0 [J]."""
+        return self.m * self.g * self.rho_0
+
+    def kappa(self, k: float) -> float:
+        """kappa = k*rho_0/(m*g) [-] from k [N/m] (Table 3.4)."""
+        _check_positive(k=k)
+        return k * self.rho_0 / (self.m * self.g)
+
+    def c(self, d: float) -> float:
+        """c = d*rho_0/(lambda*m*g) [-] from d [N s/m] (Table 3.4).
+
+        With rho = rho_0*rho_bar and t = lambda*t_bar, d*rho' = d*(rho_0/lambda)*
+        rho_bar', so d*rho'/(m*g) = c*rho_bar'.  (Table 3.4 prints
+        rho_bar' := lambda*rho'/g; it is lambda*rho'/rho_0.)
+        """
+        if not (math.isfinite(d) and d >= 0):
+            raise ValueError(f"d must be a finite non-negative number, got {d!r}")
+        return d * self.rho_0 / (self.lam * self.m * self.g)
+
+    def k_from_kappa(self, kappa: float) -> float:
+        """k [N/m] from kappa."""
+        return kappa * self.m * self.g / self.rho_0
+
+    def d_from_c(self, c: float) -> float:
+        """d [N s/m] from c."""
+        return c * self.lam * self.m * self.g / self.rho_0
+
+    def time(self, t: float) -> float:
+        """t [s] -> t_bar = t/lambda (3.6)."""
+        return t / self.lam
+
+    def time_si(self, t_bar: float) -> float:
+        """t_bar -> t [s]."""
+        return t_bar * self.lam
+
+    def length(self, x: float) -> float:
+        """x [m] -> x/rho_0."""
+        return x / self.rho_0
+
+    def length_si(self, x_bar: float) -> float:
+        """x_bar -> x [m]."""
+        return x_bar * self.rho_0
+
+    def speed(self, v: float) -> float:
+        """v [m/s] -> v*lambda/rho_0."""
+        return v / self.speed_unit
+
+    def speed_si(self, v_bar: float) -> float:
+        """v_bar -> v [m/s]."""
+        return v_bar * self.speed_unit
+
+    def energy(self, e: float) -> float:
+        """E [J] -> E/(m*g*rho_0)."""
+        return e / self.energy_unit
+
+    def energy_si(self, e_bar: float) -> float:
+        """E_bar -> E [J]."""
+        return e_bar * self.energy_unit
+
+    def force(self, f: float) -> float:
+        """F [N] -> F/(m*g) (Table 3.4)."""
+        return f / (self.m * self.g)
+
+    def torque(self, tau: float) -> float:
+        """tau [N m] -> tau/(m*g*rho_0) (Table 3.4)."""
+        return tau / self.energy_unit
+
+
+# ----------------------------------------------------------------------------
+# Small geometric helpers
+# ----------------------------------------------------------------------------
+
+
+def stance_hip_torque(rho, phi, psi, F_s):
+    """Stance hip torque (3.18) in the project's convention: tau = rho*F_s*tan(psi - phi).
+
+    Any consistent units (rho [m], F_s [N] -> tau [N m]); numpy broadcasting.
+    The printed (3.18) has a minus sign from the thesis's own angle
+    conventions; with this sign F_s*e_r - (tau/rho)*e_perp is parallel to
+    body - virtual toe with magnitude F_s/cos(psi - phi).
+    """
+    return np.asarray(rho) * np.asarray(F_s) * np.tan(np.asarray(psi) - np.asarray(phi))
+
+
+def virtual_toe_y(y_b, z_b, psi_td):
+    """Virtual toe on the ground at touchdown: y_v = y_b + z_b*tan(psi_td) (units of y_b).
+
+    Replaces the garbled (3.12); it places v so that v - body = xi*(sin psi, -cos psi)
+    with v on the ground, i.e. xi_td = z_b/cos(psi_td).
+    """
+    return np.asarray(y_b) + np.asarray(z_b) * np.tan(np.asarray(psi_td))
+
+
+def touchdown_angle(psi_td, xi_td):
+    """Physical touchdown angle [rad] (3.11) with the sign: sign(psi)*arccos(xi*cos(psi)).
+
+    xi_td [-] is the virtual leg length in units of rho_0 (xi_td*cos(psi_td) <= 1).
+    The printed (3.11) loses the sign (NOTES).
+    """
+    psi = np.asarray(psi_td, dtype=float)
+    arg = np.asarray(xi_td, dtype=float) * np.cos(psi)
+    if np.any(arg > 1.0 + 1e-12) or np.any(arg < -1.0):
+        raise ValueError(f"xi_td*cos(psi_td) must be in [-1, 1], got {arg}")
+    theta = np.sign(psi) * np.arccos(np.clip(arg, -1.0, 1.0))
+    return float(theta) if theta.ndim == 0 else theta
+
+
+def polar_from_cartesian(dy: float, z: float, vy: float, vz: float) -> tuple[float, float, float, float]:
+    """(body - pivot) = (dy, z) and body velocity -> (r, angle, r', angle').
+
+    Angle convention of the legs: body - pivot = r*(-sin a, cos a), a CCW.
+    """
+    r = math.hypot(dy, z)
+    a = math.atan2(-dy, z)
+    rd = (dy * vy + z * vz) / r
+    ad = (dy * vz - z * vy) / (r * r)
+    return r, a, rd, ad
+
+
+def cartesian_from_polar(r: float, a: float, rd: float, ad: float) -> tuple[float, float, float, float]:
+    """Inverse of :func:`polar_from_cartesian`: returns (dy, z, vy, vz) of the body relative to the pivot."""
+    s, c = math.sin(a), math.cos(a)
+    return -r * s, r * c, -rd * s - r * ad * c, rd * c - r * ad * s
+
+
+# ----------------------------------------------------------------------------
+# Ballistic maps (exact)
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BallisticResult:
+    """End of a ballistic flight: duration t, forward travel dy_travel, height z, velocity (dy, dz)."""
+
+    t: float
+    y_travel: float
+    z: float
+    dy: float
+    dz: float
+
+
+def apex_to_touchdown(z_apex: float, dy_apex: float, h_td: float, dz_apex: float = 0.0, g: float = 1.0) -> BallisticResult:
+    """Ballistic flight until the body height falls to h_td (f_a2t of (3.21)); exact.
+
+    Any consistent units (dimensionless with g = 1).  With the leg at rest
+    length at theta_td, h_td = rho_0*cos(theta_td) = xi_td*cos(psi_td)*rho_0.
+    dz_apex may be non-zero (state not exactly at the apex).
+    Raises ValueError if the flight never reaches h_td going down.
+    """
+    _check_positive(g=g)
+    z_max = z_apex + 0.5 * dz_apex * dz_apex / g
+    if h_td > z_max:
+        raise ValueError(f"touchdown height {h_td} is above the flight's apex {z_max}")
+    dz_td = -math.sqrt(dz_apex * dz_apex + 2.0 * g * (z_apex - h_td))
+    t = (dz_apex - dz_td) / g
+    return BallisticResult(t=t, y_travel=dy_apex * t, z=h_td, dy=dy_apex, dz=dz_td)
+
+
+def liftoff_to_apex(z_lo: float, dy_lo: float, dz_lo: float, g: float = 1.0) -> BallisticResult:
+    """Ballistic flight from liftoff to the apex dz = 0 (f_l2a of (3.21)); exact.
+
+    Raises ValueError if dz_lo < 0 (no apex after liftoff).
+    """
+    _check_positive(g=g)
+    if dz_lo < 0:
+        raise ValueError(f"liftoff vertical speed {dz_lo} < 0: no apex after liftoff")
+    t = dz_lo / g
+    return BallisticResult(t=t, y_travel=dy_lo * t, z=z_lo + 0.5 * dz_lo * dz_lo / g, dy=dy_lo, dz=0.0)
+
+
+# ----------------------------------------------------------------------------
+# Geyer's approximate stance map (3.23)-(3.25)
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GeyerStance:
+    """Result of Geyer's map (3.23)-(3.25), dimensionless, polar about the (virtual) toe.
+
+    t_stance = t_lo - t_td; (xi_lo, psi_lo, dxi_lo, dpsi_lo) the liftoff leg
+    state; (dy_lo, z_lo) body position relative to the pivot at liftoff;
+    (vy_lo, vz_lo) body velocity at liftoff; p_psi, omega0, a, b the constants
+    of (3.24); t_td, t_bottom, t_lo the event times of (3.25).
+    """
+
+    t_stance: float
+    xi_lo: float
+    psi_lo: float
+    dxi_lo: float
+    dpsi_lo: float
+    dy_lo: float
+    z_lo: float
+    vy_lo: float
+    vz_lo: float
+    p_psi: float
+    omega0: float
+    a: float
+    b: float
+    t_td: float
+    t_bottom: float
+    t_lo: float
+
+    @property
+    def speed_lo(self) -> float:
+        """Liftoff speed |v_lo| as the map predicts it (energy not enforced)."""
+        return math.hypot(self.vy_lo, self.vz_lo)
+
+
+def geyer_stance_map(kappa: float, xi_td: float, psi_td: float, dxi_td: float, dpsi_td: float, xi_lo: float = 1.0) -> GeyerStance:
+    """Geyer's approximate stance map (3.23)-(3.25) of the SLIP (dimensionless).
+
+    Radial motion of xi'' = p^2/xi^3 - 1 + kappa*(1 - xi) linearised about
+    xi = 1 (gravity taken radial, its torque neglected, p_psi = xi^2 psi'
+    conserved): xi = 1 + a + b*sin(omega0*t), omega0 = sqrt(kappa + 3p^2),
+    a = (p^2 - 1)/omega0^2; psi from psi' = p/xi^2 ~= p*(1 - 2(xi - 1)).
+    b uses the radial form sqrt((xi_td - 1 - a)^2 + (dxi_td/omega0)^2) (NOTES;
+    the energy form of (3.24) is exact only for the linearised energy).
+    Event times (3.25); t_bottom = 3*pi/(2*omega0) (the printed 3*pi/omega0 is
+    not the minimum).  Liftoff angular rate p/xi_lo^2 (momentum conservation).
+    Raises ValueError if the leg is not compressing at touchdown or never
+    reaches xi_lo.
+    """
+    _check_positive(kappa=kappa, xi_td=xi_td, xi_lo=xi_lo)
+    if dxi_td >= 0:
+        raise ValueError(f"dxi_td = {dxi_td} >= 0: the leg is not compressing at touchdown")
+    p = xi_td * xi_td * dpsi_td
+    w = math.sqrt(kappa + 3.0 * p * p)
+    a = (p * p - 1.0) / (w * w)
+    b = math.hypot(xi_td - 1.0 - a, dxi_td / w)
+    s_lo = (xi_lo - 1.0 - a) / b
+    if abs(s_lo) > 1.0:
+        raise ValueError(f"the leg never reaches xi_lo = {xi_lo} (amplitude {b}, centre {1 + a})")
+    t_td = (math.pi - math.asin((xi_td - 1.0 - a) / b)) / w
+    t_lo = (2.0 * math.pi + math.asin(s_lo)) / w
+    t_b = 1.5 * math.pi / w
+
+    def psi_of(t: float) -> float:
+        return psi_td + p * (1.0 - 2.0 * a) * (t - t_td) + 2.0 * b * p / w * (math.cos(w * t) - math.cos(w * t_td))
+
+    psi_lo = psi_of(t_lo)
+    dxi_lo = b * w * math.cos(w * t_lo)
+    dpsi_lo = p / (xi_lo * xi_lo)
+    dy, z, vy, vz = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo)
+    return GeyerStance(
+        t_stance=t_lo - t_td, xi_lo=xi_lo, psi_lo=psi_lo, dxi_lo=dxi_lo, dpsi_lo=dpsi_lo,
+        dy_lo=dy, z_lo=z, vy_lo=vy, vz_lo=vz, p_psi=p, omega0=w, a=a, b=b,
+        t_td=t_td, t_bottom=t_b, t_lo=t_lo,
+    )
+
+
+# ----------------------------------------------------------------------------
+# SLIP-T approximate stance (reconstructed generalisation of Geyer's map)
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SlipTStance:
+    """Approximate SLIP-T stance (dimensionless), virtual-leg coordinates about v.
+
+    t_stance; liftoff virtual-leg state (xi_lo, psi_lo, dxi_lo, dpsi_lo); body
+    position (dy_lo, z_lo) relative to v and velocity (vy_lo, vz_lo) at liftoff
+    as the model predicts them; hip_work = int tau*phi' dt (3.29) [m g rho_0];
+    rate_integral = int rho'^2 dt (the damping loss is c times it);
+    theta_td, D = y_v - y_t (virtual minus physical toe) [rho_0].
+    """
+
+    t_stance: float
+    xi_lo: float
+    psi_lo: float
+    dxi_lo: float
+    dpsi_lo: float
+    dy_lo: float
+    z_lo: float
+    vy_lo: float
+    vz_lo: float
+    hip_work: float
+    rate_integral: float
+    theta_td: float
+    D: float
+
+
+def _rest_length(psi: float | np.ndarray, D: float):
+    """Virtual leg length l(psi) at which the physical leg has rho = 1 (both toes on the ground)."""
+    c = np.cos(psi)
+    return D * np.sin(psi) + np.sqrt(1.0 - (D * c) ** 2)
+
+
+def _rest_length_slope(psi: float | np.ndarray, D: float):
+    """dl/dpsi of :func:`_rest_length`."""
+    c, s = np.cos(psi), np.sin(psi)
+    return D * c + D * D * c * s / np.sqrt(1.0 - (D * c) ** 2)
+
+
+def slipt_stance_map(kappa: float, psi_td: float, xi_td: float, dy_td: float, dz_td: float, refinements: int = 2) -> SlipTStance:
+    """Approximate SLIP-T stance under the (3.18) torque, spring only (dimensionless).
+
+    Reconstructed (see the module docstring): central force about the virtual
+    toe with radial part kappa*(l(psi) - xi), l(psi) the virtual length at which
+    the physical spring is at rest.  With l(t) ~= xi_td + l1*t (secant rate over
+    the predicted stance, refined ``refinements`` times) the linearised radial
+    equation of Geyer has the closed-form solution
+    xi = c0 + c1*t + A*cos(w t) + B*sin(w t), w = sqrt(kappa + 3p^2),
+    c0 = 1 + (p^2 - 1 + kappa*(xi_td - 1))/w^2, c1 = kappa*l1/w^2, and psi from
+    psi' = p*(1 - 2(xi - 1)).  Liftoff when the physical spring is back at rest,
+    xi = l(psi) (1-D root).  Hip work (3.29) as int kappa*(l - xi)*dl/dt dt
+    (exact identity for the central force: W = int F_xi*l' dt) by Gauss-Legendre
+    quadrature along the approximate trajectory, with l' = l_psi(psi)*p/xi^2.
+    With xi_td = 1 (D = 0, l = 1) this is Geyer's map (3.23) with W = 0.
+    Approximations: gravity radial and torque-free (as Geyer), p^2/xi^3
+    linearised about 1, F_xi linearised about the rest length, l linear in
+    time for the trajectory (not for the quadrature), no damping.
+    """
+    _check_positive(kappa=kappa, xi_td=xi_td)
+    theta = float(touchdown_angle(psi_td, xi_td))
+    D = xi_td * math.sin(psi_td) - math.sin(theta)
+    s, cps = math.sin(psi_td), math.cos(psi_td)
+    dxi = -dy_td * s + dz_td * cps
+    dpsi = -(dy_td * cps + dz_td * s) / xi_td
+    ldot0 = float(_rest_length_slope(psi_td, D)) * dpsi
+    if dxi - ldot0 >= 0:
+        raise ValueError("the physical leg is not compressing at touchdown (rho' >= 0)")
+    p = xi_td * xi_td * dpsi
+    w2 = kappa + 3.0 * p * p
+    w = math.sqrt(w2)
+    l1 = float(_rest_length_slope(psi_td, D)) * p
+    c0 = 1.0 + (p * p - 1.0 + kappa * (xi_td - 1.0)) / w2
+    A = xi_td - c0
+    half = math.pi / w
+
+    for _ in range(refinements + 1):
+        c1 = kappa * l1 / w2
+        B = (dxi - c1) / w
+
+        def xi_of(t, c1=c1, B=B):
+            return c0 + c1 * t + A * np.cos(w * t) + B * np.sin(w * t)
+
+        def psi_of(t, c1=c1, B=B):
+            return psi_td + p * ((1.0 - 2.0 * (c0 - 1.0)) * t - c1 * t * t - 2.0 * A * np.sin(w * t) / w + 2.0 * B * (np.cos(w * t) - 1.0) / w)
+
+        def gap(t, xi_of=xi_of, psi_of=psi_of):
+            return float(xi_of(t) - _rest_length(psi_of(t), D))
+
+        t_prev, g_prev = 0.1 * half, gap(0.1 * half)
+        T = None
+        for j in range(2, 41):
+            t_j = 0.1 * half * j
+            g_j = gap(t_j)
+            if g_prev < 0.0 <= g_j:
+                T = brentq(gap, t_prev, t_j, xtol=1e-13, rtol=1e-12)
+                break
+            t_prev, g_prev = t_j, g_j
+        if T is None:
+            raise ValueError("approximate stance found no liftoff (the leg never returns to rest length)")
+        l1 = (float(_rest_length(psi_of(T), D)) - xi_td) / T
+
+    xi_lo = float(xi_of(T))
+    psi_lo = float(psi_of(T))
+    dxi_lo = c1 - A * w * math.sin(w * T) + B * w * math.cos(w * T)
+    dpsi_lo = p / (xi_lo * xi_lo)
+    tq = 0.5 * T * (_GL_X + 1.0)
+    wq = 0.5 * T * _GL_W
+    xq = xi_of(tq)
+    pq = psi_of(tq)
+    dxq = c1 - A * w * np.sin(w * tq) + B * w * np.cos(w * tq)
+    ldq = _rest_length_slope(pq, D) * p / (xq * xq)
+    W = float(np.sum(wq * kappa * (_rest_length(pq, D) - xq) * ldq))
+    rate = float(np.sum(wq * (dxq - ldq) ** 2))
+    dy, z, vy, vz = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo)
+    return SlipTStance(
+        t_stance=T, xi_lo=xi_lo, psi_lo=psi_lo, dxi_lo=dxi_lo, dpsi_lo=dpsi_lo,
+        dy_lo=dy, z_lo=z, vy_lo=vy, vz_lo=vz, hip_work=W, rate_integral=rate,
+        theta_td=theta, D=D,
+    )
+
+
+def touchdown_velocity(psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0) -> tuple[float, float]:
+    """Body velocity (dy, dz) at touchdown height xi_td*cos(psi_td) after the apex (dimensionless, exact)."""
+    fl = apex_to_touchdown(z_apex, dy_apex, xi_td * math.cos(psi_td), dz_apex)
+    return fl.dy, fl.dz
+
+
+def hip_work(kappa: float, psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0) -> float:
+    """Hip work per stance dE(xi_td, psi_td, apex) [m g rho_0], (3.29)-(3.33) reconstructed.
+
+    Apex -> touchdown exactly, then :func:`slipt_stance_map`.  Zero at xi_td = 1;
+    roughly linear in 1 - xi_td and larger for smaller psi_td.
+    """
+    vy, vz = touchdown_velocity(psi_td, xi_td, z_apex, dy_apex, dz_apex)
+    return slipt_stance_map(kappa, psi_td, xi_td, vy, vz).hip_work
+
+
+def solve_xi_td(kappa: float, psi_td: float, dE: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, bounds: tuple[float, float] = (0.8, 1.0)) -> tuple[float, bool]:
+    """Solve hip_work(xi_td) = dE for xi_td in bounds (1-D brentq); returns (xi_td, clipped).
+
+    Reconstructed replacement of Table 3.7.  If dE is outside the range of the
+    hip work over the bounds the nearest bound is returned with clipped = True
+    (dE <= 0 gives the upper bound, no energy can be removed).  The upper bound
+    is lowered if needed so that the touchdown height stays below the flight's apex.
+    """
+    lo, hi = _xi_range(psi_td, z_apex, dz_apex, bounds)
+    return _solve_xi(lambda xi: hip_work(kappa, psi_td, xi, z_apex, dy_apex, dz_apex) - dE, lo, hi)
+
+
+def _xi_range(psi_td: float, z_apex: float, dz_apex: float, bounds: tuple[float, float], margin: float = 1e-3) -> tuple[float, float]:
+    z_max = z_apex + 0.5 * dz_apex * dz_apex
+    hi = min(bounds[1], (z_max - margin) / math.cos(psi_td), 1.0)
+    return bounds[0], hi
+
+
+def _solve_xi(residual, lo: float, hi: float) -> tuple[float, bool]:
+    if hi <= lo:
+        return lo, True
+    r_hi = residual(hi)
+    if r_hi >= 0.0:
+        return hi, r_hi > 1e-12
+    r_lo = residual(lo)
+    if r_lo <= 0.0:
+        return lo, True
+    return brentq(residual, lo, hi, xtol=1e-12), False
+
+
+# ----------------------------------------------------------------------------
+# Approximate apex return map (3.21), neutral angle (3.34)
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ApexPrediction:
+    """Approximate next apex (dimensionless): height z, speed dy; plus stance numbers.
+
+    hip_work and rate_integral as in :class:`SlipTStance`; energy_lo the
+    liftoff energy used (E_td + hip_work - loss); feasible False if the model
+    could not produce a stride (then z, dy are nan).
+    """
+
+    z: float
+    dy: float
+    hip_work: float
+    rate_integral: float
+    energy_lo: float
+    touchdown_speed: float
+    feasible: bool
+
+
+def predict_apex(kappa: float, psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, loss: float | None = 0.0, c: float = 0.0, toe_mass: float = 0.0) -> ApexPrediction:
+    """Approximate apex return map f_a = f_l2a o f_t2l o f_a2t (3.21), dimensionless.
+
+    Reconstructed: the liftoff velocity keeps the direction the stance model
+    predicts and takes its magnitude from E_lo = E_apex + W - E_loss, with
+    E_loss = loss + c*int rho'^2 + 0.5*toe_mass*|v_td|^2 (toe_mass = m_t/m).
+    ``loss=None`` ignores all losses and the hip work (passive map).
+    """
+    nan = float("nan")
+    try:
+        fl = apex_to_touchdown(z_apex, dy_apex, xi_td * math.cos(psi_td), dz_apex)
+        st = slipt_stance_map(kappa, psi_td, xi_td, fl.dy, fl.dz)
+    except ValueError:
+        return ApexPrediction(nan, nan, nan, nan, nan, nan, False)
+    v_td2 = fl.dy * fl.dy + fl.dz * fl.dz
+    e_apex = z_apex + 0.5 * (dy_apex * dy_apex + dz_apex * dz_apex)
+    if loss is None:
+        e_lo = e_apex
+    else:
+        e_lo = e_apex + st.hip_work - loss - c * st.rate_integral - 0.5 * toe_mass * v_td2
+    kin = e_lo - st.z_lo
+    if kin <= 0:
+        return ApexPrediction(nan, nan, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), False)
+    scale = math.sqrt(2.0 * kin) / math.hypot(st.vy_lo, st.vz_lo)
+    vy, vz = st.vy_lo * scale, st.vz_lo * scale
+    z_next = st.z_lo + 0.5 * max(vz, 0.0) ** 2
+    return ApexPrediction(z_next, vy, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), True)
+
+
+def _root_decreasing(f, lo: float, hi: float, guess: float | None = None) -> tuple[float, bool]:
+    """Root of a (mostly) decreasing f on [lo, hi]; (x, clipped). Falls back to argmin f^2."""
+    xs = np.linspace(lo, hi, 13) if guess is None else np.unique(np.clip(np.concatenate([[guess], np.linspace(lo, hi, 13)]), lo, hi))
+    vals = [f(x) for x in xs]
+    for x0, x1, f0, f1 in zip(xs[:-1], xs[1:], vals[:-1], vals[1:]):
+        if math.isfinite(f0) and math.isfinite(f1) and f0 * f1 <= 0.0:
+            if f0 == 0.0:
+                return float(x0), False
+            return brentq(f, x0, x1, xtol=1e-12), False
+
+    def sq(x: float) -> float:
+        v = f(x)
+        return v * v if math.isfinite(v) else 1e300
+
+    res = minimize_scalar(sq, bounds=(lo, hi), method="bounded", options={"xatol": 1e-10})
+    return float(res.x), True
+
+
+def _psi_domain(z_apex: float, dz_apex: float, xi: float, psi_max: float, side: float, margin: float = 1e-3) -> tuple[float, float]:
+    """psi interval (on the running side) with touchdown height xi*cos(psi) below the apex."""
+    z_max = z_apex + 0.5 * dz_apex * dz_apex
+    ratio = (z_max - margin) / xi
+    band = 0.0 if ratio >= 1.0 else math.acos(max(ratio, -1.0))
+    lo = max(band, 1e-4)
+    if side >= 0:
+        return lo, psi_max
+    return -psi_max, -lo
+
+
+def neutral_angle(kappa: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, psi_max: float = 1.2) -> float:
+    """Neutral touchdown angle (3.34) [rad] of the passive map (xi_td = 1, no losses).
+
+    The psi_td for which the predicted next apex speed equals the current one
+    (brentq on the difference; argmin of its square if no sign change).
+    """
+    side = 1.0 if dy_apex >= 0 else -1.0
+    lo, hi = _psi_domain(z_apex, dz_apex, 1.0, psi_max, side)
+
+    def f(psi: float) -> float:
+        return side * (predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None).dy - dy_apex)
+
+    return _root_decreasing(f, lo, hi)[0]
+
+
+# ----------------------------------------------------------------------------
+# The planner
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StrideCommands:
+    """Commands for one stride, computed at an apex (SI).
+
+    psi_td [rad] virtual touchdown angle; xi_td [-] virtual touchdown length in
+    units of rho_0; xi_lo = 1 [-]; theta_td [rad] physical touchdown angle
+    (3.11) for the flight hip PD; touchdown_height [m] = rho_0*cos(theta_td);
+    dE_required [J] (3.28) incl. the loss estimate; dE_model [J] the hip work
+    the model predicts for (psi_td, xi_td) (differs from dE_required when
+    clipped); E_loss_estimate [J]; predicted_apex_height [m] and
+    predicted_apex_speed [m/s] of the next apex by the approximate return map;
+    clipped True if a bound or a feasibility limit was hit.
+    """
+
+    psi_td: float
+    xi_td: float
+    xi_lo: float
+    theta_td: float
+    touchdown_height: float
+    dE_required: float
+    dE_model: float
+    E_loss_estimate: float
+    predicted_apex_height: float
+    predicted_apex_speed: float
+    clipped: bool
+
+
+@dataclass(frozen=True)
+class GaitParameters:
+    """SI parameters and targets of :class:`GaitController` (validated)."""
+
+    m: float
+    m_t: float
+    rho_0: float
+    g: float
+    k: float
+    d: float
+    apex_height: float
+    apex_speed: float
+    loss_gain: float = 0.7
+    xi_bounds: tuple[float, float] = (0.8, 1.0)
+    psi_max: float = 1.2
+    max_iterations: int = 8
+
+
+class GaitController:
+    """Apex planner (Sec. 3.2.3): at each flight apex, commands for the next stride.
+
+    Parameters (SI): m [kg] body mass seen by the leg (m_b + m_rw), m_t [kg] toe
+    mass (used only for the touchdown impact loss estimate 0.5*m_t*|v_td|^2),
+    rho_0 [m], g [m/s^2], k [N/m], d [N s/m]; targets apex_height [m] and
+    apex_speed [m/s]; options loss_gain in (0, 1] (stride-to-stride update gain
+    of the loss bias), xi_bounds (bounds of xi_td, within (0, 1]), psi_max [rad]
+    (|psi_td| bound, < pi/2), max_iterations of the psi/xi alternation.
+
+    Use: ``cmd = ctl.commands(apex)`` at an apex, run the stride, then
+    ``ctl.observe(apex, next_apex, cmd)``; apex states are (y_b, z_b, dy_b, dz_b)
+    in SI.  The only mutable state is the learnt loss bias (:attr:`loss_bias` [J]).
+    """
+
+    def __init__(self, m: float, m_t: float, rho_0: float, g: float, k: float, d: float, apex_height: float, apex_speed: float, *, loss_gain: float = 0.7, xi_bounds: tuple[float, float] = (0.8, 1.0), psi_max: float = 1.2, max_iterations: int = 8) -> None:
+        _check_positive(m=m, rho_0=rho_0, g=g, k=k, apex_height=apex_height)
+        for name, value in (("m_t", m_t), ("d", d)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+        if not math.isfinite(apex_speed):
+            raise ValueError(f"apex_speed must be finite, got {apex_speed!r}")
+        if not (0.0 < loss_gain <= 1.0):
+            raise ValueError(f"loss_gain must be in (0, 1], got {loss_gain!r}")
+        lo, hi = (float(xi_bounds[0]), float(xi_bounds[1]))
+        if not (0.0 < lo < hi <= 1.0):
+            raise ValueError(f"xi_bounds must satisfy 0 < lo < hi <= 1, got {xi_bounds!r}")
+        if not (0.0 < psi_max < 0.5 * math.pi):
+            raise ValueError(f"psi_max must be in (0, pi/2), got {psi_max!r}")
+        if max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {max_iterations!r}")
+        self.params = GaitParameters(m, m_t, rho_0, g, k, d, apex_height, apex_speed, loss_gain, (lo, hi), psi_max, int(max_iterations))
+        self.scaling = Scaling(m, rho_0, g)
+        self.kappa = self.scaling.kappa(k)
+        self.c = self.scaling.c(d)
+        self._loss_bias = 0.0  # dimensionless
+
+    @property
+    def loss_bias(self) -> float:
+        """Learnt correction of the loss estimate [J]."""
+        return self.scaling.energy_si(self._loss_bias)
+
+    def reset(self) -> None:
+        """Forget the learnt loss bias."""
+        self._loss_bias = 0.0
+
+    def _apex_bar(self, apex) -> tuple[float, float, float]:
+        a = np.asarray(apex, dtype=float).reshape(-1)
+        if a.size != 4 or not np.all(np.isfinite(a)):
+            raise ValueError(f"apex must be 4 finite numbers (y_b, z_b, dy_b, dz_b) [SI], got {apex!r}")
+        s = self.scaling
+        return s.length(a[1]), s.speed(a[2]), s.speed(a[3])
+
+    def energy(self, apex) -> float:
+        """Mechanical energy of the body m*(g*z + |v|^2/2) [J] at a state (y_b, z_b, dy_b, dz_b)."""
+        z, dy, dz = self._apex_bar(apex)
+        return self.scaling.energy_si(z + 0.5 * (dy * dy + dz * dz))
+
+    def commands(self, apex) -> StrideCommands:
+        """Stride commands at the apex (y_b [m], z_b [m], dy_b [m/s], dz_b [m/s]).
+
+        Energy (3.28): dE = E* - E + E_loss (per unit mass, physical energies).
+        xi_td from hip_work(xi_td) = dE (brentq in xi_bounds); psi_td from (3.36)
+        as the root of predicted next apex speed - target (brentq, argmin of the
+        square if there is no sign change) bracketed on the running side, the
+        two solves alternated from the neutral angle (3.34) (reconstructed).
+        Infeasible requests are clipped and flagged; ValueError only for an
+        apex from which no stride is possible (z_b not above xi_min*cos(psi_max)).
+        """
+        z, dy, dz = self._apex_bar(apex)
+        P = self.params
+        s = self.scaling
+        xi_min = P.xi_bounds[0]
+        z_max = z + 0.5 * dz * dz
+        if z_max <= xi_min * math.cos(P.psi_max) + 1e-3:
+            raise ValueError(f"apex height {s.length_si(z_max)} m is below the lowest touchdown height {s.length_si(xi_min * math.cos(P.psi_max))} m")
+        z_t = s.length(P.apex_height)
+        dy_t = s.speed(P.apex_speed)
+        e_now = z + 0.5 * (dy * dy + dz * dz)
+        e_gap = (z_t + 0.5 * dy_t * dy_t) - e_now
+        mt = P.m_t / P.m
+        side = 1.0 if (dy + dy_t) >= 0 else -1.0
+        kap, c = self.kappa, self.c
+
+        def model_loss(pred: ApexPrediction) -> float:
+            return c * pred.rate_integral + 0.5 * mt * pred.touchdown_speed**2 + self._loss_bias
+
+        def energy_residual(psi: float, xi: float) -> float:
+            pr = predict_apex(kap, psi, xi, z, dy, dz, loss=0.0)
+            if not pr.feasible and not math.isfinite(pr.hip_work):
+                return float("nan")
+            return pr.hip_work - (e_gap + model_loss(pr))
+
+        def solve_energy(psi: float) -> tuple[float, bool]:
+            lo, hi = _xi_range(psi, z, dz, P.xi_bounds)
+            return _solve_xi(lambda xi: energy_residual(psi, xi), lo, hi)
+
+        def solve_speed(xi: float, guess: float) -> tuple[float, bool]:
+            lo, hi = _psi_domain(z, dz, xi, P.psi_max, side)
+
+            def f(psi: float) -> float:
+                pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
+                return side * (pr.dy - dy_t) if pr.feasible else float("nan")
+
+            return _root_decreasing(f, lo, hi, guess=min(max(guess, lo), hi))
+
+        psi = neutral_angle(kap, z, dy, dz, P.psi_max) if side > 0 else -neutral_angle(kap, z, -dy, dz, P.psi_max)
+        xi, clip_e = solve_energy(psi)
+        clip_s = False
+        for _ in range(P.max_iterations):
+            psi_new, clip_s = solve_speed(xi, psi)
+            xi, clip_e = solve_energy(psi_new)
+            done = abs(psi_new - psi) < 1e-9
+            psi = psi_new
+            if done:
+                break
+        pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
+        loss = model_loss(pr) if math.isfinite(pr.rate_integral) else self._loss_bias
+        w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0
+        theta = float(touchdown_angle(psi, xi))
+        return StrideCommands(
+            psi_td=psi, xi_td=xi, xi_lo=1.0, theta_td=theta,
+            touchdown_height=s.length_si(math.cos(theta)),
+            dE_required=s.energy_si(e_gap + loss), dE_model=s.energy_si(w),
+            E_loss_estimate=s.energy_si(loss),
+            predicted_apex_height=s.length_si(pr.z), predicted_apex_speed=s.speed_si(pr.dy),
+            clipped=bool(clip_e or clip_s or not pr.feasible),
+        )
+
+    def observe(self, apex_before, apex_after, commands: StrideCommands) -> float:
+        """Correct the loss estimate from the measured apex energies of one stride (reconstructed).
+
+        Effective loss of the stride L = E_before + dE_model - E_after [J]
+        (damping, impacts and hip-work model error together); the bias moves
+        by loss_gain*(L - E_loss_estimate) (exponential update, integral action
+        on the apex energy error).  Returns the new bias [J].
+        """
+        s = self.scaling
+        e0 = self.energy(apex_before)
+        e1 = self.energy(apex_after)
+        realised = e0 + commands.dE_model - e1
+        self._loss_bias += self.params.loss_gain * s.energy(realised - commands.E_loss_estimate)
+        return self.loss_bias

@@ -1,0 +1,394 @@
+"""Problem files: YAML, validated on load, with named cases.
+
+Sections (each separate, as the file reference in the README lists them):
+``version``, ``name``, ``description``, ``model``, ``parameters``,
+``initial_state``, ``controllers``, ``disturbance``, ``simulation``,
+``outputs``, ``cases`` and ``tune``.  A case overrides any of the first
+sections; ``--set key.path=value`` overrides after the case.  Every number may
+carry a unit ('30 deg', '4e-4 N m s^2'); bare numbers are SI.  Every error
+names the file, the key path and what is expected.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ProblemFileError
+from .simulate import SimulationOptions
+from .units import UnitError, to_si
+
+FORMAT_VERSION = 1
+
+# key -> (unit, default or REQUIRED, check) ; check: 'pos', 'nonneg', 'any'
+REQUIRED = object()
+
+MONOPOD_PARAMETERS = {
+    "g": ("m/s^2", 9.81, "pos"),
+    "k": ("N/m", REQUIRED, "pos"),
+    "d": ("N s/m", REQUIRED, "nonneg"),
+    "m_rw": ("kg", REQUIRED, "pos"),
+    "m_b": ("kg", REQUIRED, "pos"),
+    "m_t": ("kg", REQUIRED, "pos"),
+    "I_rw": ("kg m^2", REQUIRED, "pos"),
+    "I_b": ("kg m^2", REQUIRED, "pos"),
+    "rho_0": ("m", REQUIRED, "pos"),
+    "K_drag": ("N m s^2", 0.0, "nonneg"),
+    # geometry, for drawing only (Tables 4.4, 4.5, 5.1)
+    "r_rw": ("m", 0.05, "pos"),
+    "b_w": ("m", 0.05, "pos"),
+    "b_l": ("m", 0.2, "pos"),
+}
+PENDULUM_PARAMETERS = {
+    "g": ("m/s^2", 9.81, "pos"),
+    "m_rw": ("kg", REQUIRED, "pos"),
+    "m_p": ("kg", REQUIRED, "pos"),
+    "I_rw": ("kg m^2", REQUIRED, "pos"),
+    "I_p": ("kg m^2", REQUIRED, "pos"),
+    "rho_rw": ("m", REQUIRED, "pos"),
+    "rho_p": ("m", REQUIRED, "pos"),
+}
+MONOPOD_INITIAL = {
+    "phase": (None, REQUIRED, ("flight", "stance")),
+    "y_b": ("m", REQUIRED, "any"),
+    "z_b": ("m", REQUIRED, "any"),
+    "y_t": ("m", REQUIRED, "any"),
+    "z_t": ("m", REQUIRED, "any"),
+    "beta": ("rad", 0.0, "any"),
+    "alpha": ("rad", 0.0, "any"),
+    "dy_b": ("m/s", 0.0, "any"),
+    "dz_b": ("m/s", 0.0, "any"),
+    "dy_t": ("m/s", 0.0, "any"),
+    "dz_t": ("m/s", 0.0, "any"),
+    "dbeta": ("rad/s", 0.0, "any"),
+    "dalpha": ("rad/s", 0.0, "any"),
+    "int_alpha": ("rad s", 0.0, "any"),
+}
+PENDULUM_INITIAL = {
+    "theta": ("rad", REQUIRED, "any"),
+    "beta": ("rad", 0.0, "any"),
+    "dtheta": ("rad/s", 0.0, "any"),
+    "dbeta": ("rad/s", 0.0, "any"),
+}
+WHEEL = {
+    "law": (None, REQUIRED, ("none", "pd", "pid")),
+    "k_p": ("N m/rad", 0.0, "nonneg"),
+    "k_d": ("N m s/rad", 0.0, "nonneg"),
+    "k_i": ("N m/rad s", 0.0, "nonneg"),
+}
+HIP = {
+    "law": (None, REQUIRED, ("none", "standing_pd", "constant_angle_pd", "gait")),
+    "k_p": ("N m/rad", 0.0, "nonneg"),
+    "k_d": ("N m s/rad", 0.0, "nonneg"),
+    "angle": ("rad", 0.0, "any"),
+}
+GAIT = {
+    "apex_height": ("m", REQUIRED, "pos"),
+    "apex_speed": ("m/s", REQUIRED, "any"),
+    "loss_gain": ("1", 0.5, "nonneg"),
+}
+PENDULUM_CTRL = {
+    "law": (None, REQUIRED, ("none", "pd", "pd_wheel_speed")),
+    "k_p": ("N m/rad", 0.0, "nonneg"),
+    "k_d": ("N m s/rad", 0.0, "nonneg"),
+    "k_w": ("N m s/rad", 0.0, "nonneg"),
+    "w_d": ("rad/s", 0.0, "any"),
+}
+DISTURBANCE = {"tau_d": ("N m", 0.0, "any")}
+SIMULATION = {
+    "horizon": ("s", REQUIRED, "pos"),
+    "dt": ("s", 1e-3, "pos"),
+    "reltol": ("1", 1e-10, "pos"),
+    "abstol": ("1", 1e-10, "pos"),
+    "window": (int, 100, "pos"),
+    "chatter_events": (int, 20, "pos"),
+    "chatter_window": ("s", 0.02, "pos"),
+}
+OUTPUTS = {"figures": (bool, True, "any"), "trajectory": (bool, True, "any")}
+MAX_HORIZON = 600.0  # s: longer runs are almost surely a typo (600 s = 600 000 rows)
+CASE_SECTIONS = ("description", "parameters", "initial_state", "controllers", "disturbance",
+                 "simulation", "outputs")  # fmt: skip
+TOP = ("version", "name", "description", "model", "cases", "tune") + CASE_SECTIONS
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One case of a problem file, validated and in SI units."""
+
+    name: str
+    case: str
+    source: str
+    model: str
+    description: str
+    parameters: dict[str, float]
+    initial_state: dict[str, float]
+    initial_phase: str
+    controllers: dict[str, dict[str, Any]]
+    disturbance: dict[str, float]
+    simulation: SimulationOptions
+    outputs: dict[str, bool]
+    tune: dict[str, Any] | None = None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class ProblemFile:
+    """A loaded problem file: its cases, each a validated Problem."""
+
+    name: str
+    source: str
+    cases: dict[str, Problem]
+
+    def case(self, name: str | None) -> Problem:
+        if name is None:
+            return next(iter(self.cases.values()))
+        if name not in self.cases:
+            raise ProblemFileError(
+                self.source, "cases", f"no case {name!r}; the cases are {', '.join(self.cases)}"
+            )
+        return self.cases[name]
+
+
+def _err(src: str, path: str, msg: str) -> ProblemFileError:
+    return ProblemFileError(src, path, msg)
+
+
+def _number(src: str, path: str, value: Any, unit: str) -> float:
+    try:
+        v = to_si(value, unit)
+    except UnitError as e:
+        raise _err(src, path, f"{e} (expected a number in {unit})") from None
+    if not math.isfinite(v):
+        raise _err(src, path, f"{value!r} is not a finite number (expected a number in {unit})")
+    return v
+
+
+def _section(src: str, path: str, data: Any, schema: dict, required: bool = True) -> dict:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise _err(src, path, f"expected a mapping of {', '.join(schema)}, not {type(data).__name__}")
+    unknown = [k for k in data if k not in schema]
+    if unknown:
+        raise _err(
+            src, f"{path}.{unknown[0]}", f"unknown key; the keys of {path} are {', '.join(schema)}"
+        )
+    out: dict[str, Any] = {}
+    for key, (unit, default, check) in schema.items():
+        kp = f"{path}.{key}"
+        if key not in data:
+            if default is REQUIRED:
+                raise _err(src, kp, "missing value" + (f" (a number in {unit})" if isinstance(unit, str) else ""))
+            out[key] = default
+            continue
+        v = data[key]
+        if isinstance(check, tuple):
+            if v not in check:
+                raise _err(src, kp, f"{v!r} is not one of {', '.join(check)}")
+            out[key] = v
+            continue
+        if unit is bool:
+            if not isinstance(v, bool):
+                raise _err(src, kp, f"expected true or false, not {v!r}")
+            out[key] = v
+            continue
+        if unit is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise _err(src, kp, f"expected a whole number, not {v!r}")
+        else:
+            v = _number(src, kp, v, unit)
+        if check == "pos" and not v > 0:
+            raise _err(src, kp, f"must be positive, got {v!r}")
+        if check == "nonneg" and not v >= 0:
+            if key.startswith("k_"):
+                raise _err(
+                    src, kp, f"gains are magnitudes and must be >= 0, got {v!r} "
+                    "(the sign convention is fixed: see the README, 'Sign conventions')",
+                )  # fmt: skip
+            raise _err(src, kp, f"must be >= 0, got {v!r}")
+        out[key] = v
+    return out
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def parse_set(assignments: list[str] | None, src: str = "--set") -> list[tuple[list[str], Any]]:
+    """'a.b.c=value' -> (['a','b','c'], YAML-parsed value)."""
+    out = []
+    for a in assignments or []:
+        key, eq, val = a.partition("=")
+        if not eq or not key.strip():
+            raise _err(src, a, "expected key.path=value, e.g. controllers.wheel.k_p=50")
+        try:
+            value = yaml.safe_load(val)
+        except yaml.YAMLError:
+            value = val
+        out.append((key.strip().split("."), value))
+    return out
+
+
+def _apply_set(data: dict, sets: list[tuple[list[str], Any]]) -> dict:
+    data = copy.deepcopy(data)
+    for keys, value in sets:
+        node = data
+        for k in keys[:-1]:
+            if not isinstance(node.get(k), dict):
+                node[k] = {}
+            node = node[k]
+        node[keys[-1]] = value
+    return data
+
+
+def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
+    model = top.get("model")
+    if model not in ("monopod", "pendulum"):
+        raise _err(src, "model", f"{model!r} is not one of monopod, pendulum")
+    pfx = f"cases.{case}." if case != "default" else ""
+    pschema = MONOPOD_PARAMETERS if model == "monopod" else PENDULUM_PARAMETERS
+    params = _section(src, pfx + "parameters", top.get("parameters"), pschema)
+    ischema = MONOPOD_INITIAL if model == "monopod" else PENDULUM_INITIAL
+    init = _section(src, pfx + "initial_state", top.get("initial_state"), ischema)
+    ctrl_raw = top.get("controllers")
+    if ctrl_raw is None or not isinstance(ctrl_raw, dict):
+        raise _err(src, pfx + "controllers", "expected a mapping of the controllers")
+    if model == "monopod":
+        allowed = {"wheel": WHEEL, "hip": HIP, "gait": GAIT}
+    else:
+        allowed = {"pendulum": PENDULUM_CTRL}
+    unknown = [k for k in ctrl_raw if k not in allowed]
+    if unknown:
+        raise _err(src, f"{pfx}controllers.{unknown[0]}",
+                   f"unknown controller; the controllers of a {model} are {', '.join(allowed)}")  # fmt: skip
+    ctrls: dict[str, dict[str, Any]] = {}
+    for cname, schema in allowed.items():
+        if cname == "gait":
+            continue
+        ctrls[cname] = _section(src, f"{pfx}controllers.{cname}", ctrl_raw.get(cname), schema)
+    if model == "monopod":
+        if ctrls["hip"]["law"] == "gait":
+            if "gait" not in ctrl_raw:
+                raise _err(src, f"{pfx}controllers.gait",
+                           "missing: the gait hip law needs its targets apex_height and apex_speed")  # fmt: skip
+            ctrls["gait"] = _section(src, f"{pfx}controllers.gait", ctrl_raw["gait"], GAIT)
+        elif "gait" in ctrl_raw:
+            raise _err(src, f"{pfx}controllers.gait", "given, but controllers.hip.law is not 'gait'")
+    dist = _section(src, pfx + "disturbance", top.get("disturbance"), DISTURBANCE)
+    if model == "monopod" and dist["tau_d"] != 0:
+        raise _err(src, pfx + "disturbance.tau_d", "a disturbance torque is only defined for the pendulum")
+    sim = _section(src, pfx + "simulation", top.get("simulation"), SIMULATION)
+    if sim["horizon"] > MAX_HORIZON:
+        raise _err(src, pfx + "simulation.horizon", f"{sim['horizon']} s is longer than the {MAX_HORIZON:g} s allowed")
+    if sim["dt"] > sim["horizon"]:
+        raise _err(src, pfx + "simulation.dt", "must not exceed the horizon")
+    n = sim["horizon"] / sim["dt"]
+    if abs(n - round(n)) > 1e-6 * n:
+        raise _err(src, pfx + "simulation.horizon", f"must be a whole multiple of dt = {sim['dt']} s")
+    if sim["window"] < 2:
+        raise _err(src, pfx + "simulation.window", "must be at least 2")
+    outputs = _section(src, pfx + "outputs", top.get("outputs"), OUTPUTS)
+    phase = "free"
+    if model == "monopod":
+        phase = init.pop("phase")
+        _check_initial_monopod(src, pfx + "initial_state", init, phase, params)
+    description = top.get("description", "")
+    if not isinstance(description, str):
+        raise _err(src, pfx + "description", "expected a text")
+    return Problem(
+        name=name, case=case, source=src, model=model, description=description,
+        parameters=params, initial_state=init, initial_phase=phase, controllers=ctrls,
+        disturbance=dist, simulation=SimulationOptions(**sim), outputs=outputs,
+        tune=top.get("tune"), raw=top,
+    )  # fmt: skip
+
+
+def _check_initial_monopod(src: str, path: str, s: dict, phase: str, params: dict) -> None:
+    if s["z_t"] < 0:
+        raise _err(src, path + ".z_t", f"the toe is below the ground (z_t = {s['z_t']} m); z_t >= 0 is expected")
+    if s["z_b"] <= s["z_t"]:
+        raise _err(src, path + ".z_b", "the body must be above the toe (z_b > z_t)")
+    rho = math.hypot(s["y_t"] - s["y_b"], s["z_t"] - s["z_b"])
+    if rho > 2 * params["rho_0"]:
+        raise _err(src, path, f"the leg is {rho:.4g} m long, more than twice rho_0 = {params['rho_0']} m")
+    if phase == "stance":
+        if abs(s["z_t"]) > 1e-9:
+            raise _err(src, path + ".z_t", f"a stance start needs the toe on the ground (z_t = 0), got {s['z_t']} m")
+        if s["dy_t"] != 0 or s["dz_t"] != 0:
+            raise _err(src, path + ".dy_t", "a stance start needs the toe at rest (dy_t = dz_t = 0)")
+
+
+def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile:
+    """Read, validate and resolve every case of a problem file.
+
+    ``sets`` are 'key.path=value' overrides applied to every case.
+    Raises ProblemFileError (and nothing else) for any bad input.
+    """
+    path = Path(path)
+    src = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise _err(src, "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise _err(src, "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise _err(src, where, f"is not valid YAML ({getattr(e, 'problem', e)})") from None
+    except RecursionError:
+        raise _err(src, "", "is nested too deeply") from None
+    return resolve(data, src, parse_set(sets))
+
+
+def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None) -> ProblemFile:
+    """Validate a parsed problem document (see load_problem)."""
+    if not isinstance(data, dict):
+        raise _err(src, "", "expected a mapping with the keys version, name, model, ...")
+    unknown = [k for k in data if k not in TOP]
+    if unknown:
+        raise _err(src, str(unknown[0]), f"unknown key; the top-level keys are {', '.join(TOP)}")
+    if "version" not in data:
+        raise _err(src, "version", f"missing value (this format is version {FORMAT_VERSION})")
+    if data["version"] != FORMAT_VERSION or isinstance(data["version"], bool):
+        raise _err(src, "version", f"{data['version']!r} is not a supported version ({FORMAT_VERSION})")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip() or "/" in name or name.startswith("."):
+        raise _err(src, "name", "expected a short name (text, no '/'), used for the output folder")
+    cases_raw = data.get("cases")
+    base = {k: v for k, v in data.items() if k != "cases"}
+    if cases_raw is None:
+        cases_raw = {"default": {}}
+    elif not isinstance(cases_raw, dict) or not cases_raw:
+        raise _err(src, "cases", "expected a non-empty mapping of case names to overrides "
+                   "(leave the key out for a single run)")  # fmt: skip
+    cases: dict[str, Problem] = {}
+    for cname, over in cases_raw.items():
+        if not isinstance(cname, str) or not cname or "/" in cname or cname.startswith("."):
+            raise _err(src, f"cases.{cname}", "a case name must be a text without '/'")
+        if over is None:
+            over = {}
+        if not isinstance(over, dict):
+            raise _err(src, f"cases.{cname}", "expected a mapping of overrides")
+        bad = [k for k in over if k not in CASE_SECTIONS]
+        if bad:
+            raise _err(src, f"cases.{cname}.{bad[0]}",
+                       f"a case may override only {', '.join(CASE_SECTIONS)}")  # fmt: skip
+        merged = _merge(base, over)
+        if sets:
+            merged = _apply_set(merged, sets)
+        cases[cname] = _validate_case(src, name, cname, merged)
+    return ProblemFile(name=name, source=src, cases=cases)

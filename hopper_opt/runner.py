@@ -1,0 +1,162 @@
+"""Problem -> closed loop -> simulation -> metrics: one case end to end."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from .closed_loop import HybridSystem, monopod_system, pendulum_system
+from .errors import SimulationError
+from .problem import Problem
+from .simulate import SimulationOptions, SimulationResult, Simulator
+
+
+@dataclass
+class CaseResult:
+    """A simulated case: the problem, the raw run, metrics and per-stride rows."""
+
+    problem: Problem
+    run: SimulationResult
+    metrics: dict[str, Any]
+    strides: list[dict[str, float]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.run.ok
+
+
+@lru_cache(maxsize=32)
+def _system(model: str, laws: tuple[str, ...]) -> HybridSystem:
+    if model == "pendulum":
+        return pendulum_system(laws[0])
+    return monopod_system(laws[0], laws[1])
+
+
+@lru_cache(maxsize=32)
+def _simulator(model: str, laws: tuple[str, ...], options: SimulationOptions) -> Simulator:
+    return Simulator(_system(model, laws), options)
+
+
+def laws_of(problem: Problem) -> tuple[str, ...]:
+    c = problem.controllers
+    if problem.model == "pendulum":
+        return (c["pendulum"]["law"],)
+    return (c["wheel"]["law"], c["hip"]["law"])
+
+
+def parameter_values(problem: Problem) -> dict[str, float]:
+    """Numbers of every symbolic parameter of the closed loop, by name."""
+    c, vals = problem.controllers, dict(problem.parameters)
+    if problem.model == "pendulum":
+        for k in ("k_p", "k_d", "k_w", "w_d"):
+            vals[f"pendulum.{k}"] = c["pendulum"][k]
+        vals["tau_d"] = problem.disturbance["tau_d"]
+        return vals
+    for k in ("k_p", "k_d", "k_i"):
+        vals[f"wheel.{k}"] = c["wheel"][k]
+    for k in ("k_p", "k_d", "angle"):
+        vals[f"hip.{k}"] = c["hip"][k]
+    vals["gait.theta_td"] = 0.0
+    vals["gait.psi_td"] = 0.0
+    return vals
+
+
+def initial_vector(problem: Problem, system: HybridSystem) -> np.ndarray:
+    x = np.zeros(len(system.state_names))
+    for k, v in problem.initial_state.items():
+        x[system.state_names.index(k)] = v
+    return x
+
+
+def simulate_problem(
+    problem: Problem,
+    overrides: dict[str, float] | None = None,
+    progress: Callable[[float, int], None] | None = None,
+) -> CaseResult:
+    """Simulate one case; ``overrides`` replace parameter values by name."""
+    laws = laws_of(problem)
+    system = _system(problem.model, laws)
+    values = parameter_values(problem)
+    if overrides:
+        unknown = [k for k in overrides if k not in values]
+        if unknown:
+            raise SimulationError(f"unknown parameter {unknown[0]!r}; known: {', '.join(values)}")
+        values.update(overrides)
+    system = replace(system, values=values)
+    sim = _simulator(problem.model, laws, problem.simulation)
+    x0 = initial_vector(problem, system)
+    handlers, on_start, gait = {}, None, None
+    if problem.model == "monopod" and problem.controllers["hip"]["law"] == "gait":
+        from .gait_loop import GaitLoop
+
+        gait = GaitLoop(problem)
+        handlers, on_start = gait.handlers(), gait.on_start
+    run = sim.run(x0, problem.initial_phase, values, handlers=handlers, on_start=on_start,
+                  progress=progress)  # fmt: skip
+    metrics = compute_metrics(problem, run)
+    strides = gait.stride_rows(run) if gait is not None else []
+    if gait is not None:
+        metrics.update(gait.stride_metrics(strides))
+    return CaseResult(problem=problem, run=run, metrics=metrics, strides=strides)
+
+
+def _slope(t: np.ndarray, y: np.ndarray) -> float:
+    if t.size < 2 or np.ptp(t) == 0:
+        return 0.0
+    return float(np.polyfit(t, y, 1)[0])
+
+
+def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
+    """Body-angle and wheel-speed metrics of a run (SI units, rad).
+
+    For the pendulum, ``alpha_*`` is the pendulum's deviation from upright,
+    theta - pi.  ``dbeta_drift`` is the least-squares slope of the wheel speed
+    over the last second [rad/s^2].
+    """
+    t = run.t
+    grid = ~run.is_event
+    if problem.model == "pendulum":
+        alpha = run.column("theta") - math.pi
+    else:
+        alpha = run.column("alpha")
+    dbeta = run.column("dbeta")
+    last = grid & (t >= t[-1] - 1.0)
+    out = run.outputs()
+    m: dict[str, Any] = {
+        "ok": run.ok,
+        "stop_reason": run.stop_reason,
+        "t_final": float(t[-1]),
+        "alpha_final": float(alpha[-1]),
+        "alpha_peak": float(np.max(np.abs(alpha))),
+        "alpha_rms": float(np.sqrt(np.mean(alpha[grid] ** 2))),
+        "alpha_mean_abs_last_2s": float(np.mean(np.abs(alpha[grid & (t >= t[-1] - 2.0)]))),
+        "dbeta_final": float(dbeta[-1]),
+        "dbeta_peak": float(np.max(np.abs(dbeta))),
+        "dbeta_drift": _slope(t[last], dbeta[last]),
+        "strides": int(sum(e.name == "touchdown" for e in run.events)),
+        "events": int(len(run.events)),
+        "wall_time_s": float(run.wall_time_s),
+        "realtime_factor": float(t[-1] / run.wall_time_s) if run.wall_time_s > 0 else None,
+    }
+    if problem.model == "pendulum":
+        m["tau_final"] = float(out["tau"][-1])
+        m["tau_peak"] = float(np.max(np.abs(out["tau"])))
+    else:
+        tau = out["tau_rw"]
+        m["tau_rw_final"] = float(tau[-1])
+        m["tau_rw_peak"] = float(np.max(np.abs(tau)))
+        m["phase_final"] = run.system.modes[int(run.mode[-1])]
+        K = problem.parameters["K_drag"]
+        if K > 0:
+            # steady drag wheel: tau_rw = K_drag sgn(w) w^2
+            m["dbeta_drag_equilibrium"] = float(np.sign(tau[-1]) * math.sqrt(abs(tau[-1]) / K))
+        m["energy_final"] = float(out["energy"][-1])
+        m["drag_energy"] = float(run.column("E_drag")[-1])
+        m["hip_work"] = float(run.column("W_hip")[-1])
+    return m
+

@@ -1,0 +1,89 @@
+"""Tiny unit parser for problem files: '30 deg', '4e-4 N m s^2', '1.5 m/s'.
+
+A unit is a product of factors with optional integer exponents (``^``),
+separated by spaces or ``*``; a single ``/`` divides.  Dimensions are exponents
+of (kg, m, s); rad is dimensionless, deg is pi/180 rad.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+# symbol -> (scale to SI, (kg, m, s))
+_UNITS: dict[str, tuple[float, tuple[int, int, int]]] = {
+    "1": (1.0, (0, 0, 0)),
+    "-": (1.0, (0, 0, 0)),
+    "rad": (1.0, (0, 0, 0)),
+    "deg": (math.pi / 180.0, (0, 0, 0)),
+    "rev": (2 * math.pi, (0, 0, 0)),
+    "kg": (1.0, (1, 0, 0)),
+    "g": (1e-3, (1, 0, 0)),
+    "m": (1.0, (0, 1, 0)),
+    "cm": (1e-2, (0, 1, 0)),
+    "mm": (1e-3, (0, 1, 0)),
+    "s": (1.0, (0, 0, 1)),
+    "ms": (1e-3, (0, 0, 1)),
+    "min": (60.0, (0, 0, 1)),
+    "N": (1.0, (1, 1, -2)),
+    "J": (1.0, (1, 2, -2)),
+    "W": (1.0, (1, 2, -3)),
+    "Hz": (1.0, (0, 0, -1)),
+    "rpm": (2 * math.pi / 60.0, (0, 0, -1)),
+}
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_VALUE_RE = re.compile(rf"^\s*({_NUMBER})\s*(.*?)\s*$")
+
+
+class UnitError(ValueError):
+    """A unit string that cannot be parsed or does not fit the expected one."""
+
+
+def parse_unit(text: str) -> tuple[float, tuple[int, int, int]]:
+    """Scale to SI and dimension exponents (kg, m, s) of a unit string."""
+    text = text.strip()
+    if not text:
+        return 1.0, (0, 0, 0)
+    if text.count("/") > 1:
+        raise UnitError(f"unit {text!r} has more than one '/'")
+    num, _, den = text.partition("/")
+    scale, dims = 1.0, [0, 0, 0]
+    for part, sign in ((num, 1), (den, -1)):
+        for tok in re.split(r"[\s*·]+", part.strip()):
+            if not tok:
+                continue
+            sym, _, exp = tok.partition("^")
+            if sym not in _UNITS:
+                raise UnitError(f"unknown unit {sym!r} in {text!r}")
+            try:
+                e = int(exp) if exp else 1
+            except ValueError as err:
+                raise UnitError(f"exponent {exp!r} in {text!r} is not an integer") from err
+            s, d = _UNITS[sym]
+            scale *= s ** (sign * e)
+            for i in range(3):
+                dims[i] += sign * e * d[i]
+    return scale, (dims[0], dims[1], dims[2])
+
+
+def to_si(value: float | int | str, expected: str) -> float:
+    """A number (taken as SI) or 'number unit' converted to SI.
+
+    Raises UnitError when the unit's dimension differs from ``expected``.
+    """
+    if isinstance(value, bool):
+        raise UnitError("a number is expected, not a boolean")
+    if isinstance(value, (int, float)):
+        return float(value)
+    if not isinstance(value, str):
+        raise UnitError(f"a number or 'number unit' is expected, not {type(value).__name__}")
+    m = _VALUE_RE.match(value)
+    if not m:
+        raise UnitError(f"{value!r} is not a number with an optional unit")
+    number, unit = float(m.group(1)), m.group(2)
+    scale, dims = parse_unit(unit)
+    _, want = parse_unit(expected)
+    if dims != want:
+        raise UnitError(f"unit {unit!r} is not a unit of {expected}")
+    return number * scale
