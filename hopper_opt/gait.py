@@ -85,7 +85,11 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(32)
 
 def _check_positive(**values: float) -> None:
     for name, value in values.items():
-        if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value) and value > 0):
+        if not (
+            isinstance(value, (int, float, np.floating, np.integer))
+            and math.isfinite(value)
+            and value > 0
+        ):
             raise ValueError(f"{name} must be a finite positive number, got {value!r}")
 
 
@@ -229,7 +233,9 @@ def touchdown_angle(psi_td, xi_td):
     return float(theta) if theta.ndim == 0 else theta
 
 
-def polar_from_cartesian(dy: float, z: float, vy: float, vz: float) -> tuple[float, float, float, float]:
+def polar_from_cartesian(
+    dy: float, z: float, vy: float, vz: float
+) -> tuple[float, float, float, float]:
     """(body - pivot) = (dy, z) and body velocity -> (r, angle, r', angle').
 
     Angle convention of the legs: body - pivot = r*(-sin a, cos a), a CCW.
@@ -241,7 +247,9 @@ def polar_from_cartesian(dy: float, z: float, vy: float, vz: float) -> tuple[flo
     return r, a, rd, ad
 
 
-def cartesian_from_polar(r: float, a: float, rd: float, ad: float) -> tuple[float, float, float, float]:
+def cartesian_from_polar(
+    r: float, a: float, rd: float, ad: float
+) -> tuple[float, float, float, float]:
     """Inverse of :func:`polar_from_cartesian`: returns (dy, z, vy, vz) of the body relative to the pivot."""
     s, c = math.sin(a), math.cos(a)
     return -r * s, r * c, -rd * s - r * ad * c, rd * c - r * ad * s
@@ -263,7 +271,9 @@ class BallisticResult:
     dz: float
 
 
-def apex_to_touchdown(z_apex: float, dy_apex: float, h_td: float, dz_apex: float = 0.0, g: float = 1.0) -> BallisticResult:
+def apex_to_touchdown(
+    z_apex: float, dy_apex: float, h_td: float, dz_apex: float = 0.0, g: float = 1.0
+) -> BallisticResult:
     """Ballistic flight until the body height falls to h_td (f_a2t of (3.21)); exact.
 
     Any consistent units (dimensionless with g = 1).  With the leg at rest
@@ -289,7 +299,9 @@ def liftoff_to_apex(z_lo: float, dy_lo: float, dz_lo: float, g: float = 1.0) -> 
     if dz_lo < 0:
         raise ValueError(f"liftoff vertical speed {dz_lo} < 0: no apex after liftoff")
     t = dz_lo / g
-    return BallisticResult(t=t, y_travel=dy_lo * t, z=z_lo + 0.5 * dz_lo * dz_lo / g, dy=dy_lo, dz=0.0)
+    return BallisticResult(
+        t=t, y_travel=dy_lo * t, z=z_lo + 0.5 * dz_lo * dz_lo / g, dy=dy_lo, dz=0.0
+    )
 
 
 # ----------------------------------------------------------------------------
@@ -330,7 +342,9 @@ class GeyerStance:
         return math.hypot(self.vy_lo, self.vz_lo)
 
 
-def geyer_stance_map(kappa: float, xi_td: float, psi_td: float, dxi_td: float, dpsi_td: float, xi_lo: float = 1.0) -> GeyerStance:
+def geyer_stance_map(
+    kappa: float, xi_td: float, psi_td: float, dxi_td: float, dpsi_td: float, xi_lo: float = 1.0
+) -> GeyerStance:
     """Geyer's approximate stance map (3.23)-(3.25) of the SLIP (dimensionless).
 
     Radial motion of xi'' = p^2/xi^3 - 1 + kappa*(1 - xi) linearised about
@@ -359,16 +373,33 @@ def geyer_stance_map(kappa: float, xi_td: float, psi_td: float, dxi_td: float, d
     t_b = 1.5 * math.pi / w
 
     def psi_of(t: float) -> float:
-        return psi_td + p * (1.0 - 2.0 * a) * (t - t_td) + 2.0 * b * p / w * (math.cos(w * t) - math.cos(w * t_td))
+        return (
+            psi_td
+            + p * (1.0 - 2.0 * a) * (t - t_td)
+            + 2.0 * b * p / w * (math.cos(w * t) - math.cos(w * t_td))
+        )
 
     psi_lo = psi_of(t_lo)
     dxi_lo = b * w * math.cos(w * t_lo)
     dpsi_lo = p / (xi_lo * xi_lo)
     dy, z, vy, vz = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo)
     return GeyerStance(
-        t_stance=t_lo - t_td, xi_lo=xi_lo, psi_lo=psi_lo, dxi_lo=dxi_lo, dpsi_lo=dpsi_lo,
-        dy_lo=dy, z_lo=z, vy_lo=vy, vz_lo=vz, p_psi=p, omega0=w, a=a, b=b,
-        t_td=t_td, t_bottom=t_b, t_lo=t_lo,
+        t_stance=t_lo - t_td,
+        xi_lo=xi_lo,
+        psi_lo=psi_lo,
+        dxi_lo=dxi_lo,
+        dpsi_lo=dpsi_lo,
+        dy_lo=dy,
+        z_lo=z,
+        vy_lo=vy,
+        vz_lo=vz,
+        p_psi=p,
+        omega0=w,
+        a=a,
+        b=b,
+        t_td=t_td,
+        t_bottom=t_b,
+        t_lo=t_lo,
     )
 
 
@@ -415,26 +446,90 @@ def _rest_length_slope(psi: float | np.ndarray, D: float):
     return D * c + D * D * c * s / np.sqrt(1.0 - (D * c) ** 2)
 
 
-def slipt_stance_map(kappa: float, psi_td: float, xi_td: float, dy_td: float, dz_td: float, refinements: int = 2) -> SlipTStance:
-    """Approximate SLIP-T stance under the (3.18) torque, spring only (dimensionless).
+@dataclass(frozen=True)
+class _Trajectory:
+    """xi(t) = P0 + P1 t + exp(-sig t)(A cos(wd t) + B sin(wd t)); psi from psi' = p(1 - 2(xi - 1))."""
+
+    psi_td: float
+    p: float
+    w2: float
+    sig: float
+    wd: float
+    P0: float
+    P1: float
+    A: float
+    B: float
+
+    def xi(self, t: np.ndarray) -> np.ndarray:
+        return (
+            self.P0
+            + self.P1 * t
+            + np.exp(-self.sig * t) * (self.A * np.cos(self.wd * t) + self.B * np.sin(self.wd * t))
+        )
+
+    def dxi(self, t: np.ndarray) -> np.ndarray:
+        sig, wd, A, B = self.sig, self.wd, self.A, self.B
+        return self.P1 + np.exp(-sig * t) * (
+            (wd * B - sig * A) * np.cos(wd * t) - (sig * B + wd * A) * np.sin(wd * t)
+        )
+
+    def psi(self, t: np.ndarray) -> np.ndarray:
+        sig, wd, w2 = self.sig, self.wd, self.w2
+        e = np.exp(-sig * t)
+        sn, cs = np.sin(wd * t), np.cos(wd * t)
+        ic = (e * (wd * sn - sig * cs) + sig) / w2
+        is_ = (wd - e * (sig * sn + wd * cs)) / w2
+        return self.psi_td + self.p * (
+            (1.0 - 2.0 * (self.P0 - 1.0)) * t - self.P1 * t * t - 2.0 * (self.A * ic + self.B * is_)
+        )
+
+    def scalar(self, t: float) -> tuple[float, float, float]:
+        """(xi, xi', psi) at one time, with math (fast)."""
+        sig, wd, w2, A, B = self.sig, self.wd, self.w2, self.A, self.B
+        e = math.exp(-sig * t)
+        sn, cs = math.sin(wd * t), math.cos(wd * t)
+        x = self.P0 + self.P1 * t + e * (A * cs + B * sn)
+        dx = self.P1 + e * ((wd * B - sig * A) * cs - (sig * B + wd * A) * sn)
+        ic = (e * (wd * sn - sig * cs) + sig) / w2
+        is_ = (wd - e * (sig * sn + wd * cs)) / w2
+        ps = self.psi_td + self.p * (
+            (1.0 - 2.0 * (self.P0 - 1.0)) * t - self.P1 * t * t - 2.0 * (A * ic + B * is_)
+        )
+        return x, dx, ps
+
+
+def slipt_stance_map(
+    kappa: float,
+    psi_td: float,
+    xi_td: float,
+    dy_td: float,
+    dz_td: float,
+    c: float = 0.0,
+    refinements: int = 2,
+) -> SlipTStance:
+    """Approximate SLIP-T stance under the (3.18) torque (dimensionless), spring kappa, damper c.
 
     Reconstructed (see the module docstring): central force about the virtual
-    toe with radial part kappa*(l(psi) - xi), l(psi) the virtual length at which
-    the physical spring is at rest.  With l(t) ~= xi_td + l1*t (secant rate over
-    the predicted stance, refined ``refinements`` times) the linearised radial
-    equation of Geyer has the closed-form solution
-    xi = c0 + c1*t + A*cos(w t) + B*sin(w t), w = sqrt(kappa + 3p^2),
-    c0 = 1 + (p^2 - 1 + kappa*(xi_td - 1))/w^2, c1 = kappa*l1/w^2, and psi from
-    psi' = p*(1 - 2(xi - 1)).  Liftoff when the physical spring is back at rest,
-    xi = l(psi) (1-D root).  Hip work (3.29) as int kappa*(l - xi)*dl/dt dt
-    (exact identity for the central force: W = int F_xi*l' dt) by Gauss-Legendre
-    quadrature along the approximate trajectory, with l' = l_psi(psi)*p/xi^2.
-    With xi_td = 1 (D = 0, l = 1) this is Geyer's map (3.23) with W = 0.
+    toe with radial part F_xi ~= F_s = kappa*(l(psi) - xi) - c*rho', where
+    l(psi) is the virtual length at which the physical spring is at rest and
+    rho' ~= xi' - l'.  With l(t) ~= xi_td + l1*t (secant rate over the
+    predicted stance, refined ``refinements`` times) Geyer's linearised radial
+    equation xi'' + c*xi' + w^2*(xi - 1) = p^2 - 1 + kappa*(l - 1) + c*l1,
+    w = sqrt(kappa + 3p^2), has the closed-form solution
+    xi = P0 + P1*t + exp(-c t/2)*(A*cos(wd t) + B*sin(wd t)), and
+    psi' = p*(1 - 2(xi - 1)) integrates in closed form.  Liftoff when the
+    spring force is back to zero, F_s = 0 (1-D root).  Hip work (3.29) as
+    int F_s*dl/dt dt (tau*phi' = F_xi*xi' - F_s*rho' with F_xi ~= F_s,
+    rho' ~= xi' - l'), and int rho'^2 dt, by Gauss-Legendre quadrature along
+    the approximate trajectory with l' = l_psi(psi)*p/xi^2.
+    With xi_td = 1 and c = 0 (D = 0, l = 1) this is Geyer's map (3.23), W = 0.
     Approximations: gravity radial and torque-free (as Geyer), p^2/xi^3
-    linearised about 1, F_xi linearised about the rest length, l linear in
-    time for the trajectory (not for the quadrature), no damping.
+    linearised about 1, cos(psi - phi) ~= 1 in the force, l linear in time
+    for the trajectory (not for the quadrature).
     """
     _check_positive(kappa=kappa, xi_td=xi_td)
+    if not (math.isfinite(c) and c >= 0):
+        raise ValueError(f"c must be a finite non-negative number, got {c!r}")
     theta = float(touchdown_angle(psi_td, xi_td))
     D = xi_td * math.sin(psi_td) - math.sin(theta)
     s, cps = math.sin(psi_td), math.cos(psi_td)
@@ -445,75 +540,113 @@ def slipt_stance_map(kappa: float, psi_td: float, xi_td: float, dy_td: float, dz
         raise ValueError("the physical leg is not compressing at touchdown (rho' >= 0)")
     p = xi_td * xi_td * dpsi
     w2 = kappa + 3.0 * p * p
-    w = math.sqrt(w2)
+    sig = 0.5 * c
+    if sig * sig >= w2:
+        raise ValueError(f"damping c = {c} is overcritical for the stance (omega0^2 = {w2})")
+    wd = math.sqrt(w2 - sig * sig)
     l1 = float(_rest_length_slope(psi_td, D)) * p
-    c0 = 1.0 + (p * p - 1.0 + kappa * (xi_td - 1.0)) / w2
-    A = xi_td - c0
-    half = math.pi / w
+    base = 1.0 + (p * p - 1.0 + kappa * (xi_td - 1.0)) / w2
+    half = math.pi / wd
 
     for _ in range(refinements + 1):
-        c1 = kappa * l1 / w2
-        B = (dxi - c1) / w
+        P1 = kappa * l1 / w2
+        P0 = base + c * (l1 - P1) / w2
+        A = xi_td - P0
+        B = (dxi - P1 + sig * A) / wd
+        traj = _Trajectory(psi_td, p, w2, sig, wd, P0, P1, A, B)
 
-        def xi_of(t, c1=c1, B=B):
-            return c0 + c1 * t + A * np.cos(w * t) + B * np.sin(w * t)
+        def gap(t: float, traj: _Trajectory = traj) -> float:
+            x, dx, ps = traj.scalar(t)
+            cs, sn = math.cos(ps), math.sin(ps)
+            root = math.sqrt(1.0 - (D * cs) ** 2)
+            ld = (D * cs + D * D * cs * sn / root) * p / (x * x)
+            return -(kappa * (D * sn + root - x) - c * (dx - ld))
 
-        def psi_of(t, c1=c1, B=B):
-            return psi_td + p * ((1.0 - 2.0 * (c0 - 1.0)) * t - c1 * t * t - 2.0 * A * np.sin(w * t) / w + 2.0 * B * (np.cos(w * t) - 1.0) / w)
-
-        def gap(t, xi_of=xi_of, psi_of=psi_of):
-            return float(xi_of(t) - _rest_length(psi_of(t), D))
-
-        t_prev, g_prev = 0.1 * half, gap(0.1 * half)
+        step = 0.1 * half
+        t_prev, g_prev = 4.0 * step, gap(4.0 * step)
+        if g_prev >= 0.0:  # unusually short stance: restart the scan near touchdown
+            t_prev, g_prev = 0.02 * half, gap(0.02 * half)
         T = None
-        for j in range(2, 41):
-            t_j = 0.1 * half * j
+        t_j = t_prev
+        while t_j < 4.0 * half:
+            t_j = t_prev + step
             g_j = gap(t_j)
             if g_prev < 0.0 <= g_j:
                 T = brentq(gap, t_prev, t_j, xtol=1e-13, rtol=1e-12)
                 break
             t_prev, g_prev = t_j, g_j
         if T is None:
-            raise ValueError("approximate stance found no liftoff (the leg never returns to rest length)")
-        l1 = (float(_rest_length(psi_of(T), D)) - xi_td) / T
+            raise ValueError("approximate stance found no liftoff (the spring never unloads)")
+        l1 = (float(_rest_length(traj.scalar(T)[2], D)) - xi_td) / T
 
+    xi_of, dxi_of, psi_of = traj.xi, traj.dxi, traj.psi
     xi_lo = float(xi_of(T))
     psi_lo = float(psi_of(T))
-    dxi_lo = c1 - A * w * math.sin(w * T) + B * w * math.cos(w * T)
+    dxi_lo = float(dxi_of(T))
     dpsi_lo = p / (xi_lo * xi_lo)
     tq = 0.5 * T * (_GL_X + 1.0)
     wq = 0.5 * T * _GL_W
     xq = xi_of(tq)
     pq = psi_of(tq)
-    dxq = c1 - A * w * np.sin(w * tq) + B * w * np.cos(w * tq)
     ldq = _rest_length_slope(pq, D) * p / (xq * xq)
-    W = float(np.sum(wq * kappa * (_rest_length(pq, D) - xq) * ldq))
-    rate = float(np.sum(wq * (dxq - ldq) ** 2))
+    rdq = dxi_of(tq) - ldq
+    fq = kappa * (_rest_length(pq, D) - xq) - c * rdq
+    W = float(np.sum(wq * fq * ldq))
+    rate = float(np.sum(wq * rdq * rdq))
     dy, z, vy, vz = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo)
     return SlipTStance(
-        t_stance=T, xi_lo=xi_lo, psi_lo=psi_lo, dxi_lo=dxi_lo, dpsi_lo=dpsi_lo,
-        dy_lo=dy, z_lo=z, vy_lo=vy, vz_lo=vz, hip_work=W, rate_integral=rate,
-        theta_td=theta, D=D,
+        t_stance=T,
+        xi_lo=xi_lo,
+        psi_lo=psi_lo,
+        dxi_lo=dxi_lo,
+        dpsi_lo=dpsi_lo,
+        dy_lo=dy,
+        z_lo=z,
+        vy_lo=vy,
+        vz_lo=vz,
+        hip_work=W,
+        rate_integral=rate,
+        theta_td=theta,
+        D=D,
     )
 
 
-def touchdown_velocity(psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0) -> tuple[float, float]:
+def touchdown_velocity(
+    psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0
+) -> tuple[float, float]:
     """Body velocity (dy, dz) at touchdown height xi_td*cos(psi_td) after the apex (dimensionless, exact)."""
     fl = apex_to_touchdown(z_apex, dy_apex, xi_td * math.cos(psi_td), dz_apex)
     return fl.dy, fl.dz
 
 
-def hip_work(kappa: float, psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0) -> float:
+def hip_work(
+    kappa: float,
+    psi_td: float,
+    xi_td: float,
+    z_apex: float,
+    dy_apex: float,
+    dz_apex: float = 0.0,
+    c: float = 0.0,
+) -> float:
     """Hip work per stance dE(xi_td, psi_td, apex) [m g rho_0], (3.29)-(3.33) reconstructed.
 
     Apex -> touchdown exactly, then :func:`slipt_stance_map`.  Zero at xi_td = 1;
     roughly linear in 1 - xi_td and larger for smaller psi_td.
     """
     vy, vz = touchdown_velocity(psi_td, xi_td, z_apex, dy_apex, dz_apex)
-    return slipt_stance_map(kappa, psi_td, xi_td, vy, vz).hip_work
+    return slipt_stance_map(kappa, psi_td, xi_td, vy, vz, c).hip_work
 
 
-def solve_xi_td(kappa: float, psi_td: float, dE: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, bounds: tuple[float, float] = (0.8, 1.0)) -> tuple[float, bool]:
+def solve_xi_td(
+    kappa: float,
+    psi_td: float,
+    dE: float,
+    z_apex: float,
+    dy_apex: float,
+    dz_apex: float = 0.0,
+    bounds: tuple[float, float] = (0.8, 1.0),
+    c: float = 0.0,
+) -> tuple[float, bool]:
     """Solve hip_work(xi_td) = dE for xi_td in bounds (1-D brentq); returns (xi_td, clipped).
 
     Reconstructed replacement of Table 3.7.  If dE is outside the range of the
@@ -522,10 +655,14 @@ def solve_xi_td(kappa: float, psi_td: float, dE: float, z_apex: float, dy_apex: 
     is lowered if needed so that the touchdown height stays below the flight's apex.
     """
     lo, hi = _xi_range(psi_td, z_apex, dz_apex, bounds)
-    return _solve_xi(lambda xi: hip_work(kappa, psi_td, xi, z_apex, dy_apex, dz_apex) - dE, lo, hi)
+    return _solve_xi(
+        lambda xi: hip_work(kappa, psi_td, xi, z_apex, dy_apex, dz_apex, c) - dE, lo, hi
+    )
 
 
-def _xi_range(psi_td: float, z_apex: float, dz_apex: float, bounds: tuple[float, float], margin: float = 1e-3) -> tuple[float, float]:
+def _xi_range(
+    psi_td: float, z_apex: float, dz_apex: float, bounds: tuple[float, float], margin: float = 1e-3
+) -> tuple[float, float]:
     z_max = z_apex + 0.5 * dz_apex * dz_apex
     hi = min(bounds[1], (z_max - margin) / math.cos(psi_td), 1.0)
     return bounds[0], hi
@@ -566,7 +703,17 @@ class ApexPrediction:
     feasible: bool
 
 
-def predict_apex(kappa: float, psi_td: float, xi_td: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, loss: float | None = 0.0, c: float = 0.0, toe_mass: float = 0.0) -> ApexPrediction:
+def predict_apex(
+    kappa: float,
+    psi_td: float,
+    xi_td: float,
+    z_apex: float,
+    dy_apex: float,
+    dz_apex: float = 0.0,
+    c: float = 0.0,
+    loss: float | None = 0.0,
+    toe_mass: float = 0.0,
+) -> ApexPrediction:
     """Approximate apex return map f_a = f_l2a o f_t2l o f_a2t (3.21), dimensionless.
 
     Reconstructed: the liftoff velocity keeps the direction the stance model
@@ -577,7 +724,7 @@ def predict_apex(kappa: float, psi_td: float, xi_td: float, z_apex: float, dy_ap
     nan = float("nan")
     try:
         fl = apex_to_touchdown(z_apex, dy_apex, xi_td * math.cos(psi_td), dz_apex)
-        st = slipt_stance_map(kappa, psi_td, xi_td, fl.dy, fl.dz)
+        st = slipt_stance_map(kappa, psi_td, xi_td, fl.dy, fl.dz, c)
     except ValueError:
         return ApexPrediction(nan, nan, nan, nan, nan, nan, False)
     v_td2 = fl.dy * fl.dy + fl.dz * fl.dz
@@ -588,22 +735,41 @@ def predict_apex(kappa: float, psi_td: float, xi_td: float, z_apex: float, dy_ap
         e_lo = e_apex + st.hip_work - loss - c * st.rate_integral - 0.5 * toe_mass * v_td2
     kin = e_lo - st.z_lo
     if kin <= 0:
-        return ApexPrediction(nan, nan, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), False)
+        return ApexPrediction(
+            nan, nan, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), False
+        )
     scale = math.sqrt(2.0 * kin) / math.hypot(st.vy_lo, st.vz_lo)
     vy, vz = st.vy_lo * scale, st.vz_lo * scale
     z_next = st.z_lo + 0.5 * max(vz, 0.0) ** 2
     return ApexPrediction(z_next, vy, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), True)
 
 
-def _root_decreasing(f, lo: float, hi: float, guess: float | None = None) -> tuple[float, bool]:
-    """Root of a (mostly) decreasing f on [lo, hi]; (x, clipped). Falls back to argmin f^2."""
-    xs = np.linspace(lo, hi, 13) if guess is None else np.unique(np.clip(np.concatenate([[guess], np.linspace(lo, hi, 13)]), lo, hi))
-    vals = [f(x) for x in xs]
-    for x0, x1, f0, f1 in zip(xs[:-1], xs[1:], vals[:-1], vals[1:]):
-        if math.isfinite(f0) and math.isfinite(f1) and f0 * f1 <= 0.0:
-            if f0 == 0.0:
-                return float(x0), False
-            return brentq(f, x0, x1, xtol=1e-12), False
+def _root_decreasing(
+    f, lo: float, hi: float, guess: float | None = None, step: float = 0.05
+) -> tuple[float, bool]:
+    """Root of a decreasing f on [lo, hi]: bracket outward from guess, then brentq; (x, clipped).
+
+    If f keeps its sign up to a bound, that bound is returned with clipped = True;
+    if f is undefined (nan) on the way, falls back to the bounded argmin of f^2.
+    """
+    x0 = 0.5 * (lo + hi) if guess is None else min(max(guess, lo), hi)
+    f0 = f(x0)
+    while math.isfinite(f0):
+        if f0 == 0.0:
+            return x0, False
+        direction = 1.0 if f0 > 0.0 else -1.0
+        bound = hi if direction > 0 else lo
+        if x0 == bound:
+            return x0, True
+        x1 = min(max(x0 + direction * step, lo), hi)
+        f1 = f(x1)
+        if not math.isfinite(f1):
+            break
+        if f1 * f0 <= 0.0:
+            a, b = (x0, x1) if x0 < x1 else (x1, x0)
+            return brentq(f, a, b, xtol=1e-12), False
+        x0, f0 = x1, f1
+        step *= 2.0
 
     def sq(x: float) -> float:
         v = f(x)
@@ -613,7 +779,9 @@ def _root_decreasing(f, lo: float, hi: float, guess: float | None = None) -> tup
     return float(res.x), True
 
 
-def _psi_domain(z_apex: float, dz_apex: float, xi: float, psi_max: float, side: float, margin: float = 1e-3) -> tuple[float, float]:
+def _psi_domain(
+    z_apex: float, dz_apex: float, xi: float, psi_max: float, side: float, margin: float = 1e-3
+) -> tuple[float, float]:
     """psi interval (on the running side) with touchdown height xi*cos(psi) below the apex."""
     z_max = z_apex + 0.5 * dz_apex * dz_apex
     ratio = (z_max - margin) / xi
@@ -624,7 +792,9 @@ def _psi_domain(z_apex: float, dz_apex: float, xi: float, psi_max: float, side: 
     return -psi_max, -lo
 
 
-def neutral_angle(kappa: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, psi_max: float = 1.2) -> float:
+def neutral_angle(
+    kappa: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, psi_max: float = 1.2
+) -> float:
     """Neutral touchdown angle (3.34) [rad] of the passive map (xi_td = 1, no losses).
 
     The psi_td for which the predicted next apex speed equals the current one
@@ -634,7 +804,9 @@ def neutral_angle(kappa: float, z_apex: float, dy_apex: float, dz_apex: float = 
     lo, hi = _psi_domain(z_apex, dz_apex, 1.0, psi_max, side)
 
     def f(psi: float) -> float:
-        return side * (predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None).dy - dy_apex)
+        return side * (
+            predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None).dy - dy_apex
+        )
 
     return _root_decreasing(f, lo, hi)[0]
 
@@ -704,7 +876,22 @@ class GaitController:
     in SI.  The only mutable state is the learnt loss bias (:attr:`loss_bias` [J]).
     """
 
-    def __init__(self, m: float, m_t: float, rho_0: float, g: float, k: float, d: float, apex_height: float, apex_speed: float, *, loss_gain: float = 0.7, xi_bounds: tuple[float, float] = (0.8, 1.0), psi_max: float = 1.2, max_iterations: int = 8) -> None:
+    def __init__(
+        self,
+        m: float,
+        m_t: float,
+        rho_0: float,
+        g: float,
+        k: float,
+        d: float,
+        apex_height: float,
+        apex_speed: float,
+        *,
+        loss_gain: float = 0.7,
+        xi_bounds: tuple[float, float] = (0.8, 1.0),
+        psi_max: float = 1.2,
+        max_iterations: int = 8,
+    ) -> None:
         _check_positive(m=m, rho_0=rho_0, g=g, k=k, apex_height=apex_height)
         for name, value in (("m_t", m_t), ("d", d)):
             if not (math.isfinite(value) and value >= 0):
@@ -720,7 +907,20 @@ class GaitController:
             raise ValueError(f"psi_max must be in (0, pi/2), got {psi_max!r}")
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations!r}")
-        self.params = GaitParameters(m, m_t, rho_0, g, k, d, apex_height, apex_speed, loss_gain, (lo, hi), psi_max, int(max_iterations))
+        self.params = GaitParameters(
+            m,
+            m_t,
+            rho_0,
+            g,
+            k,
+            d,
+            apex_height,
+            apex_speed,
+            loss_gain,
+            (lo, hi),
+            psi_max,
+            int(max_iterations),
+        )
         self.scaling = Scaling(m, rho_0, g)
         self.kappa = self.scaling.kappa(k)
         self.c = self.scaling.c(d)
@@ -738,7 +938,9 @@ class GaitController:
     def _apex_bar(self, apex) -> tuple[float, float, float]:
         a = np.asarray(apex, dtype=float).reshape(-1)
         if a.size != 4 or not np.all(np.isfinite(a)):
-            raise ValueError(f"apex must be 4 finite numbers (y_b, z_b, dy_b, dz_b) [SI], got {apex!r}")
+            raise ValueError(
+                f"apex must be 4 finite numbers (y_b, z_b, dy_b, dz_b) [SI], got {apex!r}"
+            )
         s = self.scaling
         return s.length(a[1]), s.speed(a[2]), s.speed(a[3])
 
@@ -764,7 +966,9 @@ class GaitController:
         xi_min = P.xi_bounds[0]
         z_max = z + 0.5 * dz * dz
         if z_max <= xi_min * math.cos(P.psi_max) + 1e-3:
-            raise ValueError(f"apex height {s.length_si(z_max)} m is below the lowest touchdown height {s.length_si(xi_min * math.cos(P.psi_max))} m")
+            raise ValueError(
+                f"apex height {s.length_si(z_max)} m is below the lowest touchdown height {s.length_si(xi_min * math.cos(P.psi_max))} m"
+            )
         z_t = s.length(P.apex_height)
         dy_t = s.speed(P.apex_speed)
         e_now = z + 0.5 * (dy * dy + dz * dz)
@@ -777,7 +981,7 @@ class GaitController:
             return c * pred.rate_integral + 0.5 * mt * pred.touchdown_speed**2 + self._loss_bias
 
         def energy_residual(psi: float, xi: float) -> float:
-            pr = predict_apex(kap, psi, xi, z, dy, dz, loss=0.0)
+            pr = predict_apex(kap, psi, xi, z, dy, dz, c=c, loss=0.0)
             if not pr.feasible and not math.isfinite(pr.hip_work):
                 return float("nan")
             return pr.hip_work - (e_gap + model_loss(pr))
@@ -793,15 +997,19 @@ class GaitController:
                 pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
                 return side * (pr.dy - dy_t) if pr.feasible else float("nan")
 
-            return _root_decreasing(f, lo, hi, guess=min(max(guess, lo), hi))
+            return _root_decreasing(f, lo, hi, guess=guess)
 
-        psi = neutral_angle(kap, z, dy, dz, P.psi_max) if side > 0 else -neutral_angle(kap, z, -dy, dz, P.psi_max)
+        psi = (
+            neutral_angle(kap, z, dy, dz, P.psi_max)
+            if side > 0
+            else -neutral_angle(kap, z, -dy, dz, P.psi_max)
+        )
         xi, clip_e = solve_energy(psi)
         clip_s = False
         for _ in range(P.max_iterations):
             psi_new, clip_s = solve_speed(xi, psi)
             xi, clip_e = solve_energy(psi_new)
-            done = abs(psi_new - psi) < 1e-9
+            done = abs(psi_new - psi) < 1e-8
             psi = psi_new
             if done:
                 break
@@ -810,11 +1018,16 @@ class GaitController:
         w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0
         theta = float(touchdown_angle(psi, xi))
         return StrideCommands(
-            psi_td=psi, xi_td=xi, xi_lo=1.0, theta_td=theta,
+            psi_td=psi,
+            xi_td=xi,
+            xi_lo=1.0,
+            theta_td=theta,
             touchdown_height=s.length_si(math.cos(theta)),
-            dE_required=s.energy_si(e_gap + loss), dE_model=s.energy_si(w),
+            dE_required=s.energy_si(e_gap + loss),
+            dE_model=s.energy_si(w),
             E_loss_estimate=s.energy_si(loss),
-            predicted_apex_height=s.length_si(pr.z), predicted_apex_speed=s.speed_si(pr.dy),
+            predicted_apex_height=s.length_si(pr.z),
+            predicted_apex_speed=s.speed_si(pr.dy),
             clipped=bool(clip_e or clip_s or not pr.feasible),
         )
 

@@ -172,7 +172,9 @@ def _section(src: str, path: str, data: Any, schema: dict, required: bool = True
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise _err(src, path, f"expected a mapping of {', '.join(schema)}, not {type(data).__name__}")
+        raise _err(
+            src, path, f"expected a mapping of {', '.join(schema)}, not {type(data).__name__}"
+        )
     unknown = [k for k in data if k not in schema]
     if unknown:
         raise _err(
@@ -183,7 +185,11 @@ def _section(src: str, path: str, data: Any, schema: dict, required: bool = True
         kp = f"{path}.{key}"
         if key not in data:
             if default is REQUIRED:
-                raise _err(src, kp, "missing value" + (f" (a number in {unit})" if isinstance(unit, str) else ""))
+                raise _err(
+                    src,
+                    kp,
+                    "missing value" + (f" (a number in {unit})" if isinstance(unit, str) else ""),
+                )
             out[key] = default
             continue
         v = data[key]
@@ -284,18 +290,28 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
                            "missing: the gait hip law needs its targets apex_height and apex_speed")  # fmt: skip
             ctrls["gait"] = _section(src, f"{pfx}controllers.gait", ctrl_raw["gait"], GAIT)
         elif "gait" in ctrl_raw:
-            raise _err(src, f"{pfx}controllers.gait", "given, but controllers.hip.law is not 'gait'")
+            raise _err(
+                src, f"{pfx}controllers.gait", "given, but controllers.hip.law is not 'gait'"
+            )
     dist = _section(src, pfx + "disturbance", top.get("disturbance"), DISTURBANCE)
     if model == "monopod" and dist["tau_d"] != 0:
-        raise _err(src, pfx + "disturbance.tau_d", "a disturbance torque is only defined for the pendulum")
+        raise _err(
+            src, pfx + "disturbance.tau_d", "a disturbance torque is only defined for the pendulum"
+        )
     sim = _section(src, pfx + "simulation", top.get("simulation"), SIMULATION)
     if sim["horizon"] > MAX_HORIZON:
-        raise _err(src, pfx + "simulation.horizon", f"{sim['horizon']} s is longer than the {MAX_HORIZON:g} s allowed")
+        raise _err(
+            src,
+            pfx + "simulation.horizon",
+            f"{sim['horizon']} s is longer than the {MAX_HORIZON:g} s allowed",
+        )
     if sim["dt"] > sim["horizon"]:
         raise _err(src, pfx + "simulation.dt", "must not exceed the horizon")
     n = sim["horizon"] / sim["dt"]
     if abs(n - round(n)) > 1e-6 * n:
-        raise _err(src, pfx + "simulation.horizon", f"must be a whole multiple of dt = {sim['dt']} s")
+        raise _err(
+            src, pfx + "simulation.horizon", f"must be a whole multiple of dt = {sim['dt']} s"
+        )
     if sim["window"] < 2:
         raise _err(src, pfx + "simulation.window", "must be at least 2")
     outputs = _section(src, pfx + "outputs", top.get("outputs"), OUTPUTS)
@@ -316,17 +332,29 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
 
 def _check_initial_monopod(src: str, path: str, s: dict, phase: str, params: dict) -> None:
     if s["z_t"] < 0:
-        raise _err(src, path + ".z_t", f"the toe is below the ground (z_t = {s['z_t']} m); z_t >= 0 is expected")
+        raise _err(
+            src,
+            path + ".z_t",
+            f"the toe is below the ground (z_t = {s['z_t']} m); z_t >= 0 is expected",
+        )
     if s["z_b"] <= s["z_t"]:
         raise _err(src, path + ".z_b", "the body must be above the toe (z_b > z_t)")
     rho = math.hypot(s["y_t"] - s["y_b"], s["z_t"] - s["z_b"])
     if rho > 2 * params["rho_0"]:
-        raise _err(src, path, f"the leg is {rho:.4g} m long, more than twice rho_0 = {params['rho_0']} m")
+        raise _err(
+            src, path, f"the leg is {rho:.4g} m long, more than twice rho_0 = {params['rho_0']} m"
+        )
     if phase == "stance":
         if abs(s["z_t"]) > 1e-9:
-            raise _err(src, path + ".z_t", f"a stance start needs the toe on the ground (z_t = 0), got {s['z_t']} m")
+            raise _err(
+                src,
+                path + ".z_t",
+                f"a stance start needs the toe on the ground (z_t = 0), got {s['z_t']} m",
+            )
         if s["dy_t"] != 0 or s["dz_t"] != 0:
-            raise _err(src, path + ".dy_t", "a stance start needs the toe at rest (dy_t = dz_t = 0)")
+            raise _err(
+                src, path + ".dy_t", "a stance start needs the toe at rest (dy_t = dz_t = 0)"
+            )
 
 
 def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile:
@@ -364,7 +392,9 @@ def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None
     if "version" not in data:
         raise _err(src, "version", f"missing value (this format is version {FORMAT_VERSION})")
     if data["version"] != FORMAT_VERSION or isinstance(data["version"], bool):
-        raise _err(src, "version", f"{data['version']!r} is not a supported version ({FORMAT_VERSION})")
+        raise _err(
+            src, "version", f"{data['version']!r} is not a supported version ({FORMAT_VERSION})"
+        )
     name = data.get("name")
     if not isinstance(name, str) or not name.strip() or "/" in name or name.startswith("."):
         raise _err(src, "name", "expected a short name (text, no '/'), used for the output folder")

@@ -159,4 +159,3 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
         m["drag_energy"] = float(run.column("E_drag")[-1])
         m["hip_work"] = float(run.column("W_hip")[-1])
     return m
-

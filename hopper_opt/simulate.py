@@ -245,7 +245,7 @@ class Simulator:
                     rows_e.append(False)
                 if not frozen.size or frozen[0] >= n_grid - k_next + 1:
                     if Zf.shape[1] < N and not frozen.size:
-                        stop = f"integrator failure at t = {times[Zf.shape[1]-1]:.6g} s: non-finite state"
+                        stop = f"integrator failure at t = {times[Zf.shape[1] - 1]:.6g} s: non-finite state"
                         break
                     k_next += n_ok
                     t = times[n_ok - 1]

@@ -1,0 +1,149 @@
+"""hopper-opt command line: simulate, reproduce, tune, compare.
+
+Exit codes: 0 success; 2 bad problem file or arguments; 3 a simulation that
+did not reach its horizon (fall, chattering, integrator failure); 4 a tuning
+that failed; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import HopperOptError, ProblemFileError
+
+PROBLEMS_DIR = Path("problems")
+SHIPPED = ("pendulum", "standing", "constant_angle", "locomotion")
+
+
+def _say(args, msg: str) -> None:
+    if not getattr(args, "quiet", False):
+        print(msg, flush=True)
+
+
+def _progress_printer(args, label: str, horizon: float):
+    if getattr(args, "quiet", False) or not sys.stdout.isatty():
+        return None
+
+    def show(t: float, strides: int) -> None:
+        print(f"\r  {label}: t = {t:6.3f} / {horizon:g} s, strides {strides}", end="", flush=True)
+
+    return show
+
+
+def simulate_file(
+    path: Path, out: Path | None, case: str | None, sets: list[str] | None, args
+) -> int:
+    """Simulate the cases of one problem file and write their results."""
+    from .figures import problem_figures
+    from .problem import load_problem
+    from .results import write_case
+    from .runner import simulate_problem
+
+    pf = load_problem(path, sets)
+    cases = [pf.case(case)] if case else list(pf.cases.values())
+    root = Path(out) if out else Path("results") / pf.name
+    results, code = {}, 0
+    for prob in cases:
+        prog = _progress_printer(args, prob.case, prob.simulation.horizon)
+        res = simulate_problem(prob, progress=prog)
+        if prog is not None:
+            print("\r", end="")
+        write_case(res, root / prob.case)
+        results[prob.case] = res
+        m = res.metrics
+        status = "ok" if res.ok else "STOPPED"
+        _say(args, f"{pf.name}/{prob.case}: {status} ({m['stop_reason']}), "
+                   f"{m['t_final']:.3f} s simulated in {m['wall_time_s']:.3f} s, "
+                   f"alpha_final {m['alpha_final']:.3g} rad, dbeta_final {m['dbeta_final']:.4g} rad/s "
+                   f"-> {root / prob.case}")  # fmt: skip
+        if not res.ok:
+            code = 3
+    if all(r.problem.outputs.get("figures", True) for r in results.values()):
+        problem_figures(pf.name, results, root)
+    return code
+
+
+def cmd_simulate(args) -> int:
+    return simulate_file(Path(args.problem), args.out, args.case, args.set, args)
+
+
+def cmd_reproduce(args) -> int:
+    code = 0
+    for name in SHIPPED:
+        path = PROBLEMS_DIR / f"{name}.yaml"
+        if not path.exists():
+            continue
+        out = Path(args.out) / name if args.out else None
+        code = max(code, simulate_file(path, out, None, None, args))
+    return code
+
+
+def cmd_tune(args) -> int:
+    from .tune import run_tune
+
+    return run_tune(args)
+
+
+def cmd_compare(args) -> int:
+    from .tune import run_compare
+
+    return run_compare(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hopper-opt", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="simulate the cases of a problem file")
+    s.add_argument("problem")
+    s.add_argument("--out", type=Path, help="output folder (default results/<problem>/)")
+    s.add_argument("--case", help="simulate only this case")
+    s.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
+                   help="override a value, e.g. controllers.wheel.k_p=50 (repeatable)")  # fmt: skip
+    s.add_argument("--gains", type=Path, help="a tuned.yaml fragment to apply")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_simulate)
+    r = sub.add_parser("reproduce", help="simulate every shipped problem")
+    r.add_argument("--out", type=Path)
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_reproduce)
+    t = sub.add_parser("tune", help="tune wheel gains and K_drag with IPOPT")
+    t.add_argument("problem")
+    t.add_argument("--case")
+    t.add_argument("--out", type=Path)
+    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--json", action="store_true", help="print tune.json to stdout")
+    t.set_defaults(func=cmd_tune)
+    c = sub.add_parser("compare", help="simulate empirical and tuned gains side by side")
+    c.add_argument("problem")
+    c.add_argument("--case")
+    c.add_argument("--tuned", type=Path)
+    c.add_argument("--out", type=Path)
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_compare)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "gains", None):
+        from .tune import gains_as_sets
+
+        try:
+            args.set = (args.set or []) + gains_as_sets(args.gains)
+        except ProblemFileError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    try:
+        return int(args.func(args) or 0)
+    except HopperOptError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

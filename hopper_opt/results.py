@@ -1,0 +1,140 @@
+"""Result files, each written whole: to a temporary name, then renamed."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .runner import CaseResult
+
+MONOPOD_COLUMNS = (
+    "t", "phase", "y_b", "z_b", "y_t", "z_t", "beta", "alpha", "dy_b", "dz_b", "dy_t", "dz_t",
+    "dbeta", "dalpha", "rho", "theta", "tau_hip", "tau_rw", "tau_drag", "F_ground_y", "F_ground_z",
+)  # fmt: skip
+PENDULUM_COLUMNS = ("t", "theta", "beta", "dtheta", "dbeta", "tau")
+EVENT_COLUMNS = ("t", "event", "stride")
+STRIDE_COLUMNS = (
+    "stride", "t_apex", "apex_height", "apex_speed", "psi_td", "xi_td", "theta_td",
+    "t_stance", "t_flight", "E_injected", "E_lost", "dbeta_apex",
+)  # fmt: skip
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_savefig(fig, path: Path, dpi: int = 110) -> None:
+    """Save a matplotlib figure whole (temporary name, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi, metadata={"Software": None})
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return repr(float(v)) if math.isfinite(float(v)) else "nan"
+
+
+def csv_text(columns: tuple[str, ...], rows) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_fmt(v) for v in r])
+    return buf.getvalue()
+
+
+def trajectory_rows(res: CaseResult) -> tuple[tuple[str, ...], list[list]]:
+    """The trajectory table of a case, SI units, angles in rad."""
+    run = res.run
+    out = run.outputs()
+    if res.problem.model == "pendulum":
+        cols = PENDULUM_COLUMNS
+        data = [run.t] + [run.column(c) for c in cols[1:5]] + [out["tau"]]
+        return cols, [list(r) for r in zip(*data)]
+    names = run.mode_names()
+    data = []
+    for c in MONOPOD_COLUMNS:
+        if c == "t":
+            data.append(run.t)
+        elif c == "phase":
+            data.append(names)
+        elif c in run.system.state_names:
+            data.append(run.column(c))
+        else:
+            data.append(out[c])
+    return MONOPOD_COLUMNS, [list(r) for r in zip(*data)]
+
+
+def json_text(obj: Any) -> str:
+    def clean(o):
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [clean(v) for v in o]
+        if isinstance(o, (np.floating, float)):
+            return float(o) if math.isfinite(float(o)) else None
+        if isinstance(o, np.integer):
+            return int(o)
+        if isinstance(o, np.bool_):
+            return bool(o)
+        return o
+
+    return json.dumps(clean(obj), indent=2, sort_keys=False) + "\n"
+
+
+def write_case(res: CaseResult, outdir: Path, figures: bool = True) -> list[Path]:
+    """Write trajectory.csv, events.csv, metrics.json (and strides.csv) to outdir."""
+    outdir = Path(outdir)
+    written = []
+    if res.problem.outputs.get("trajectory", True):
+        cols, rows = trajectory_rows(res)
+        atomic_write_text(outdir / "trajectory.csv", csv_text(cols, rows))
+        written.append(outdir / "trajectory.csv")
+    ev_rows = [[e.t, e.name, e.stride] for e in res.run.events]
+    atomic_write_text(outdir / "events.csv", csv_text(EVENT_COLUMNS, ev_rows))
+    written.append(outdir / "events.csv")
+    if res.strides:
+        extra = [k for k in res.strides[0] if k not in STRIDE_COLUMNS]
+        cols = STRIDE_COLUMNS + tuple(extra)
+        rows = [[s[c] for c in cols] for s in res.strides]
+        atomic_write_text(outdir / "strides.csv", csv_text(cols, rows))
+        written.append(outdir / "strides.csv")
+    if figures and res.problem.outputs.get("figures", True):
+        from .figures import case_figures
+
+        written += case_figures(res, outdir)
+    # metrics last: its presence marks a complete case folder
+    atomic_write_text(outdir / "metrics.json", json_text(res.metrics))
+    written.append(outdir / "metrics.json")
+    return written
