@@ -668,16 +668,29 @@ def _xi_range(
     return bounds[0], hi
 
 
-def _solve_xi(residual, lo: float, hi: float) -> tuple[float, bool]:
+def _solve_xi(residual, lo: float, hi: float, step: float = 0.02) -> tuple[float, bool]:
+    """Largest-xi root of residual (hip work minus requirement, decreasing in xi) on [lo, hi].
+
+    Scans down from hi (the hip work grows as xi_td falls); where the model has
+    no stride (nan) the last feasible xi is returned, clipped.
+    """
     if hi <= lo:
-        return lo, True
-    r_hi = residual(hi)
-    if r_hi >= 0.0:
-        return hi, r_hi > 1e-12
-    r_lo = residual(lo)
-    if r_lo <= 0.0:
-        return lo, True
-    return brentq(residual, lo, hi, xtol=1e-12), False
+        return hi, True
+    r_prev = residual(hi)
+    if not math.isfinite(r_prev):
+        return hi, True
+    if r_prev >= 0.0:
+        return hi, r_prev > 1e-12
+    x_prev = hi
+    n = max(1, math.ceil((hi - lo) / step))
+    for x in np.linspace(hi, lo, n + 1)[1:]:
+        r = residual(float(x))
+        if not math.isfinite(r):
+            return x_prev, True
+        if r >= 0.0:
+            return brentq(residual, float(x), x_prev, xtol=1e-12), False
+        x_prev = float(x)
+    return lo, True
 
 
 # ----------------------------------------------------------------------------
@@ -752,6 +765,8 @@ def _root_decreasing(
     If f keeps its sign up to a bound, that bound is returned with clipped = True;
     if f is undefined (nan) on the way, falls back to the bounded argmin of f^2.
     """
+    if hi <= lo:
+        return hi, True
     x0 = 0.5 * (lo + hi) if guess is None else min(max(guess, lo), hi)
     f0 = f(x0)
     while math.isfinite(f0):
@@ -786,7 +801,7 @@ def _psi_domain(
     z_max = z_apex + 0.5 * dz_apex * dz_apex
     ratio = (z_max - margin) / xi
     band = 0.0 if ratio >= 1.0 else math.acos(max(ratio, -1.0))
-    lo = max(band, 1e-4)
+    lo = min(max(band, 1e-4), psi_max)
     if side >= 0:
         return lo, psi_max
     return -psi_max, -lo
@@ -804,9 +819,7 @@ def neutral_angle(
     lo, hi = _psi_domain(z_apex, dz_apex, 1.0, psi_max, side)
 
     def f(psi: float) -> float:
-        return side * (
-            predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None).dy - dy_apex
-        )
+        return predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None).dy - dy_apex
 
     return _root_decreasing(f, lo, hi)[0]
 
@@ -995,7 +1008,7 @@ class GaitController:
 
             def f(psi: float) -> float:
                 pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
-                return side * (pr.dy - dy_t) if pr.feasible else float("nan")
+                return (pr.dy - dy_t) if pr.feasible else float("nan")
 
             return _root_decreasing(f, lo, hi, guess=guess)
 
@@ -1004,15 +1017,28 @@ class GaitController:
             if side > 0
             else -neutral_angle(kap, z, -dy, dz, P.psi_max)
         )
-        xi, clip_e = solve_energy(psi)
-        clip_s = False
+        # Fixed point psi = P(X(psi)) (X: energy solve, P: speed solve), secant-accelerated.
+        def step(psi_in: float) -> tuple[float, float, bool]:
+            xi_in, ce = solve_energy(psi_in)
+            psi_out, cs = solve_speed(xi_in, psi_in)
+            return psi_out, xi_in, ce or cs
+
+        psi_b, _, _ = step(psi)
+        h_a, psi_a = psi_b - psi, psi
         for _ in range(P.max_iterations):
-            psi_new, clip_s = solve_speed(xi, psi)
-            xi, clip_e = solve_energy(psi_new)
-            done = abs(psi_new - psi) < 1e-8
-            psi = psi_new
-            if done:
+            psi_c, _, clipped_step = step(psi_b)
+            h_b = psi_c - psi_b
+            if abs(h_b) < 1e-9:
                 break
+            if clipped_step or h_b == h_a:
+                psi_next = psi_c
+            else:
+                psi_next = psi_b - h_b * (psi_b - psi_a) / (h_b - h_a)
+                psi_next = min(max(psi_next, -P.psi_max), P.psi_max)
+            psi_a, h_a, psi_b = psi_b, h_b, psi_next
+        psi = psi_c
+        xi, clip_e = solve_energy(psi)
+        clip_s = abs(solve_speed(xi, psi)[0] - psi) > 1e-6
         pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
         loss = model_loss(pr) if math.isfinite(pr.rate_integral) else self._loss_bias
         w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0

@@ -82,6 +82,8 @@ def to_si(value: float | int | str, expected: str) -> float:
     if not m:
         raise UnitError(f"{value!r} is not a number with an optional unit")
     number, unit = float(m.group(1)), m.group(2)
+    if not unit:  # a bare number written as text (YAML reads 1e-4 as text): SI
+        return number
     scale, dims = parse_unit(unit)
     _, want = parse_unit(expected)
     if dims != want:

@@ -1,0 +1,85 @@
+"""The command line end to end: files, columns, exit codes, nothing left half-written."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hopper_opt.cli import main
+from hopper_opt.results import MONOPOD_COLUMNS, PENDULUM_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _header(path: Path) -> list[str]:
+    with open(path, newline="") as fh:
+        return next(csv.reader(fh))
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_simulate_standing_writes_every_file(tmp_path):
+    code = main(["simulate", str(ROOT / "problems/standing.yaml"), "--out", str(tmp_path),
+                 "--case", "reaction_wheel", "--set", "simulation.horizon=0.5", "--quiet"])  # fmt: skip
+    assert code == 0
+    case = tmp_path / "reaction_wheel"
+    assert _header(case / "trajectory.csv") == list(MONOPOD_COLUMNS)
+    assert _header(case / "events.csv") == ["t", "event", "stride"]
+    m = json.loads((case / "metrics.json").read_text())
+    for key in ("alpha_final", "alpha_peak", "alpha_rms", "dbeta_final", "dbeta_peak",
+                "dbeta_drift", "strides", "stop_reason", "wall_time_s"):  # fmt: skip
+        assert key in m
+    assert m["stop_reason"] == "horizon"
+    rows = _rows(case / "trajectory.csv")
+    # uniform 1 ms grid (501 rows over 0.5 s) plus one row per event
+    events = _rows(case / "events.csv")
+    assert len(rows) == 501 + len(events)
+    assert {r["phase"] for r in rows} == {"flight", "stance"}
+    assert (tmp_path / "fig4_10_body_angle_wheel_speed.png").stat().st_size > 1000
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_simulate_pendulum_columns(tmp_path):
+    code = main(["simulate", str(ROOT / "problems/pendulum.yaml"), "--out", str(tmp_path),
+                 "--case", "pd", "--set", "simulation.horizon=0.2", "--quiet"])  # fmt: skip
+    assert code == 0
+    assert _header(tmp_path / "pd" / "trajectory.csv") == list(PENDULUM_COLUMNS)
+
+
+def test_bad_problem_exit_2_and_nothing_written(tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(["simulate", str(ROOT / "tests/data/bad/negative_mass.yaml"), "--out", str(out)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "parameters.m_b" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_fall_exit_3_with_reason(tmp_path):
+    # a spring far too soft for the body: the leg collapses and the body hits the toe
+    code = main(["simulate", str(ROOT / "problems/standing.yaml"), "--out", str(tmp_path),
+                 "--case", "reaction_wheel", "--set", "parameters.k=50", "--quiet"])  # fmt: skip
+    assert code == 3
+    m = json.loads((tmp_path / "reaction_wheel" / "metrics.json").read_text())
+    assert m["ok"] is False and m["stop_reason"].startswith("fall")
+
+
+def test_console_script_runs():
+    r = subprocess.run([sys.executable, "-m", "hopper_opt.cli", "--help"],
+                       capture_output=True, text=True, check=False)  # fmt: skip
+    assert r.returncode == 0 and "simulate" in r.stdout
+
+
+@pytest.mark.parametrize("args", [["simulate"], ["frobnicate"]])
+def test_bad_arguments_exit_2(args):
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    assert e.value.code == 2

@@ -1,0 +1,92 @@
+"""Problem files: the shipped ones load; every kind of bad file is rejected clearly."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from hopper_opt.errors import ProblemFileError
+from hopper_opt.problem import load_problem
+from hopper_opt.units import UnitError, to_si
+
+ROOT = Path(__file__).resolve().parents[2]
+BAD = sorted((ROOT / "tests" / "data" / "bad").glob("*.yaml"))
+
+# file -> a word the message must contain (the key path or what is expected)
+EXPECTED = {
+    "syntax_error": "YAML",
+    "unknown_top_key": "modle_extra",
+    "unknown_parameter": "parameters.kk",
+    "wrong_type": "parameters.k",
+    "wrong_unit": "N/m",
+    "negative_mass": "parameters.m_b",
+    "rho0_zero": "parameters.rho_0",
+    "toe_below_ground": "z_t",
+    "stance_toe_in_air": "z_t",
+    "nan_value": "finite",
+    "inf_value": "finite",
+    "negative_gain": "controllers.wheel.k_p",
+    "empty_cases": "cases",
+    "huge_horizon": "simulation.horizon",
+    "wrong_version": "version",
+    "missing_parameters": "parameters",
+    "missing_value": "parameters.k",
+    "unknown_law": "lqr",
+    "horizon_not_multiple": "multiple",
+    "case_bad_section": "cases.a.tune",
+    "not_a_mapping": "mapping",
+}
+
+
+@pytest.mark.parametrize("name", ["pendulum", "standing", "constant_angle"])
+def test_shipped_problems_load(name):
+    pf = load_problem(ROOT / "problems" / f"{name}.yaml")
+    assert pf.name == name
+    assert pf.cases
+
+
+def test_bad_files_are_all_covered():
+    assert {p.stem for p in BAD} == set(EXPECTED)
+
+
+@pytest.mark.parametrize("path", BAD, ids=[p.stem for p in BAD])
+def test_bad_file_rejected_with_path(path):
+    with pytest.raises(ProblemFileError) as e:
+        load_problem(path)
+    msg = str(e.value)
+    assert msg.startswith(str(path)), msg
+    assert EXPECTED[path.stem] in msg, msg
+    assert "\n" not in msg
+
+
+def test_units_converted():
+    pf = load_problem(ROOT / "problems" / "constant_angle.yaml")
+    p = pf.case("reaction_wheel")
+    assert p.controllers["hip"]["angle"] == pytest.approx(-math.pi / 6, rel=1e-15)
+    assert pf.case("drag_wheel").parameters["K_drag"] == pytest.approx(4e-4, rel=1e-15)
+    assert to_si("190 deg", "rad") == pytest.approx(190 * math.pi / 180, rel=1e-15)
+    assert to_si("1 ms", "s") == pytest.approx(1e-3, rel=1e-15)
+    assert to_si("60 rpm", "rad/s") == pytest.approx(2 * math.pi, rel=1e-15)
+    with pytest.raises(UnitError):
+        to_si("3 kg", "m")
+
+
+def test_set_overrides_and_unknown_case():
+    good = ROOT / "tests" / "data" / "good_minimal.yaml"
+    pf = load_problem(good, ["controllers.wheel.k_p=55", "parameters.K_drag=1e-4"])
+    p = pf.case(None)
+    assert p.controllers["wheel"]["k_p"] == 55
+    assert p.parameters["K_drag"] == 1e-4
+    with pytest.raises(ProblemFileError, match="no case"):
+        pf.case("nope")
+    with pytest.raises(ProblemFileError, match="key.path=value"):
+        load_problem(good, ["nonsense"])
+    with pytest.raises(ProblemFileError, match="controllers.wheel.k_x"):
+        load_problem(good, ["controllers.wheel.k_x=1"])
+
+
+def test_missing_file():
+    with pytest.raises(ProblemFileError, match="no such file"):
+        load_problem(ROOT / "problems" / "does_not_exist.yaml")
