@@ -175,11 +175,15 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> Hyb
     td[i["y_v"]] = xs["y_b"] + xs["z_b"] * ca.tan(pv["gait.psi_td"])
     td[i["E_impact"]] = xs["E_impact"] + 0.5 * pv["m_t"] * (xs["dy_t"] ** 2 + xs["dz_t"] ** 2)
     same = ca.SX(X)
+    # the apex is located to event_tol; its residual dz_b (~1e-15 m/s) is set to
+    # 0 so that the guard cannot fire a second time right after the restart
+    apex = ca.SX(X)
+    apex[i["dz_b"]] = 0
     F_gz = per_mode_out["stance"]["F_ground_z"]
     guards = [
         Guard("touchdown", "flight", xs["z_t"], "stance", td),
         Guard("liftoff", "stance", F_gz, "flight", same),
-        Guard("apex", "flight", xs["dz_b"], "flight", same),
+        Guard("apex", "flight", xs["dz_b"], "flight", apex),
     ]
     rho_min = 1e-3 * pv["rho_0"]
     for mode in ("flight", "stance"):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-from scipy.signal import place_poles
+
 
 SX = ca.SX
 
@@ -57,6 +57,8 @@ def pendulum_pole_placement(
         B = np.array([[0.0], [-1.0 / inertia], [1.0 / I_rw]])
     else:
         raise ValueError("give 2 poles (PD) or 3 poles (PD with wheel speed)")
+    from scipy.signal import place_poles  # scipy.signal is slow to import
+
     K = -place_poles(A, B, poles).gain_matrix.ravel()
     names = ("k_p", "k_d", "k_w")
     return {names[i]: float(K[i]) for i in range(len(poles))}

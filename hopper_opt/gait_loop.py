@@ -40,7 +40,7 @@ class GaitLoop:
         return {k: float(x[names.index(k)]) for k in APEX_KEYS}
 
     def _issue(self, t: float, apex: dict[str, float]) -> dict[str, float]:
-        cmd = self.ctrl.commands(apex)
+        cmd = self.ctrl.commands(tuple(apex[k] for k in APEX_KEYS))
         self.commands.append((t, cmd))
         return {"gait.theta_td": float(cmd.theta_td), "gait.psi_td": float(cmd.psi_td)}
 
@@ -58,7 +58,11 @@ class GaitLoop:
     def on_apex(self, evt: Event, builder: SimulationResultBuilder) -> dict[str, float]:
         apex = self._apex(builder.system.state_names, evt.x_post)
         if self._last_apex is not None and self.commands:
-            self.ctrl.observe(self._last_apex, apex, self.commands[-1][1])
+            self.ctrl.observe(
+                tuple(self._last_apex[k] for k in APEX_KEYS),
+                tuple(apex[k] for k in APEX_KEYS),
+                self.commands[-1][1],
+            )
         self._last_apex = apex
         return self._issue(evt.t, apex)
 
@@ -106,7 +110,9 @@ class GaitLoop:
             })  # fmt: skip
         return rows
 
-    def stride_metrics(self, strides: list[dict[str, float]], run: SimulationResult | None = None) -> dict[str, Any]:
+    def stride_metrics(
+        self, strides: list[dict[str, float]], run: SimulationResult | None = None
+    ) -> dict[str, Any]:
         """Apex regulation and wheel-speed growth over the last 5 strides."""
         g = self.problem.controllers["gait"]
         if len(strides) < 5:
@@ -132,6 +138,7 @@ class GaitLoop:
                 np.max(np.abs(h / g["apex_height"] - 1)) < 0.03
                 and np.max(np.abs(v / g["apex_speed"] - 1)) < 0.03
             ),
-            "clipped_commands": int(sum(bool(getattr(c, "clipped", False)) for _, c in self.commands)),
+            "clipped_commands": int(
+                sum(bool(getattr(c, "clipped", False)) for _, c in self.commands)
+            ),
         }
-
