@@ -23,18 +23,21 @@ What the thesis prints and what is reconstructed (each docstring says which):
 * (3.23)-(3.25) Geyer's map: implemented as printed except that b uses the
   radial form (NOTES) and the bottom time is 3*pi/(2*omega_0) (the printed
   3*pi/omega_0 is not the minimum of sin).
-* Reconstructed: the SLIP-T stance model used by the planner.  In the virtual
-  coordinates the leg force is central, so p_psi = xi^2 psi' is conserved up to
-  gravity (Geyer neglects the gravity torque, as here).  Its radial part is
-  K_xi = F_s/cos(psi - phi) ~= kappa*(l(psi) - xi), where l(psi) is the virtual
-  leg length at which the physical spring is at rest for the current psi
-  (exact geometry, both toes on the ground).  l(psi_td) = xi_td and l grows as
-  the body passes the virtual toe: the hip work is W = int K_xi * dl/dt dt.
-  Linearising l in time (secant rate over the predicted stance) gives Geyer's
-  radial solution plus a ramp; Geyer's map is the special case l = 1.
-  The thesis's (1 - rho) ~= (1 - xi) of (3.32) treats the virtual leg as
-  pre-compressed at touchdown (Table 3.7) and underestimates the hip work by
-  one to two orders of magnitude (NOTES), so it is not used.
+* Reconstructed: the SLIP-T stance model used by the planner
+  (:func:`slipt_stance_map`).  In the virtual coordinates the leg force is
+  central, so p_psi = xi^2 psi' is conserved up to the gravity torque (which
+  Geyer neglects, as here).  Its radial part is K_xi = F_s/cos(psi - phi)
+  ~= kappa*(l(psi) - xi) - c*rho', where l(psi) is the virtual leg length at
+  which the physical spring is at rest for the current psi (exact geometry,
+  both toes on the ground), and rho' ~= xi' - l'.  l(psi_td) = xi_td and l
+  grows as the body passes the virtual toe; the hip work is
+  W = int F_s * dl/dt dt.  With l linear in time (secant rate over the
+  predicted stance) Geyer's linearised radial equation keeps a closed-form
+  (damped sinusoid plus ramp) solution; with xi_td = 1 and c = 0 it is exactly
+  Geyer's map.  Liftoff when F_s = 0 (vertical ground force zero, toe mass
+  neglected).  The thesis's (1 - rho) ~= (1 - xi) of (3.32) treats the virtual
+  leg as pre-compressed at touchdown (Table 3.7) and underestimates the hip
+  work by one to two orders of magnitude (NOTES), so it is not used.
 * Reconstructed: (3.28) as the mechanical-energy difference
   dE = E(desired apex) - E(current apex) + E_loss, E = z + |v|^2/2 per unit mass.
 * Reconstructed: E_loss = c*int rho'^2 dt along the approximate stance plus
@@ -43,9 +46,14 @@ What the thesis prints and what is reconstructed (each docstring says which):
 * Reconstructed: the speed map uses the direction of the predicted liftoff
   velocity and its magnitude from the energy balance E_lo = E_td + W - E_loss.
 * (3.11) with the sign: theta_td = sign(psi_td)*arccos(xi_td*cos(psi_td)).
-* Reconstructed: psi_td and xi_td are solved together by alternating the 1-D
-  solves of (3.36) (speed) and W(xi_td) = dE (energy), starting from the
-  neutral angle (3.34); the thesis solves xi_td at the neutral angle only.
+* Reconstructed: psi_td and xi_td are solved together: a fixed point of the
+  two 1-D solves (3.36) (speed, brentq on the difference) and W(xi_td) = dE
+  (energy, brentq), secant-accelerated, started at the neutral angle (3.34) of
+  the passive map; the thesis solves xi_td at the neutral angle only.
+
+Limits: the (3.18) torque injects energy only while the body sweeps past the
+virtual toe (W ~ D * psi sweep), so hopping in place or reversing the running
+direction cannot be commanded; such requests come back clipped.
 """
 
 from __future__ import annotations
@@ -63,6 +71,7 @@ __all__ = [
     "SlipTStance",
     "ApexPrediction",
     "StrideCommands",
+    "GaitParameters",
     "GaitController",
     "apex_to_touchdown",
     "liftoff_to_apex",
@@ -81,6 +90,8 @@ __all__ = [
 ]
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(32)
+_GL_X.flags.writeable = False
+_GL_W.flags.writeable = False
 
 
 def _check_positive(**values: float) -> None:
@@ -955,7 +966,7 @@ class GaitController:
                 f"apex must be 4 finite numbers (y_b, z_b, dy_b, dz_b) [SI], got {apex!r}"
             )
         s = self.scaling
-        return s.length(a[1]), s.speed(a[2]), s.speed(a[3])
+        return float(s.length(a[1])), float(s.speed(a[2])), float(s.speed(a[3]))
 
     def energy(self, apex) -> float:
         """Mechanical energy of the body m*(g*z + |v|^2/2) [J] at a state (y_b, z_b, dy_b, dz_b)."""
@@ -1017,6 +1028,7 @@ class GaitController:
             if side > 0
             else -neutral_angle(kap, z, -dy, dz, P.psi_max)
         )
+
         # Fixed point psi = P(X(psi)) (X: energy solve, P: speed solve), secant-accelerated.
         def step(psi_in: float) -> tuple[float, float, bool]:
             xi_in, ce = solve_energy(psi_in)
@@ -1038,14 +1050,15 @@ class GaitController:
             psi_a, h_a, psi_b = psi_b, h_b, psi_next
         psi = psi_c
         xi, clip_e = solve_energy(psi)
-        clip_s = abs(solve_speed(xi, psi)[0] - psi) > 1e-6
+        psi_check, clip_s = solve_speed(xi, psi)
+        clip_s = clip_s or abs(psi_check - psi) > 1e-6
         pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
         loss = model_loss(pr) if math.isfinite(pr.rate_integral) else self._loss_bias
         w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0
         theta = float(touchdown_angle(psi, xi))
         return StrideCommands(
-            psi_td=psi,
-            xi_td=xi,
+            psi_td=float(psi),
+            xi_td=float(xi),
             xi_lo=1.0,
             theta_td=theta,
             touchdown_height=s.length_si(math.cos(theta)),

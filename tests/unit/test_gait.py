@@ -151,7 +151,9 @@ def test_scaling_round_trips():
         assert inv(f(x)) == pytest.approx(x, rel=1e-13)  # round-off only
     # energy unit: m g z + m v^2/2 [J] -> z/rho_0 + v_bar^2/2
     e_si = M * G * 0.23 + 0.5 * M * 1.5**2
-    assert s.energy(e_si) == pytest.approx(0.23 / RHO0 + 0.5 * (1.5 / math.sqrt(G * RHO0)) ** 2, rel=1e-13)
+    assert s.energy(e_si) == pytest.approx(
+        0.23 / RHO0 + 0.5 * (1.5 / math.sqrt(G * RHO0)) ** 2, rel=1e-13
+    )
     with pytest.raises(ValueError):
         Scaling(0.0, RHO0, G)
     with pytest.raises(ValueError):
@@ -213,7 +215,14 @@ def test_apex_to_touchdown_against_parabola_and_ode():
     assert fl.dz < 0
     ev = lambda t, s: s[1] - h  # noqa: E731
     ev.terminal, ev.direction = True, -1
-    sol = solve_ivp(lambda t, s: [s[2], s[3], 0.0, -G], (0, 2), [0, za, vy, dz0], events=ev, rtol=1e-12, atol=1e-13)
+    sol = solve_ivp(
+        lambda t, s: [s[2], s[3], 0.0, -G],
+        (0, 2),
+        [0, za, vy, dz0],
+        events=ev,
+        rtol=1e-12,
+        atol=1e-13,
+    )
     assert fl.t == pytest.approx(sol.t_events[0][0], abs=1e-9)  # event location accuracy
     assert fl.y_travel == pytest.approx(sol.y_events[0][0][0], abs=1e-9)
     with pytest.raises(ValueError):
@@ -225,7 +234,14 @@ def test_liftoff_to_apex_against_ode():
     ap = liftoff_to_apex(z0, vy, vz, g=G)
     ev = lambda t, s: s[3]  # noqa: E731
     ev.terminal, ev.direction = True, -1
-    sol = solve_ivp(lambda t, s: [s[2], s[3], 0.0, -G], (0, 2), [0, z0, vy, vz], events=ev, rtol=1e-12, atol=1e-13)
+    sol = solve_ivp(
+        lambda t, s: [s[2], s[3], 0.0, -G],
+        (0, 2),
+        [0, z0, vy, vz],
+        events=ev,
+        rtol=1e-12,
+        atol=1e-13,
+    )
     assert ap.t == pytest.approx(sol.t_events[0][0], abs=1e-9)  # event location accuracy
     assert ap.z == pytest.approx(sol.y_events[0][0][1], abs=1e-9)
     assert ap.dy == vy and ap.dz == 0.0
@@ -268,7 +284,9 @@ def test_geyer_map_against_passive_slip(kappa, psi_deg, za, vy):
     assert math.sqrt(2.0 * (energy - gm.z_lo)) == pytest.approx(v_true, rel=0.02)
     # Radial form of b: the solution passes through the touchdown state.
     w, a, b = gm.omega0, gm.a, gm.b
-    assert 1 + a + b * math.sin(w * gm.t_td) == pytest.approx(1.0, abs=1e-12)  # xi_td = 1, round-off
+    assert 1 + a + b * math.sin(w * gm.t_td) == pytest.approx(
+        1.0, abs=1e-12
+    )  # xi_td = 1, round-off
     assert gm.t_td < gm.t_bottom < gm.t_lo
 
 
@@ -319,7 +337,14 @@ def test_hip_work_model_against_slipt_stance(c, psi_deg, xi):
     tol = 0.10 if psi_deg <= 15.0 else 0.15
     assert w_model == pytest.approx(w_true, rel=tol)
     if c > 0:
-        st = slipt_stance_map(KAPPA, math.radians(psi_deg), xi, 1.0, _touchdown(1.25, 1.0, math.radians(psi_deg), xi)[2], c)
+        st = slipt_stance_map(
+            KAPPA,
+            math.radians(psi_deg),
+            xi,
+            1.0,
+            _touchdown(1.25, 1.0, math.radians(psi_deg), xi)[2],
+            c,
+        )
         # Damper loss c*int rho'^2 along the approximate stance: measured within 3.5 %.
         assert c * st.rate_integral == pytest.approx(loss_true, rel=0.05)
         assert st.t_stance == pytest.approx(t_true, rel=0.03)  # stance time: measured <= 2 %
@@ -371,8 +396,17 @@ def _controller(**kw):
 
 
 def test_controller_rejects_nonsense():
-    for bad in [dict(m=0.0), dict(k=-1.0), dict(rho_0=0.0), dict(g=0.0), dict(d=-1.0), dict(apex_height=0.0)]:
-        args = dict(m=M, m_t=M_T, rho_0=RHO0, g=G, k=K_SI, d=D_SI, apex_height=Z_TARGET, apex_speed=V_TARGET)
+    for bad in [
+        dict(m=0.0),
+        dict(k=-1.0),
+        dict(rho_0=0.0),
+        dict(g=0.0),
+        dict(d=-1.0),
+        dict(apex_height=0.0),
+    ]:
+        args = dict(
+            m=M, m_t=M_T, rho_0=RHO0, g=G, k=K_SI, d=D_SI, apex_height=Z_TARGET, apex_speed=V_TARGET
+        )
         args.update(bad)
         with pytest.raises(ValueError):
             GaitController(**args)
@@ -393,9 +427,13 @@ def test_commands_are_feasible_over_a_range_of_apexes():
         for v in (0.8, 1.2, 1.5, 2.0):
             cmd = ctl.commands([0.0, z, v, 0.0])
             assert 0.8 <= cmd.xi_td <= 1.0 and cmd.xi_lo == 1.0
-            assert 0.0 < cmd.psi_td < 1.2 and cmd.theta_td >= cmd.psi_td
+            assert (
+                0.0 < cmd.psi_td < 1.2 and cmd.theta_td >= cmd.psi_td - 1e-12
+            )  # round-off of arccos
             assert cmd.touchdown_height < z
-            assert cmd.touchdown_height == pytest.approx(RHO0 * cmd.xi_td * math.cos(cmd.psi_td), rel=1e-12)
+            assert cmd.touchdown_height == pytest.approx(
+                RHO0 * cmd.xi_td * math.cos(cmd.psi_td), rel=1e-12
+            )
             assert cmd.theta_td == pytest.approx(touchdown_angle(cmd.psi_td, cmd.xi_td), abs=1e-15)
             if not cmd.clipped:
                 # deadbeat: the model's next apex is the target (solver tolerances)
@@ -411,7 +449,9 @@ def test_commands_clip_when_energy_must_be_removed():
 
 def test_backward_running_is_the_mirror_image():
     fwd = _controller().commands([0.0, 0.25, 1.3, 0.0])
-    bwd = GaitController(M, M_T, RHO0, G, K_SI, D_SI, Z_TARGET, -V_TARGET).commands([0.0, 0.25, -1.3, 0.0])
+    bwd = GaitController(M, M_T, RHO0, G, K_SI, D_SI, Z_TARGET, -V_TARGET).commands(
+        [0.0, 0.25, -1.3, 0.0]
+    )
     assert bwd.psi_td == pytest.approx(-fwd.psi_td, abs=1e-8)  # solver tolerances
     assert bwd.xi_td == pytest.approx(fwd.xi_td, abs=1e-8)
     assert bwd.theta_td == pytest.approx(-fwd.theta_td, abs=1e-8)
@@ -425,7 +465,9 @@ def _closed_loop(z0, v0, strides):
         cmd = ctl.commands(apex)
         nxt, _ = _hopper_stride(apex, cmd)
         ctl.observe(apex, nxt, cmd)
-        rows.append((nxt[1] / Z_TARGET - 1.0, nxt[2] / V_TARGET - 1.0, cmd.clipped, ctl.energy(nxt)))
+        rows.append(
+            (nxt[1] / Z_TARGET - 1.0, nxt[2] / V_TARGET - 1.0, cmd.clipped, ctl.energy(nxt))
+        )
         apex = nxt
     return rows
 
