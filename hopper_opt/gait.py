@@ -236,10 +236,13 @@ def touchdown_angle(psi_td, xi_td):
     xi_td [-] is the virtual leg length in units of rho_0 (xi_td*cos(psi_td) <= 1).
     The printed (3.11) loses the sign (NOTES).
     """
-    psi = np.asarray(psi_td, dtype=float)
-    arg = np.asarray(xi_td, dtype=float) * np.cos(psi)
+    scalar = isinstance(psi_td, (float, int)) and isinstance(xi_td, (float, int))  # math: hot path
+    psi = psi_td if scalar else np.asarray(psi_td, dtype=float)
+    arg = xi_td * math.cos(psi) if scalar else np.asarray(xi_td, dtype=float) * np.cos(psi)
     if np.any(arg > 1.0 + 1e-12) or np.any(arg < -1.0):
         raise ValueError(f"xi_td*cos(psi_td) must be in [-1, 1], got {arg}")
+    if scalar:
+        return math.copysign(math.acos(min(max(arg, -1.0), 1.0)), psi) if psi != 0 else 0.0
     theta = np.sign(psi) * np.arccos(np.clip(arg, -1.0, 1.0))
     return float(theta) if theta.ndim == 0 else theta
 
@@ -445,19 +448,23 @@ class SlipTStance:
     D: float
 
 
-def _rest_length(psi: float | np.ndarray, D: float):
-    """Virtual leg length l(psi) at which the physical leg has rho = 1 (both toes on the ground)."""
-    c = np.cos(psi)
-    return D * np.sin(psi) + np.sqrt(1.0 - (D * c) ** 2)
+def _rest_length(psi, D: float, xp=np, curvature: bool = False):
+    """Virtual leg length l(psi) at which the physical leg has rho = 1 (both toes on the ground).
+
+    Returns (l, dl/dpsi), plus d2l/dpsi2 with curvature=True; xp = math for
+    floats, numpy for arrays (one formula for both).
+    """
+    c, s = xp.cos(psi), xp.sin(psi)
+    root = xp.sqrt(1.0 - (D * c) ** 2)
+    dd = D * D
+    slope = D * c + dd * c * s / root
+    if not curvature:
+        return D * s + root, slope
+    curv = -D * s + dd * (c * c - s * s) / root - (dd * c * s) ** 2 / root**3
+    return D * s + root, slope, curv
 
 
-def _rest_length_slope(psi: float | np.ndarray, D: float):
-    """dl/dpsi of :func:`_rest_length`."""
-    c, s = np.cos(psi), np.sin(psi)
-    return D * c + D * D * c * s / np.sqrt(1.0 - (D * c) ** 2)
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class _Trajectory:
     """xi(t) = P0 + P1 t + exp(-sig t)(A cos(wd t) + B sin(wd t)); psi from psi' = p(1 - 2(xi - 1))."""
 
@@ -471,42 +478,101 @@ class _Trajectory:
     A: float
     B: float
 
-    def xi(self, t: np.ndarray) -> np.ndarray:
-        return (
-            self.P0
-            + self.P1 * t
-            + np.exp(-self.sig * t) * (self.A * np.cos(self.wd * t) + self.B * np.sin(self.wd * t))
-        )
-
-    def dxi(self, t: np.ndarray) -> np.ndarray:
-        sig, wd, A, B = self.sig, self.wd, self.A, self.B
-        return self.P1 + np.exp(-sig * t) * (
-            (wd * B - sig * A) * np.cos(wd * t) - (sig * B + wd * A) * np.sin(wd * t)
-        )
-
-    def psi(self, t: np.ndarray) -> np.ndarray:
-        sig, wd, w2 = self.sig, self.wd, self.w2
-        e = np.exp(-sig * t)
-        sn, cs = np.sin(wd * t), np.cos(wd * t)
-        ic = (e * (wd * sn - sig * cs) + sig) / w2
-        is_ = (wd - e * (sig * sn + wd * cs)) / w2
-        return self.psi_td + self.p * (
-            (1.0 - 2.0 * (self.P0 - 1.0)) * t - self.P1 * t * t - 2.0 * (self.A * ic + self.B * is_)
-        )
-
-    def scalar(self, t: float) -> tuple[float, float, float]:
-        """(xi, xi', psi) at one time, with math (fast)."""
-        sig, wd, w2, A, B = self.sig, self.wd, self.w2, self.A, self.B
-        e = math.exp(-sig * t)
-        sn, cs = math.sin(wd * t), math.cos(wd * t)
+    def state(self, t, xp=np):
+        """(xi, xi', xi'', psi, psi') at t (closed form); xp = math for a float, numpy for arrays."""
+        sig, wd, w2, A, B, p = self.sig, self.wd, self.w2, self.A, self.B, self.p
+        e = xp.exp(-sig * t)
+        sn, cs = xp.sin(wd * t), xp.cos(wd * t)
+        ca, sa = wd * B - sig * A, -(sig * B + wd * A)  # xi' = P1 + e*(ca*cos + sa*sin)
         x = self.P0 + self.P1 * t + e * (A * cs + B * sn)
-        dx = self.P1 + e * ((wd * B - sig * A) * cs - (sig * B + wd * A) * sn)
+        dx = self.P1 + e * (ca * cs + sa * sn)
+        ddx = e * ((wd * sa - sig * ca) * cs - (sig * sa + wd * ca) * sn)
         ic = (e * (wd * sn - sig * cs) + sig) / w2
         is_ = (wd - e * (sig * sn + wd * cs)) / w2
-        ps = self.psi_td + self.p * (
+        ps = self.psi_td + p * (
             (1.0 - 2.0 * (self.P0 - 1.0)) * t - self.P1 * t * t - 2.0 * (A * ic + B * is_)
         )
-        return x, dx, ps
+        return x, dx, ddx, ps, p * (3.0 - 2.0 * x)
+
+
+def _spring_force(traj: _Trajectory, t, D: float, kappa: float, c: float, xp=np, rate=False):
+    """Spring force F_s = kappa*(l(psi) - xi) - c*rho' along the approximate trajectory.
+
+    rho' = xi' - l' with l' = l_psi(psi)*p/xi^2.  Returns (F_s, l', rho'), and
+    with rate=True also dF_s/dt (psi' of the closed form; for Newton on liftoff).
+    """
+    x, dx, ddx, ps, dps = traj.state(t, xp)
+    p = traj.p
+    if not rate:
+        l, lp = _rest_length(ps, D, xp)
+    else:
+        l, lp, lpp = _rest_length(ps, D, xp, curvature=True)
+    q = p / (x * x)
+    ld = lp * q
+    rd = dx - ld
+    f = kappa * (l - x) - c * rd
+    if not rate:
+        return f, ld, rd
+    dld = lpp * dps * q - 2.0 * ld * dx / x
+    return f, ld, rd, kappa * (lp * dps - dx) - c * (ddx - dld)
+
+
+def _liftoff_time(force, half: float, t_guess: float | None) -> float:
+    """First time the spring force F_s falls to zero (liftoff), to ~1e-13.
+
+    force(t) -> (F_s, dF_s/dt); half = pi/wd.  The sign change is bracketed
+    by a scan of 0.1*half steps from 0.4*half (from 0.02*half for unusually
+    short stances) up to 4*half and solved by Newton kept inside the bracket
+    (bisection when a step would leave it).  With t_guess (the liftoff of a
+    nearby stance) plain Newton from there comes first; it is accepted if it
+    converges to a downward crossing before 1.5*half: the radial motion is a
+    damped oscillation of period 2*half, so the spring cannot unload, reload
+    and unload again that early, and such a crossing is the first one.
+    """
+    t_max = 4.0 * half
+    if t_guess is not None and 0.0 < t_guess < 1.5 * half:
+        t = t_guess
+        for _ in range(12):
+            f, df = force(t)
+            if not (df < 0.0 and math.isfinite(f)):
+                break
+            dt = f / df
+            t -= dt
+            if not (0.02 * half < t < 1.5 * half):
+                break
+            if abs(dt) <= 1e-9 * t:  # quadratic convergence: the last step leaves ~1e-18
+                return t
+    step = 0.1 * half
+    a = 4.0 * step
+    fa = force(a)[0]
+    if fa <= 0.0:  # unusually short stance: restart the scan near touchdown
+        a = 0.02 * half
+        fa = force(a)[0]
+    while True:
+        if a >= t_max:
+            raise ValueError("approximate stance found no liftoff (the spring never unloads)")
+        b = a + step
+        fb = force(b)[0]
+        if fa > 0.0 >= fb:
+            break
+        a, fa = b, fb
+    # Safeguarded Newton in [a, b], F_s(a) > 0 >= F_s(b), from the secant point.
+    t = a - fa * (b - a) / (fb - fa)
+    for _ in range(100):
+        f, df = force(t)
+        if f > 0.0:
+            a = t
+        else:
+            b = t
+        if f == 0.0 or b - a <= 1e-13 + 1e-12 * b:
+            return t
+        t_new = t - f / df if df < 0.0 else math.nan
+        if not (a < t_new < b):
+            t_new = 0.5 * (a + b)
+        elif abs(t_new - t) <= 1e-9 * t:
+            return t_new
+        t = t_new
+    return t
 
 
 def slipt_stance_map(
@@ -517,6 +583,7 @@ def slipt_stance_map(
     dz_td: float,
     c: float = 0.0,
     refinements: int = 2,
+    t_guess: float | None = None,
 ) -> SlipTStance:
     """Approximate SLIP-T stance under the (3.18) torque (dimensionless), spring kappa, damper c.
 
@@ -541,13 +608,14 @@ def slipt_stance_map(
     _check_positive(kappa=kappa, xi_td=xi_td)
     if not (math.isfinite(c) and c >= 0):
         raise ValueError(f"c must be a finite non-negative number, got {c!r}")
-    theta = float(touchdown_angle(psi_td, xi_td))
+    psi_td, xi_td = float(psi_td), float(xi_td)
+    theta = touchdown_angle(psi_td, xi_td)
     D = xi_td * math.sin(psi_td) - math.sin(theta)
     s, cps = math.sin(psi_td), math.cos(psi_td)
     dxi = -dy_td * s + dz_td * cps
     dpsi = -(dy_td * cps + dz_td * s) / xi_td
-    ldot0 = float(_rest_length_slope(psi_td, D)) * dpsi
-    if dxi - ldot0 >= 0:
+    slope_td = _rest_length(psi_td, D, math)[1]
+    if dxi - slope_td * dpsi >= 0:
         raise ValueError("the physical leg is not compressing at touchdown (rho' >= 0)")
     p = xi_td * xi_td * dpsi
     w2 = kappa + 3.0 * p * p
@@ -555,10 +623,11 @@ def slipt_stance_map(
     if sig * sig >= w2:
         raise ValueError(f"damping c = {c} is overcritical for the stance (omega0^2 = {w2})")
     wd = math.sqrt(w2 - sig * sig)
-    l1 = float(_rest_length_slope(psi_td, D)) * p
+    l1 = slope_td * p
     base = 1.0 + (p * p - 1.0 + kappa * (xi_td - 1.0)) / w2
     half = math.pi / wd
 
+    T = t_guess
     for _ in range(refinements + 1):
         P1 = kappa * l1 / w2
         P0 = base + c * (l1 - P1) / w2
@@ -566,44 +635,20 @@ def slipt_stance_map(
         B = (dxi - P1 + sig * A) / wd
         traj = _Trajectory(psi_td, p, w2, sig, wd, P0, P1, A, B)
 
-        def gap(t: float, traj: _Trajectory = traj) -> float:
-            x, dx, ps = traj.scalar(t)
-            cs, sn = math.cos(ps), math.sin(ps)
-            root = math.sqrt(1.0 - (D * cs) ** 2)
-            ld = (D * cs + D * D * cs * sn / root) * p / (x * x)
-            return -(kappa * (D * sn + root - x) - c * (dx - ld))
+        def force(t: float, traj: _Trajectory = traj) -> tuple[float, float]:
+            f, _, _, df = _spring_force(traj, t, D, kappa, c, math, rate=True)
+            return f, df
 
-        step = 0.1 * half
-        t_prev, g_prev = 4.0 * step, gap(4.0 * step)
-        if g_prev >= 0.0:  # unusually short stance: restart the scan near touchdown
-            t_prev, g_prev = 0.02 * half, gap(0.02 * half)
-        T = None
-        t_j = t_prev
-        while t_j < 4.0 * half:
-            t_j = t_prev + step
-            g_j = gap(t_j)
-            if g_prev < 0.0 <= g_j:
-                T = brentq(gap, t_prev, t_j, xtol=1e-13, rtol=1e-12)
-                break
-            t_prev, g_prev = t_j, g_j
-        if T is None:
-            raise ValueError("approximate stance found no liftoff (the spring never unloads)")
-        l1 = (float(_rest_length(traj.scalar(T)[2], D)) - xi_td) / T
+        T = _liftoff_time(force, half, T)
+        l1 = (_rest_length(traj.state(T, math)[3], D, math)[0] - xi_td) / T
 
-    xi_of, dxi_of, psi_of = traj.xi, traj.dxi, traj.psi
-    xi_lo = float(xi_of(T))
-    psi_lo = float(psi_of(T))
-    dxi_lo = float(dxi_of(T))
+    xi_lo, dxi_lo, _, psi_lo, _ = traj.state(T, math)
     dpsi_lo = p / (xi_lo * xi_lo)
     tq = 0.5 * T * (_GL_X + 1.0)
     wq = 0.5 * T * _GL_W
-    xq = xi_of(tq)
-    pq = psi_of(tq)
-    ldq = _rest_length_slope(pq, D) * p / (xq * xq)
-    rdq = dxi_of(tq) - ldq
-    fq = kappa * (_rest_length(pq, D) - xq) - c * rdq
-    W = float(np.sum(wq * fq * ldq))
-    rate = float(np.sum(wq * rdq * rdq))
+    fq, ldq, rdq = _spring_force(traj, tq, D, kappa, c, np)
+    W = float(wq @ (fq * ldq))
+    rate = float(wq @ (rdq * rdq))
     dy, z, vy, vz = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo)
     return SlipTStance(
         t_stance=T,
@@ -713,9 +758,9 @@ def _solve_xi(residual, lo: float, hi: float, step: float = 0.02) -> tuple[float
 class ApexPrediction:
     """Approximate next apex (dimensionless): height z, speed dy; plus stance numbers.
 
-    hip_work and rate_integral as in :class:`SlipTStance`; energy_lo the
-    liftoff energy used (E_td + hip_work - loss); feasible False if the model
-    could not produce a stride (then z, dy are nan).
+    hip_work, rate_integral and t_stance as in :class:`SlipTStance`;
+    energy_lo the liftoff energy used (E_td + hip_work - loss); feasible
+    False if the model could not produce a stride (then z, dy are nan).
     """
 
     z: float
@@ -725,6 +770,7 @@ class ApexPrediction:
     energy_lo: float
     touchdown_speed: float
     feasible: bool
+    t_stance: float = math.nan
 
 
 def predict_apex(
@@ -737,6 +783,7 @@ def predict_apex(
     c: float = 0.0,
     loss: float | None = 0.0,
     toe_mass: float = 0.0,
+    t_guess: float | None = None,
 ) -> ApexPrediction:
     """Approximate apex return map f_a = f_l2a o f_t2l o f_a2t (3.21), dimensionless.
 
@@ -744,11 +791,12 @@ def predict_apex(
     predicts and takes its magnitude from E_lo = E_apex + W - E_loss, with
     E_loss = loss + c*int rho'^2 + 0.5*toe_mass*|v_td|^2 (toe_mass = m_t/m).
     ``loss=None`` ignores all losses and the hip work (passive map).
+    t_guess: starting estimate of the stance time (see :func:`slipt_stance_map`).
     """
     nan = float("nan")
     try:
         fl = apex_to_touchdown(z_apex, dy_apex, xi_td * math.cos(psi_td), dz_apex)
-        st = slipt_stance_map(kappa, psi_td, xi_td, fl.dy, fl.dz, c)
+        st = slipt_stance_map(kappa, psi_td, xi_td, fl.dy, fl.dz, c, t_guess=t_guess)
     except ValueError:
         return ApexPrediction(nan, nan, nan, nan, nan, nan, False)
     v_td2 = fl.dy * fl.dy + fl.dz * fl.dz
@@ -758,14 +806,17 @@ def predict_apex(
     else:
         e_lo = e_apex + st.hip_work - loss - c * st.rate_integral - 0.5 * toe_mass * v_td2
     kin = e_lo - st.z_lo
+    v_td = math.sqrt(v_td2)
     if kin <= 0:
         return ApexPrediction(
-            nan, nan, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), False
+            nan, nan, st.hip_work, st.rate_integral, e_lo, v_td, False, st.t_stance
         )
     scale = math.sqrt(2.0 * kin) / math.hypot(st.vy_lo, st.vz_lo)
     vy, vz = st.vy_lo * scale, st.vz_lo * scale
     z_next = st.z_lo + 0.5 * max(vz, 0.0) ** 2
-    return ApexPrediction(z_next, vy, st.hip_work, st.rate_integral, e_lo, math.sqrt(v_td2), True)
+    return ApexPrediction(
+        z_next, vy, st.hip_work, st.rate_integral, e_lo, v_td, True, st.t_stance
+    )
 
 
 def _root_decreasing(
@@ -835,6 +886,44 @@ def neutral_angle(
     return _root_decreasing(f, lo, hi)[0]
 
 
+def _fd_jacobian(fun, x0: float, x1: float, h: float = 1e-6) -> tuple[float, float, float, float]:
+    """Forward-difference Jacobian (row-major) of fun: (x0, x1) -> (r0, r1); x1 is stepped down."""
+    r0, r1 = fun(x0, x1)
+    a0, a1 = fun(x0 + h, x1)
+    b0, b1 = fun(x0, x1 - h)
+    return (a0 - r0) / h, (r0 - b0) / h, (a1 - r1) / h, (r1 - b1) / h
+
+
+def _broyden(
+    fun, x0: float, x1: float, jac: tuple[float, ...], tol: float = 1e-10, max_iter: int = 12
+) -> tuple[float, float, tuple[float, float, float, float]] | None:
+    """Root of fun: (x0, x1) -> (r0, r1) by Newton steps with Broyden's (good) Jacobian update.
+
+    jac = (d r0/d x0, d r0/d x1, d r1/d x0, d r1/d x1), an estimate at the start.
+    Returns (x0, x1, jac) at the first point whose Newton step is below tol in
+    both components (superlinear convergence: the error is well below tol),
+    or None (residual undefined, singular Jacobian or no convergence).
+    """
+    a, b, c, d = jac
+    r0, r1 = fun(x0, x1)
+    for _ in range(max_iter):
+        det = a * d - b * c
+        if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(det) and det != 0.0):
+            return None
+        s0 = (b * r1 - d * r0) / det
+        s1 = (c * r0 - a * r1) / det
+        if abs(s0) <= tol and abs(s1) <= tol:
+            return x0, x1, (a, b, c, d)
+        x0, x1 = x0 + s0, x1 + s1
+        n0, n1 = fun(x0, x1)
+        ss = s0 * s0 + s1 * s1
+        u0 = (n0 - r0 - a * s0 - b * s1) / ss
+        u1 = (n1 - r1 - c * s0 - d * s1) / ss
+        a, b, c, d = a + u0 * s0, b + u0 * s1, c + u1 * s0, d + u1 * s1
+        r0, r1 = n0, n1
+    return None
+
+
 # ----------------------------------------------------------------------------
 # The planner
 # ----------------------------------------------------------------------------
@@ -883,6 +972,21 @@ class GaitParameters:
     xi_bounds: tuple[float, float] = (0.8, 1.0)
     psi_max: float = 1.2
     max_iterations: int = 8
+
+
+@dataclass(frozen=True)
+class _WarmStart:
+    """The last unclipped solution (dimensionless), the start of the next :meth:`GaitController.commands`.
+
+    side of running, psi_td, xi_td, the Broyden Jacobian of the two residuals
+    there (None: to be estimated) and the predicted stance time.
+    """
+
+    side: float
+    psi: float
+    xi: float
+    jac: tuple[float, float, float, float] | None
+    t_stance: float
 
 
 class GaitController:
@@ -949,6 +1053,7 @@ class GaitController:
         self.kappa = self.scaling.kappa(k)
         self.c = self.scaling.c(d)
         self._loss_bias = 0.0  # dimensionless
+        self._warm: _WarmStart | None = None
 
     @property
     def loss_bias(self) -> float:
@@ -956,8 +1061,9 @@ class GaitController:
         return self.scaling.energy_si(self._loss_bias)
 
     def reset(self) -> None:
-        """Forget the learnt loss bias."""
+        """Forget the learnt loss bias and the warm start."""
         self._loss_bias = 0.0
+        self._warm = None
 
     def _apex_bar(self, apex) -> tuple[float, float, float]:
         a = np.asarray(apex, dtype=float).reshape(-1)
@@ -973,14 +1079,20 @@ class GaitController:
         z, dy, dz = self._apex_bar(apex)
         return self.scaling.energy_si(z + 0.5 * (dy * dy + dz * dz))
 
-    def commands(self, apex) -> StrideCommands:
+    def commands(self, apex, *, warm_start: bool = True) -> StrideCommands:
         """Stride commands at the apex (y_b [m], z_b [m], dy_b [m/s], dz_b [m/s]).
 
         Energy (3.28): dE = E* - E + E_loss (per unit mass, physical energies).
-        xi_td from hip_work(xi_td) = dE (brentq in xi_bounds); psi_td from (3.36)
-        as the root of predicted next apex speed - target (brentq, argmin of the
-        square if there is no sign change) bracketed on the running side, the
-        two solves alternated from the neutral angle (3.34) (reconstructed).
+        xi_td from hip_work(xi_td) = dE in xi_bounds and psi_td from (3.36)
+        (predicted next apex speed = target) on the running side, solved
+        together (reconstructed): Newton steps with Broyden updates on the two
+        residuals, started from the last commands (warm start, when
+        ``warm_start`` and the running side is unchanged) or else from the
+        neutral angle (3.34) and the energy solve there.  If that finds no
+        interior root (a bound or a feasibility limit is active), the
+        alternation of the two 1-D solves (brentq in xi_bounds; brentq, argmin
+        of the square if there is no sign change, in psi) from the neutral
+        angle, secant-accelerated, gives the clipped commands.
         Infeasible requests are clipped and flagged; ValueError only for an
         apex from which no stride is possible (z_b not above xi_min*cos(psi_max)).
         """
@@ -999,16 +1111,38 @@ class GaitController:
         e_gap = (z_t + 0.5 * dy_t * dy_t) - e_now
         mt = P.m_t / P.m
         side = 1.0 if (dy + dy_t) >= 0 else -1.0
-        kap, c = self.kappa, self.c
+        kap, c, bias = self.kappa, self.c, self._loss_bias
+        warm = self._warm if (warm_start and self._warm and self._warm.side == side) else None
+        cache: dict[tuple[float, float], ApexPrediction] = {}
+        t_hint = [warm.t_stance if warm else None]
 
-        def model_loss(pred: ApexPrediction) -> float:
-            return c * pred.rate_integral + 0.5 * mt * pred.touchdown_speed**2 + self._loss_bias
+        def predict(psi: float, xi: float) -> ApexPrediction:
+            # predict_apex memoised within this call, its stance time the next one's guess.
+            # hip_work, rate_integral and touchdown_speed do not depend on the loss
+            # arguments, so one evaluation serves both residuals.
+            pr = cache.get((psi, xi))
+            if pr is None:
+                pr = predict_apex(
+                    kap, psi, xi, z, dy, dz, c=c, loss=bias, toe_mass=mt, t_guess=t_hint[0]
+                )
+                cache[(psi, xi)] = pr
+                if math.isfinite(pr.t_stance):
+                    t_hint[0] = pr.t_stance
+            return pr
+
+        def model_loss(pr: ApexPrediction) -> float:
+            return c * pr.rate_integral + 0.5 * mt * pr.touchdown_speed**2 + bias
 
         def energy_residual(psi: float, xi: float) -> float:
-            pr = predict_apex(kap, psi, xi, z, dy, dz, c=c, loss=0.0)
-            if not pr.feasible and not math.isfinite(pr.hip_work):
-                return float("nan")
-            return pr.hip_work - (e_gap + model_loss(pr))
+            pr = predict(psi, xi)
+            return pr.hip_work - (e_gap + model_loss(pr))  # nan if the stance failed
+
+        def speed_residual(psi: float, xi: float) -> float:
+            pr = predict(psi, xi)
+            return (pr.dy - dy_t) if pr.feasible else float("nan")
+
+        def residuals(psi: float, xi: float) -> tuple[float, float]:
+            return energy_residual(psi, xi), speed_residual(psi, xi)
 
         def solve_energy(psi: float) -> tuple[float, bool]:
             lo, hi = _xi_range(psi, z, dz, P.xi_bounds)
@@ -1016,44 +1150,49 @@ class GaitController:
 
         def solve_speed(xi: float, guess: float) -> tuple[float, bool]:
             lo, hi = _psi_domain(z, dz, xi, P.psi_max, side)
+            return _root_decreasing(lambda psi: speed_residual(psi, xi), lo, hi, guess=guess)
 
-            def f(psi: float) -> float:
-                pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
-                return (pr.dy - dy_t) if pr.feasible else float("nan")
+        def neutral() -> float:
+            if side > 0:
+                return neutral_angle(kap, z, dy, dz, P.psi_max)
+            return -neutral_angle(kap, z, -dy, dz, P.psi_max)
 
-            return _root_decreasing(f, lo, hi, guess=guess)
+        def interior(sol: tuple[float, float, tuple[float, ...]] | None) -> bool:
+            # An interior root, on the branches the 1-D solves take: the energy residual
+            # decreasing in xi, the speed residual decreasing in psi*side.
+            if sol is None:
+                return False
+            psi, xi, jac = sol
+            xi_lo, xi_hi = _xi_range(psi, z, dz, P.xi_bounds)
+            psi_lo, psi_hi = _psi_domain(z, dz, xi, P.psi_max, side)
+            return (
+                xi_lo < xi < xi_hi
+                and psi_lo < psi < psi_hi
+                and jac[1] < 0.0
+                and side * jac[2] < 0.0
+                and predict(psi, xi).feasible
+            )
 
-        psi = (
-            neutral_angle(kap, z, dy, dz, P.psi_max)
-            if side > 0
-            else -neutral_angle(kap, z, -dy, dz, P.psi_max)
+        sol = None
+        if warm is not None:
+            jac = warm.jac if warm.jac is not None else _fd_jacobian(residuals, warm.psi, warm.xi)
+            sol = _broyden(residuals, warm.psi, warm.xi, jac)
+        if not interior(sol):
+            psi0 = neutral()
+            xi0 = solve_energy(psi0)[0]
+            sol = _broyden(residuals, psi0, xi0, _fd_jacobian(residuals, psi0, xi0))
+        if interior(sol):
+            psi, xi, jac = sol
+            clip_e = clip_s = False
+        else:
+            psi, xi, clip_e, clip_s = self._alternate(neutral(), solve_energy, solve_speed)
+            jac = None
+        pr = predict(psi, xi)
+        clipped = bool(clip_e or clip_s or not pr.feasible)
+        self._warm = (
+            None if clipped else _WarmStart(side, float(psi), float(xi), jac, pr.t_stance)
         )
-
-        # Fixed point psi = P(X(psi)) (X: energy solve, P: speed solve), secant-accelerated.
-        def step(psi_in: float) -> tuple[float, float, bool]:
-            xi_in, ce = solve_energy(psi_in)
-            psi_out, cs = solve_speed(xi_in, psi_in)
-            return psi_out, xi_in, ce or cs
-
-        psi_b, _, _ = step(psi)
-        h_a, psi_a = psi_b - psi, psi
-        for _ in range(P.max_iterations):
-            psi_c, _, clipped_step = step(psi_b)
-            h_b = psi_c - psi_b
-            if abs(h_b) < 1e-9:
-                break
-            if clipped_step or h_b == h_a:
-                psi_next = psi_c
-            else:
-                psi_next = psi_b - h_b * (psi_b - psi_a) / (h_b - h_a)
-                psi_next = min(max(psi_next, -P.psi_max), P.psi_max)
-            psi_a, h_a, psi_b = psi_b, h_b, psi_next
-        psi = psi_c
-        xi, clip_e = solve_energy(psi)
-        psi_check, clip_s = solve_speed(xi, psi)
-        clip_s = clip_s or abs(psi_check - psi) > 1e-6
-        pr = predict_apex(kap, psi, xi, z, dy, dz, loss=self._loss_bias, c=c, toe_mass=mt)
-        loss = model_loss(pr) if math.isfinite(pr.rate_integral) else self._loss_bias
+        loss = model_loss(pr) if math.isfinite(pr.rate_integral) else bias
         w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0
         theta = float(touchdown_angle(psi, xi))
         return StrideCommands(
@@ -1067,8 +1206,39 @@ class GaitController:
             E_loss_estimate=s.energy_si(loss),
             predicted_apex_height=s.length_si(pr.z),
             predicted_apex_speed=s.speed_si(pr.dy),
-            clipped=bool(clip_e or clip_s or not pr.feasible),
+            clipped=clipped,
         )
+
+    def _alternate(self, psi: float, solve_energy, solve_speed) -> tuple[float, float, bool, bool]:
+        """Fixed point psi = P(X(psi)) (X: energy solve, P: speed solve), secant-accelerated.
+
+        The globally convergent fallback of :meth:`commands`; returns
+        (psi, xi, energy clipped, speed clipped).
+        """
+
+        def step(psi_in: float) -> tuple[float, float, bool]:
+            xi_in, ce = solve_energy(psi_in)
+            psi_out, cs = solve_speed(xi_in, psi_in)
+            return psi_out, xi_in, ce or cs
+
+        psi_max = self.params.psi_max
+        psi_b, _, _ = step(psi)
+        h_a, psi_a = psi_b - psi, psi
+        for _ in range(self.params.max_iterations):
+            psi_c, _, clipped_step = step(psi_b)
+            h_b = psi_c - psi_b
+            if abs(h_b) < 1e-9:
+                break
+            if clipped_step or h_b == h_a:
+                psi_next = psi_c
+            else:
+                psi_next = psi_b - h_b * (psi_b - psi_a) / (h_b - h_a)
+                psi_next = min(max(psi_next, -psi_max), psi_max)
+            psi_a, h_a, psi_b = psi_b, h_b, psi_next
+        psi = psi_c
+        xi, clip_e = solve_energy(psi)
+        psi_check, clip_s = solve_speed(xi, psi)
+        return psi, xi, clip_e, clip_s or abs(psi_check - psi) > 1e-6
 
     def observe(self, apex_before, apex_after, commands: StrideCommands) -> float:
         """Correct the loss estimate from the measured apex energies of one stride (reconstructed).

@@ -57,3 +57,19 @@ cases:
     controllers: {wheel: {law: pid, k_p: 40, k_d: 20, k_i: 100}}   # (5.7)
   no_wheel_control:                           # Fig. 4.15
     controllers: {wheel: {law: none}}
+tune:
+  case: drag_pid
+  variables:                 # start: the case's empirical values (5.7), K_drag of Sec. 5.4
+    k_p: {lower: 1, upper: 400}
+    k_d: {lower: 0.5, upper: 100}
+    k_i: {lower: 0, upper: 2000}
+    K_drag: {lower: 1.0e-4, upper: 1.0e-3}   # the realisable range of Sec. 5.4
+  criterion:
+    w_alpha: 1.0e4           # 1/rad^2: 0.01 rad of body angle weighs 1
+    w_omega: 1
+    w_tau: 1
+    omega_max: 300 rad/s     # reconstructed motor limits (not in the thesis)
+    tau_max: 20 N m
+  horizon: {strides: 6}
+  discretisation: {flight: 12, stance: 16, steps: 4}
+  ipopt: {max_iter: 300, tol: 1.0e-8}

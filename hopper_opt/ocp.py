@@ -1,0 +1,376 @@
+"""Direct multiple shooting over a sequence of hybrid phases (the tuner's NLP).
+
+A *phase plan* is the mode sequence of a run (e.g. flight descent, stance,
+flight ascent, ... per stride) with, per phase, the guard that ends it (or
+None for a phase that ends at the horizon), the parameter vector in force
+(stride commands) and the reset applied after it.  Each phase has its own
+duration as a decision variable (time scaling, bounded away from zero), N
+shooting intervals and M classical RK4 steps per interval, written with the
+same CasADi right-hand sides as the simulator.  Guards are equalities at the
+phase ends, their signs are held at every node inside (z_t >= 0 in flight,
+F_z^ground >= 0 in stance), and the decision parameters (gains, K_drag) are
+shared by every interval.  Solved by IPOPT with exact derivatives.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .closed_loop import HybridSystem
+
+SX, MX = ca.SX, ca.MX
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One phase of the plan: mode, ending guard (None: ends at the horizon)."""
+
+    mode: str
+    end_guard: str | None
+    params: np.ndarray  # parameter vector in force (decision entries are replaced)
+    duration_guess: float
+    fixed_duration: float | None = None
+
+
+@dataclass(frozen=True)
+class OcpOptions:
+    intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
+    steps: int = 4  # RK4 steps per interval
+    duration_bounds: tuple[float, float] = (0.3, 3.0)  # relative to the guess
+    ipopt: dict = field(default_factory=dict)
+
+
+@dataclass
+class OcpSolution:
+    """What IPOPT returned, unpacked."""
+
+    status: str
+    success: bool
+    iterations: int
+    objective: float
+    infeasibility: float
+    wall_time_s: float
+    params: dict[str, float]
+    multipliers: dict[str, float]
+    durations: np.ndarray
+    nodes: list[np.ndarray]  # per phase: (N+1) x nx states
+    history: dict[str, list[float]]
+    limits: dict[str, float]  # limit name -> largest value / bound at the solution
+    n_variables: int
+    n_constraints: int
+    jac_nnz: int
+    hess_nnz: int
+    log: str = ""
+
+
+def rk4_interval(f: ca.Function, nx: int, npar: int, steps: int) -> ca.Function:
+    """x(h) from x(0) by `steps` RK4 steps of x' = f(x, p); inputs x, p, h."""
+    x, p, h = SX.sym("x", nx), SX.sym("p", npar), SX.sym("h")
+    dt = h / steps
+    xk = x
+    for _ in range(steps):
+        k1 = f(xk, p)
+        k2 = f(xk + dt / 2 * k1, p)
+        k3 = f(xk + dt / 2 * k2, p)
+        k4 = f(xk + dt * k3, p)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("rk4_interval", [x, p, h], [xk])
+
+
+class MultiPhaseOcp:
+    """The NLP of a phase plan; build once, solve from a guess."""
+
+    def __init__(
+        self,
+        system: HybridSystem,
+        state_names: tuple[str, ...],
+        integrand: SX,
+        phases: list[Phase],
+        decision: dict[str, tuple[float, float, float]],  # name -> (lower, upper, start)
+        x0: np.ndarray,
+        path_limits: dict[str, tuple[SX, float]] | None = None,  # name -> (expr, bound on |expr|)
+        periodic: tuple[str, ...] = (),
+        options: OcpOptions = OcpOptions(),
+        mode_path: dict[str, SX] | None = None,
+        horizon: float | None = None,
+    ):
+        self.system, self.phases, self.options = system, phases, options
+        self.state_names = state_names
+        self.decision = decision
+        X, P = system.X, system.P
+        sel = [system.state_names.index(n) for n in state_names]
+        nx = len(sel)
+        x = SX.sym("x", nx)
+        # the other states (energy accounts) do not enter the right-hand sides
+        full = SX.zeros(X.numel())
+        for j, i in enumerate(sel):
+            full[i] = x[j]
+
+        def restrict(expr: SX) -> SX:
+            return ca.substitute(expr, X, full)
+
+        q_int = restrict(integrand)
+        self.f = {
+            m: ca.Function(f"f_{m}", [x, P], [ca.vertcat(restrict(system.rhs[m])[sel], q_int)])
+            for m in system.modes
+        }
+        self.nx = nx + 1  # + criterion quadrature
+        xa = SX.sym("xa", self.nx)
+        self.step = {
+            m: rk4_interval(
+                ca.Function(f"fa_{m}", [xa, P], [self.f[m](xa[:nx], P)]),
+                self.nx, P.numel(), options.steps,
+            )  # fmt: skip
+            for m in system.modes
+        }
+        guards = {g.name: g for g in system.guards}
+        self.guard_fn = {
+            n: ca.Function(f"g_{n}", [x, P], [restrict(g.expr)]) for n, g in guards.items()
+        }
+        self.reset_fn = {
+            n: ca.Function(f"r_{n}", [x, P], [restrict(g.reset)[sel]]) for n, g in guards.items()
+        }
+        self.path = {
+            k: ca.Function(f"lim_{k}", [x, P], [restrict(e)]) for k, (e, _) in (path_limits or {}).items()
+        }
+        self.path_bounds = {k: b for k, (_, b) in (path_limits or {}).items()}
+        self.mode_path = {
+            m: ca.Function(f"mode_{m}", [x, P], [restrict(e)]) for m, e in (mode_path or {}).items()
+        }
+        self.pnames = system.param_names
+        self.x0 = np.asarray(x0, float)
+        self.periodic = [state_names.index(n) for n in periodic]
+        self.horizon = horizon
+        self._build()
+
+    def _build(self) -> None:
+        opt, phases = self.options, self.phases
+        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+        self.idx: dict[str, object] = {}
+        names = list(self.decision)
+        p_dec = MX.sym("p_dec", len(names))
+        w.append(p_dec)
+        lbw += [self.decision[n][0] for n in names]
+        ubw += [self.decision[n][1] for n in names]
+        T_vars, node_vars = [], []
+        x_prev_end = None
+        total_T = 0
+        nx = self.nx
+        for k, ph in enumerate(phases):
+            N = opt.intervals[ph.mode]
+            Pk = MX(ca.DM(ph.params))
+            for j, n in enumerate(names):
+                Pk[self.pnames.index(n)] = p_dec[j]
+            Tk = MX.sym(f"T{k}")
+            w.append(Tk)
+            if ph.fixed_duration is not None:
+                lbw.append(ph.fixed_duration)
+                ubw.append(ph.fixed_duration)
+            else:
+                lo, hi = opt.duration_bounds
+                lbw.append(lo * ph.duration_guess)
+                ubw.append(hi * ph.duration_guess)
+            T_vars.append(Tk)
+            total_T = total_T + Tk
+            Xk = MX.sym(f"X{k}", nx, N + 1)
+            w.append(ca.vec(Xk))
+            lbw += [-np.inf] * (nx * (N + 1))
+            ubw += [np.inf] * (nx * (N + 1))
+            node_vars.append(Xk)
+            # start of the phase: the initial state, or the reset of the previous end
+            if k == 0:
+                g.append(Xk[:, 0] - ca.vertcat(ca.DM(self.x0), 0))
+            else:
+                g.append(Xk[:, 0] - x_prev_end)
+            lbg += [0.0] * nx
+            ubg += [0.0] * nx
+            # continuity over the N intervals (mapped)
+            Fm = self.step[ph.mode].map(N)
+            Xn = Fm(Xk[:, :N], ca.repmat(Pk, 1, N), Tk / N)
+            g.append(ca.vec(Xn - Xk[:, 1:]))
+            lbg += [0.0] * (nx * N)
+            ubg += [0.0] * (nx * N)
+            xs = Xk[: nx - 1, :]
+            # mode signs held inside (z_t >= 0 in flight, F_z^ground >= 0 in stance)
+            if ph.mode in self.mode_path:
+                mp = self.mode_path[ph.mode].map(N - 1)(xs[:, 1:N], ca.repmat(Pk, 1, N - 1))
+                g.append(ca.vec(mp))
+                lbg += [0.0] * (N - 1)
+                ubg += [np.inf] * (N - 1)
+            for name, fn in self.path.items():
+                v = fn.map(N + 1)(xs, ca.repmat(Pk, 1, N + 1))
+                g.append(ca.vec(v))
+                b = self.path_bounds[name]
+                lbg += [-b] * (N + 1)
+                ubg += [b] * (N + 1)
+            xe = Xk[: nx - 1, N]
+            if ph.end_guard is not None:
+                g.append(self.guard_fn[ph.end_guard](xe, Pk))
+                lbg.append(0.0)
+                ubg.append(0.0)
+                x_next = self.reset_fn[ph.end_guard](xe, Pk)
+                # the next phase's parameters apply after the event (stride commands)
+                if k + 1 < len(phases):
+                    Pn = MX(ca.DM(phases[k + 1].params))
+                    for j, n in enumerate(names):
+                        Pn[self.pnames.index(n)] = p_dec[j]
+                    x_next = self.reset_fn[ph.end_guard](xe, Pn)
+                x_prev_end = ca.vertcat(x_next, Xk[nx - 1, N])
+            else:
+                x_prev_end = Xk[:, N]
+        if self.periodic and len(phases) >= 6:
+            # the last stride (3 phases) repeats in the chosen states
+            a, b = node_vars[-3][:, 0], node_vars[-1][:, -1]
+            for i in self.periodic:
+                g.append(b[i] - a[i])
+                lbg.append(0.0)
+                ubg.append(0.0)
+        if self.horizon is not None and len(phases) > 1:
+            g.append(total_T - self.horizon)  # the last phase ends at the horizon
+            lbg.append(0.0)
+            ubg.append(0.0)
+        J = node_vars[-1][nx - 1, -1] / total_T
+        self.w, self.g = ca.vertcat(*w), ca.vertcat(*g)
+        self.lbw, self.ubw = np.array(lbw), np.array(ubw)
+        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.J = J
+        self.T_vars, self.node_vars, self.p_dec = T_vars, node_vars, p_dec
+        self.names = names
+        self._unpack = ca.Function("unpack", [self.w], [p_dec, ca.vertcat(*T_vars)] + node_vars)
+        self._limits = {}
+        for name, fn in self.path.items():
+            vals = []
+            for k, ph in enumerate(phases):
+                Pk = MX(ca.DM(ph.params))
+                for j, n in enumerate(names):
+                    Pk[self.pnames.index(n)] = p_dec[j]
+                N = node_vars[k].shape[1] - 1
+                vals.append(ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1))))
+            self._limits[name] = ca.Function(f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))])
+
+    def guess(self, durations: list[float]) -> np.ndarray:
+        """Initial guess by forward RK4 roll-out of the plan with the start gains."""
+        names = self.names
+        p0 = np.array([self.decision[n][2] for n in names])
+        parts = [p0]
+        x = np.concatenate([self.x0, [0.0]])
+        for k, ph in enumerate(self.phases):
+            N = self.options.intervals[ph.mode]
+            T = ph.fixed_duration if ph.fixed_duration is not None else durations[k]
+            Pk = ph.params.copy()
+            for j, n in enumerate(names):
+                Pk[self.pnames.index(n)] = p0[j]
+            cols = [x]
+            for _ in range(N):
+                x = np.asarray(self.step[ph.mode](x, Pk, T / N)).ravel()
+                cols.append(x)
+            parts += [np.array([T]), np.array(cols).T.ravel(order="F")]
+            if ph.end_guard is not None:
+                Pn = self.phases[k + 1].params.copy() if k + 1 < len(self.phases) else Pk
+                for j, n in enumerate(names):
+                    Pn[self.pnames.index(n)] = p0[j]
+                xr = np.asarray(self.reset_fn[ph.end_guard](x[:-1], Pn)).ravel()
+                x = np.concatenate([xr, [x[-1]]])
+        return np.concatenate(parts)
+
+    def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None) -> OcpSolution:
+        """Solve with IPOPT (exact Hessian, MUMPS); never raises on a failed solve."""
+        history: dict[str, list[float]] = {"objective": [], "infeasibility": []}
+        opts = {
+            "ipopt.print_level": 5,
+            "ipopt.tol": 1e-8,
+            "ipopt.max_iter": 300,
+            "ipopt.mu_strategy": "adaptive",
+            "print_time": False,
+        }
+        opts.update(ipopt or {})
+        cb = _Recorder(history, callback, self)
+        opts["iteration_callback"] = cb
+        nlp = {"x": self.w, "f": self.J, "g": self.g}
+        solver = ca.nlpsol("tune", "ipopt", nlp, opts)
+        t0 = time.perf_counter()
+        res = solver(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+        wall = time.perf_counter() - t0
+        st = solver.stats()
+        wopt = np.asarray(res["x"]).ravel()
+        parts = self._unpack(wopt)
+        pd = np.asarray(parts[0]).ravel()
+        lam = np.asarray(res["lam_x"]).ravel()[: len(self.names)]
+        gval = np.asarray(res["g"]).ravel()
+        viol = np.maximum(self.lbg - gval, 0) + np.maximum(gval - self.ubg, 0)
+        bviol = np.maximum(self.lbw - wopt, 0) + np.maximum(wopt - self.ubw, 0)
+        limits = {k: float(fn(wopt)) / self.path_bounds[k] for k, fn in self._limits.items()}
+        return OcpSolution(
+            status=st.get("return_status", "unknown"),
+            success=bool(st.get("success", False)),
+            iterations=int(st.get("iter_count", -1)),
+            objective=float(res["f"]),
+            infeasibility=float(max(viol.max(initial=0), bviol.max(initial=0))),
+            wall_time_s=wall,
+            params={n: float(pd[j]) for j, n in enumerate(self.names)},
+            multipliers={n: float(lam[j]) for j, n in enumerate(self.names)},
+            durations=np.asarray(parts[1]).ravel(),
+            nodes=[np.asarray(p).T for p in parts[2:]],
+            history=history,
+            limits=limits,
+            n_variables=int(self.w.numel()),
+            n_constraints=int(self.g.numel()),
+            jac_nnz=int(solver.get_function("nlp_jac_g").sparsity_out(1).nnz()) if _has(solver, "nlp_jac_g") else -1,
+            hess_nnz=-1,
+        )
+
+
+def _has(solver, name: str) -> bool:
+    try:
+        solver.get_function(name)
+        return True
+    except RuntimeError:
+        return False
+
+
+class _Recorder(ca.Callback):
+    """IPOPT iteration callback: records objective and infeasibility."""
+
+    def __init__(self, history, user, ocp):
+        ca.Callback.__init__(self)
+        self.history, self.user, self.ocp = history, user, ocp
+        self.nx, self.ng = ocp.w.numel(), ocp.g.numel()
+        self.construct("recorder", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        d = {ca.nlpsol_out(i): arg[i] for i in range(self.get_n_in())}
+        f = float(d["f"])
+        gv = np.asarray(d["g"]).ravel()
+        inf = float(max((np.maximum(self.ocp.lbg - gv, 0) + np.maximum(gv - self.ocp.ubg, 0)).max(initial=0), 0))
+        self.history["objective"].append(f)
+        self.history["infeasibility"].append(inf)
+        if self.user is not None:
+            pd = np.asarray(d["x"]).ravel()[: len(self.ocp.names)]
+            self.user(len(self.history["objective"]) - 1, f, inf, dict(zip(self.ocp.names, pd)))
+        return [0]

@@ -1,0 +1,693 @@
+"""`hopper-opt tune` and `hopper-opt compare`: IPOPT over multiple-shooting phases.
+
+The performance criterion (Sec. 6.2 asks for one) is the time average over the
+tuning horizon [t_0, t_f] of
+
+    L = w_alpha alpha^2 + w_omega (beta'/omega_max)^2 + w_tau (tau_rw/tau_max)^2
+        + w_drag K_drag |beta'|^3,
+
+with the hard motor limits |beta'| <= omega_max and |tau_rw| <= tau_max at every
+shooting node.  The drag power K_drag |beta'|^3 is reported (``drag_energy``)
+and weighted only when w_drag > 0.
+
+How a tuning runs: (1) the empirical case is simulated by the event simulator;
+(2) its events give the phase plan (mode sequence, guards, stride commands:
+the gait controller's commands are taken from this simulation, which is exact
+because the translational motion does not depend on the wheel) and the initial
+guess; (3) IPOPT solves the multiple-shooting NLP of ocp.py; (4) the tuned
+gains are re-simulated by the event simulator with its own event location and
+the OCP trajectory is checked against that simulation (same phase sequence,
+phase durations within ``duration_tol``, states within ``state_tol``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import yaml
+
+from .closed_loop import HybridSystem, monopod_system
+from .errors import ProblemFileError, TuningError
+from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, Phase
+from .problem import Problem, _err, _number, load_problem
+from .results import atomic_savefig, atomic_write_text, json_text
+from .runner import CaseResult, laws_of, parameter_values, simulate_problem
+
+SHORT = {"k_p": "wheel.k_p", "k_d": "wheel.k_d", "k_i": "wheel.k_i", "K_drag": "K_drag"}
+UNITS = {"k_p": "N m/rad", "k_d": "N m s/rad", "k_i": "N m/rad s", "K_drag": "N m s^2"}
+OCP_STATES = (
+    "y_b", "z_b", "y_t", "z_t", "beta", "alpha", "dy_b", "dz_b", "dy_t", "dz_t",
+    "dbeta", "dalpha", "int_alpha", "y_v",
+)  # fmt: skip
+SMOOTH_EPS = 1e-3  # rad/s: smoothing of |beta'| in the NLP (models.signed_square)
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """The validated ``tune:`` section."""
+
+    case: str
+    variables: dict[str, tuple[float, float, float]]  # long name -> (lower, upper, start)
+    w_alpha: float
+    w_omega: float
+    w_tau: float
+    w_drag: float
+    omega_max: float
+    tau_max: float
+    strides: int | None
+    time: float | None
+    periodic: bool
+    intervals: dict[str, int]
+    steps: int
+    ipopt: dict[str, Any]
+    state_tol: float
+    duration_tol: float
+
+
+def parse_tune(problem_file, src: str) -> TuneSpec:
+    """Validate the tune section of a loaded problem file (see the README)."""
+    first = next(iter(problem_file.cases.values()))
+    raw = first.tune
+    if raw is None:
+        raise _err(src, "tune", "missing: this problem file has no tune section")
+    if not isinstance(raw, dict):
+        raise _err(src, "tune", "expected a mapping")
+    allowed = ("case", "variables", "criterion", "horizon", "periodic", "discretisation", "ipopt", "resimulation")
+    bad = [k for k in raw if k not in allowed]
+    if bad:
+        raise _err(src, f"tune.{bad[0]}", f"unknown key; the keys of tune are {', '.join(allowed)}")
+    case = raw.get("case", next(iter(problem_file.cases)))
+    if case not in problem_file.cases:
+        raise _err(src, "tune.case", f"no case {case!r}; the cases are {', '.join(problem_file.cases)}")
+    prob = problem_file.cases[case]
+    if prob.model != "monopod":
+        raise _err(src, "tune", "tuning is defined for the monopod")
+    wheel = prob.controllers["wheel"]
+    vars_raw = raw.get("variables")
+    if not isinstance(vars_raw, dict) or not vars_raw:
+        raise _err(src, "tune.variables", "expected a mapping of k_p, k_d, k_i, K_drag to {lower, upper, start}")
+    variables = {}
+    for name, spec in vars_raw.items():
+        path = f"tune.variables.{name}"
+        if name not in SHORT:
+            raise _err(src, path, f"unknown variable; the tunable ones are {', '.join(SHORT)}")
+        if name == "k_i" and wheel["law"] != "pid":
+            raise _err(src, path, f"k_i needs the wheel law pid (case {case} has {wheel['law']})")
+        if name in ("k_p", "k_d") and wheel["law"] == "none":
+            raise _err(src, path, f"case {case} has no wheel controller")
+        spec = spec or {}
+        if not isinstance(spec, dict) or [k for k in spec if k not in ("lower", "upper", "start")]:
+            raise _err(src, path, "expected a mapping with lower, upper and start")
+        default = prob.parameters["K_drag"] if name == "K_drag" else wheel[name]
+        lo_d, hi_d = (1e-4, 1e-3) if name == "K_drag" else (0.0, None)
+        lo = _number(src, path + ".lower", spec.get("lower", lo_d), UNITS[name])
+        if "upper" not in spec and hi_d is None:
+            raise _err(src, path + ".upper", "missing value")
+        hi = _number(src, path + ".upper", spec.get("upper", hi_d), UNITS[name])
+        start = _number(src, path + ".start", spec.get("start", default), UNITS[name])
+        if lo < 0 or not lo < hi:
+            raise _err(src, path, f"bounds must satisfy 0 <= lower < upper, got [{lo}, {hi}]")
+        if not lo <= start <= hi:
+            raise _err(src, path + ".start", f"{start} is outside the bounds [{lo}, {hi}]")
+        variables[SHORT[name]] = (lo, hi, start)
+    crit = raw.get("criterion") or {}
+    ck = {"w_alpha": "1/rad^2", "w_omega": "1", "w_tau": "1", "w_drag": "1/W", "omega_max": "rad/s", "tau_max": "N m"}
+    if not isinstance(crit, dict) or [k for k in crit if k not in ck]:
+        bad = [k for k in crit if k not in ck] if isinstance(crit, dict) else ["?"]
+        raise _err(src, f"tune.criterion.{bad[0]}", f"unknown key; the keys are {', '.join(ck)}")
+    cv = {}
+    for k, unit in ck.items():
+        if k in ("omega_max", "tau_max") and k not in crit:
+            raise _err(src, f"tune.criterion.{k}", f"missing value (the motor limit, in {unit})")
+        default = {"w_alpha": 1e4, "w_omega": 1.0, "w_tau": 1.0, "w_drag": 0.0}.get(k)
+        v = crit.get(k, default)
+        if unit == "1/rad^2" or unit == "1/W":
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                v = _number(src, f"tune.criterion.{k}", v, "1")
+        v = _number(src, f"tune.criterion.{k}", v, "1" if unit in ("1/rad^2", "1/W") else unit)
+        if v < 0 or (k in ("omega_max", "tau_max") and v <= 0):
+            raise _err(src, f"tune.criterion.{k}", "must be positive" if k.endswith("max") else "must be >= 0")
+        cv[k] = v
+    hz = raw.get("horizon") or {}
+    if not isinstance(hz, dict) or len(hz) != 1 or next(iter(hz)) not in ("strides", "time"):
+        raise _err(src, "tune.horizon", "expected exactly one of {strides: N} or {time: T s}")
+    strides = time = None
+    if "strides" in hz:
+        strides = hz["strides"]
+        if isinstance(strides, bool) or not isinstance(strides, int) or not 1 <= strides <= 100:
+            raise _err(src, "tune.horizon.strides", "expected a whole number of strides from 1 to 100")
+        if prob.controllers["hip"]["law"] != "gait":
+            raise _err(src, "tune.horizon.strides", "strides need the gait controller; give a time instead")
+    else:
+        time = _number(src, "tune.horizon.time", hz["time"], "s")
+        if not 0 < time <= prob.simulation.horizon:
+            raise _err(src, "tune.horizon.time", f"must be in (0, {prob.simulation.horizon}] s (the case's horizon)")
+    periodic = raw.get("periodic", False)
+    if not isinstance(periodic, bool):
+        raise _err(src, "tune.periodic", "expected true or false")
+    if periodic and strides is None:
+        raise _err(src, "tune.periodic", "periodicity needs a horizon in strides")
+    disc = raw.get("discretisation") or {}
+    dk = ("flight", "stance", "steps")
+    if not isinstance(disc, dict) or [k for k in disc if k not in dk]:
+        raise _err(src, "tune.discretisation", f"expected a mapping of {', '.join(dk)} (whole numbers)")
+    dv = {"flight": 12, "stance": 16, "steps": 4}
+    for k, v in disc.items():
+        if isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= 2000:
+            raise _err(src, f"tune.discretisation.{k}", "expected a whole number from 2 to 2000")
+        dv[k] = v
+    ipopt = raw.get("ipopt") or {}
+    if not isinstance(ipopt, dict) or not all(isinstance(v, (int, float, str)) for v in ipopt.values()):
+        raise _err(src, "tune.ipopt", "expected a mapping of IPOPT option names to values")
+    rs = raw.get("resimulation") or {}
+    if not isinstance(rs, dict) or [k for k in rs if k not in ("state_tol", "duration_tol")]:
+        raise _err(src, "tune.resimulation", "expected a mapping with state_tol and duration_tol")
+    state_tol = _number(src, "tune.resimulation.state_tol", rs.get("state_tol", 1e-3), "1")
+    duration_tol = _number(src, "tune.resimulation.duration_tol", rs.get("duration_tol", 1e-4), "s")
+    return TuneSpec(
+        case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
+        w_tau=cv["w_tau"], w_drag=cv["w_drag"], omega_max=cv["omega_max"], tau_max=cv["tau_max"],
+        strides=strides, time=time, periodic=periodic,
+        intervals={"flight": dv["flight"], "stance": dv["stance"]}, steps=dv["steps"],
+        ipopt=dict(ipopt), state_tol=state_tol, duration_tol=duration_tol,
+    )  # fmt: skip
+
+
+def integrand(system: HybridSystem, spec: TuneSpec, mode: str, smooth_eps: float = 0.0) -> ca.SX:
+    """The criterion's integrand L of one mode (see the module docstring)."""
+    X, P = system.X, system.P
+    s = {n: X[i] for i, n in enumerate(system.state_names)}
+    K = P[system.param_names.index("K_drag")]
+    tau = system.outputs["tau_rw"][mode]
+    w = s["dbeta"]
+    aw = ca.sqrt(w * w + smooth_eps**2) if smooth_eps > 0 else ca.fabs(w)
+    return (
+        spec.w_alpha * s["alpha"] ** 2
+        + spec.w_omega * (w / spec.omega_max) ** 2
+        + spec.w_tau * (tau / spec.tau_max) ** 2
+        + spec.w_drag * K * aw**3
+    )
+
+
+def criterion_of_run(res: CaseResult, spec: TuneSpec, t0: float, t1: float) -> dict[str, float]:
+    """Time average of L over [t0, t1] from a simulated trajectory (trapezoid on
+    the output grid and event rows), with the peak |beta'| and |tau_rw|."""
+    run = res.run
+    sys_ = run.system
+    L = np.zeros(len(run.t))
+    for k, mode in enumerate(sys_.modes):
+        rows = np.nonzero(run.mode == k)[0]
+        if rows.size:
+            f = ca.Function("L", [sys_.X, sys_.P], [integrand(sys_, spec, mode)]).map(rows.size)
+            L[rows] = np.asarray(f(run.X[rows].T, run.P[rows].T)).ravel()
+    sel = (run.t >= t0 - 1e-12) & (run.t <= t1 + 1e-12)
+    t, y = run.t[sel], L[sel]
+    out = run.outputs()
+    val = float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)) / (t[-1] - t[0]))
+    return {
+        "criterion": val,
+        "dbeta_peak": float(np.max(np.abs(run.column("dbeta")[sel]))),
+        "tau_rw_peak": float(np.max(np.abs(out["tau_rw"][sel]))),
+    }
+
+
+def _start_state(prob: Problem, res: CaseResult, spec: TuneSpec):
+    """Where the tuning horizon starts: the first apex (strides) or t = 0."""
+    names = res.run.system.state_names
+    if spec.strides is None:
+        return 0.0, np.array([prob.initial_state.get(n, 0.0) for n in OCP_STATES]), None
+    apexes = [e for e in res.run.events if e.name == "apex"]
+    if len(apexes) < spec.strides + 1:
+        raise TuningError(
+            f"the empirical simulation has only {max(len(apexes) - 1, 0)} complete strides; "
+            f"the tuning horizon needs {spec.strides} (lengthen simulation.horizon)"
+        )
+    a0 = apexes[0]
+    x0 = np.array([a0.x_post[names.index(n)] for n in OCP_STATES])
+    return a0.t, x0, a0
+
+
+def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase], float]:
+    """Phases (mode, ending guard, parameters, duration) of the empirical run."""
+    run = res.run
+    events = [e for e in run.events if e.t > t0 + 1e-12]
+    phases, t_prev = [], t0
+    mode = None
+    row0 = int(np.searchsorted(run.t, t0 + 1e-12))
+    mode = run.system.modes[int(run.mode[min(row0, len(run.t) - 1)])]
+    n_apex = 0
+    t_end = t0 + spec.time if spec.time is not None else None
+    for e in events:
+        if t_end is not None and e.t >= t_end:
+            break
+        rowp = int(np.searchsorted(run.t, t_prev + 1e-12)) - 1
+        params = run.P[max(rowp, 0)].copy()
+        phases.append(Phase(mode=mode, end_guard=e.name, params=params, duration_guess=e.t - t_prev))
+        t_prev, mode = e.t, e.mode_after
+        if e.name == "apex":
+            n_apex += 1
+            if spec.strides is not None and n_apex == spec.strides:
+                return phases, t_prev
+    if t_end is None:
+        raise TuningError("the empirical run ended before the tuning horizon")
+    rowp = int(np.searchsorted(run.t, t_prev + 1e-12)) - 1
+    phases.append(Phase(mode=mode, end_guard=None, params=run.P[max(rowp, 0)].copy(),
+                        duration_guess=t_end - t_prev))  # fmt: skip
+    return phases, t_end
+
+
+@dataclass
+class TuneOutcome:
+    spec: TuneSpec
+    problem: Problem
+    solution: OcpSolution
+    empirical: dict[str, float]
+    resim: dict[str, Any]
+    tuned_result: CaseResult
+    t0: float
+    t1: float
+    ok: bool
+    message: str
+
+
+def _resimulate(prob: Problem, spec: TuneSpec, gains: dict[str, float], t0: float, t1: float, start_event) -> CaseResult:
+    """The event simulation of a case with the given gains over [t0, t1]."""
+    dt = prob.simulation.dt
+    if start_event is not None:
+        names = monopod_system(*laws_of(prob)).state_names
+        init = {n: float(start_event.x_post[names.index(n)]) for n in prob.initial_state}
+        horizon = math.ceil((t1 - t0) / dt + 2) * dt
+        prob = dataclasses.replace(prob, initial_state=init,
+                                   simulation=dataclasses.replace(prob.simulation, horizon=horizon))  # fmt: skip
+    return simulate_problem(prob, overrides=gains)
+
+
+def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
+    """Run the whole tuning (see the module docstring)."""
+    prob = problem_file.cases[spec.case]
+    start = {n: v[2] for n, v in spec.variables.items()}
+    base = simulate_problem(prob, overrides=start)
+    if not base.ok:
+        raise TuningError(f"the simulation at the start values did not complete: {base.run.stop_reason}")
+    t0, x0, a0 = _start_state(prob, base, spec)
+    phases, t1 = phase_plan(base, spec, t0)
+    system = monopod_system(*laws_of(prob), smooth_eps=SMOOTH_EPS)
+    system = dataclasses.replace(system, values=parameter_values(prob))
+    modes = {m: integrand(system, spec, m, SMOOTH_EPS) for m in system.modes}
+    guards = {g.name: g for g in system.guards}
+    ocps = {}
+    # the integrand differs per mode only through tau_rw's expression (identical here)
+    L = modes["flight"]
+    lim = {
+        "omega_max": (system.X[system.state_names.index("dbeta")], spec.omega_max),
+        "tau_max": (system.outputs["tau_rw"]["flight"], spec.tau_max),
+    }
+    mode_path = {"flight": guards["touchdown"].expr, "stance": guards["liftoff"].expr}
+    periodic = ("alpha", "dalpha", "dbeta", "int_alpha") if spec.periodic else ()
+    if spec.periodic and prob.controllers["wheel"]["law"] != "pid":
+        periodic = ("alpha", "dalpha", "dbeta")
+    opts = OcpOptions(intervals=spec.intervals, steps=spec.steps)
+    ocp = MultiPhaseOcp(system, OCP_STATES, L, phases, spec.variables, x0,
+                        path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
+                        horizon=(t1 - t0) if spec.time is not None else None)  # fmt: skip
+    ocps["main"] = ocp
+    w0 = ocp.guess([p.duration_guess for p in phases])
+    ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
+    sol = ocp.solve(w0, ip, callback=progress)
+    empirical = criterion_of_run(base, spec, t0, t1)
+    tuned_res = _resimulate(prob, spec, sol.params, t0, t1, a0)
+    resim = check_resimulation(ocp, sol, tuned_res, spec, t0 if a0 is None else 0.0,
+                               (t1 - t0) if a0 is not None else t1)  # fmt: skip
+    msgs = []
+    if not sol.success:
+        msgs.append(f"IPOPT ended with {sol.status}")
+    for name, ratio in sol.limits.items():
+        if ratio > 1 + 1e-6:
+            bound = spec.omega_max if name == "omega_max" else spec.tau_max
+            what = "|dbeta|" if name == "omega_max" else "|tau_rw|"
+            msgs.append(f"the limit {what} <= {name} = {bound:g} is violated by a factor {ratio:.3g}")
+    if resim["dbeta_peak"] > spec.omega_max * (1 + 1e-6):
+        msgs.append(f"re-simulated, |dbeta| reaches {resim['dbeta_peak']:.4g} rad/s > omega_max = {spec.omega_max:g}")
+    if resim["tau_rw_peak"] > spec.tau_max * (1 + 1e-6):
+        msgs.append(f"re-simulated, |tau_rw| reaches {resim['tau_rw_peak']:.4g} N m > tau_max = {spec.tau_max:g}")
+    if not resim["ok"]:
+        msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
+    ok = not msgs
+    return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
+                       "; ".join(msgs) if msgs else "ok")  # fmt: skip
+
+
+def check_resimulation(ocp: MultiPhaseOcp, sol: OcpSolution, res: CaseResult, spec: TuneSpec,
+                       t_start: float, span: float) -> dict[str, Any]:  # fmt: skip
+    """Phase sequence, durations and states of the OCP against the event simulation."""
+    run = res.run
+    names = run.system.state_names
+    sel = [names.index(n) for n in OCP_STATES]
+    events = [e for e in run.events if e.t > t_start + 1e-12]
+    want = [p.end_guard for p in ocp.phases if p.end_guard is not None]
+    got = [e.name for e in events[: len(want)]]
+    out: dict[str, Any] = {"phase_sequence_ok": got == want, "ok": False, "why": ""}
+    crit = criterion_of_run(res, spec, t_start, t_start + float(np.sum(sol.durations)))
+    out.update({"criterion_sim": crit["criterion"], "criterion_ocp": sol.objective,
+                "dbeta_peak": crit["dbeta_peak"], "tau_rw_peak": crit["tau_rw_peak"]})  # fmt: skip
+    if got != want:
+        out["why"] = f"phase sequence {got} != {want}"
+        out["max_duration_mismatch_s"] = None
+        out["max_state_mismatch"] = None
+        return out
+    t_ev = np.array([e.t for e in events[: len(want)]]) - t_start
+    ends = np.cumsum(sol.durations)[: len(want)]
+    dur_err = float(np.max(np.abs(np.diff(np.concatenate([[0], t_ev])) - np.diff(np.concatenate([[0], ends]))))) if want else 0.0
+    st_err = 0.0
+    j = 0
+    for k, ph in enumerate(ocp.phases):
+        x_ocp = sol.nodes[k][-1, : len(OCP_STATES)]
+        if ph.end_guard is not None:
+            x_sim = events[j].x_pre[sel]
+            j += 1
+        else:
+            row = int(np.argmin(np.abs(run.t - (t_start + ends[-1] if len(ends) else span))))
+            x_sim = run.X[row, sel]
+        scale = np.maximum(1.0, np.abs(x_sim))
+        st_err = max(st_err, float(np.max(np.abs(x_ocp - x_sim) / scale)))
+    out["max_duration_mismatch_s"] = dur_err
+    out["max_state_mismatch"] = st_err
+    out["state_tol"] = spec.state_tol
+    out["duration_tol"] = spec.duration_tol
+    why = []
+    if dur_err > spec.duration_tol:
+        why.append(f"phase durations differ by {dur_err:.3g} s > {spec.duration_tol:g} s")
+    if st_err > spec.state_tol:
+        why.append(f"states differ by {st_err:.3g} (relative to max(1, |x|)) > {spec.state_tol:g}")
+    out["ok"] = not why
+    out["why"] = "; ".join(why)
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _short(name: str) -> str:
+    return name.split(".")[-1]
+
+
+def tuned_fragment(out: TuneOutcome, source: str) -> str:
+    wheel = dict(out.problem.controllers["wheel"])
+    params = {}
+    for n, v in out.solution.params.items():
+        if n == "K_drag":
+            params["K_drag"] = float(v)
+        else:
+            wheel[_short(n)] = float(v)
+    frag = {"case": out.spec.case, "controllers": {"wheel": wheel}}
+    if params:
+        frag["parameters"] = params
+    head = (f"# Tuned by hopper-opt tune from {source}, case {out.spec.case}.\n"
+            f"# Criterion {out.solution.objective:.6g} (OCP), "
+            f"{out.resim['criterion_sim']:.6g} re-simulated; empirical {out.empirical['criterion']:.6g}.\n"
+            "# Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml\n")  # fmt: skip
+    return head + yaml.safe_dump(frag, sort_keys=False)
+
+
+def gains_as_sets(path: Path) -> list[str]:
+    """A tuned.yaml fragment as --set assignments."""
+    src = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except FileNotFoundError:
+        raise _err(src, "", "no such file") from None
+    except yaml.YAMLError as e:
+        raise _err(src, "", f"is not valid YAML ({e})") from None
+    if not isinstance(data, dict) or [k for k in data if k not in ("case", "controllers", "parameters")]:
+        raise _err(src, "", "expected a tuned.yaml fragment with case, controllers and parameters")
+    sets = []
+    for k, v in (data.get("controllers") or {}).get("wheel", {}).items():
+        sets.append(f"controllers.wheel.{k}={v}")
+    for k, v in (data.get("parameters") or {}).items():
+        sets.append(f"parameters.{k}={v}")
+    return sets
+
+
+def _progress(args):
+    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
+    if quiet or not sys.stdout.isatty():
+        return None
+
+    def show(it: int, f: float, inf: float, p: dict) -> None:
+        gains = " ".join(f"{_short(k)}={v:.4g}" for k, v in p.items())
+        print(f"\r  iter {it:3d}  objective {f:.6g}  infeasibility {inf:.2e}  {gains}   ", end="", flush=True)
+
+    return show
+
+
+def _figures(out: TuneOutcome, outdir: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from .figures import series  # noqa: F401  (figures imports results, never the solver)
+
+    h = out.solution.history
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
+    a1.semilogy(np.abs(h["objective"]) + 1e-300, ".-")
+    a1.set_ylabel("objective")
+    a2.semilogy(np.asarray(h["infeasibility"]) + 1e-300, ".-")
+    a2.set_ylabel("infeasibility")
+    a2.set_xlabel("IPOPT iteration")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.suptitle(f"IPOPT convergence: {out.solution.status}", fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, outdir / "convergence.png")
+    plt.close(fig)
+    # OCP nodes over the re-simulation
+    run = out.tuned_result.run
+    t_shift = out.t0 if out.resim.get("from_apex") is False else 0.0
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+    idx = {n: OCP_STATES.index(n) for n in ("alpha", "dbeta", "z_b")}
+    for ax, n, lab in zip(axes, ("alpha", "dbeta", "z_b"), (r"$\alpha$ [rad]", r"$\dot\beta$ [rad/s]", "$z_b$ [m]")):
+        ax.plot(run.t, run.column(n), lw=1, label="re-simulation (event simulator)")
+        tk = t_shift
+        for k, nodes in enumerate(out.solution.nodes):
+            T = out.solution.durations[k]
+            tt = tk + np.linspace(0, T, nodes.shape[0])
+            ax.plot(tt, nodes[:, idx[n]], ".", ms=3, color="tab:red", label="OCP nodes" if k == 0 else None)
+            tk += T
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("Tuned gains: OCP trajectory over its re-simulation", fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, outdir / "ocp_vs_resimulation.png")
+    plt.close(fig)
+
+
+def run_tune(args) -> int:
+    path = Path(args.problem)
+    pf = load_problem(path)
+    spec = parse_tune(pf, str(path))
+    if args.case:
+        if args.case not in pf.cases:
+            raise ProblemFileError(str(path), "--case", f"no case {args.case!r}; the cases are {', '.join(pf.cases)}")
+        spec = dataclasses.replace(spec, case=args.case)
+    outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
+    outdir.mkdir(parents=True, exist_ok=True)
+    log_path = outdir / "ipopt.log"
+    spec = dataclasses.replace(spec, ipopt={"output_file": str(log_path), "print_level": 0,
+                                            "file_print_level": 5, **spec.ipopt})  # fmt: skip
+    out = tune(pf, spec, progress=_progress(args))
+    if _progress(args) is not None:
+        print()
+    sol = out.solution
+    grad = {_short(n) if n != "K_drag" else n: -sol.multipliers[n] for n in sol.params}
+    active = []
+    for n, (lo, hi, _) in spec.variables.items():
+        v = sol.params[n]
+        tol = 1e-6 * max(1.0, abs(hi - lo))
+        if abs(v - lo) <= tol:
+            active.append(f"{_short(n) if n != 'K_drag' else n} = lower bound {lo:g}")
+        if abs(v - hi) <= tol:
+            active.append(f"{_short(n) if n != 'K_drag' else n} = upper bound {hi:g}")
+    for name, ratio in sol.limits.items():
+        if ratio > 1 - 1e-4:
+            active.append(f"{name} (|{'dbeta' if name == 'omega_max' else 'tau_rw'}| reaches {ratio:.6f} of the limit)")
+    report = {
+        "status": sol.status,
+        "ok": out.ok,
+        "message": out.message,
+        "case": spec.case,
+        "iterations": sol.iterations,
+        "objective": sol.objective,
+        "infeasibility": sol.infeasibility,
+        "wall_time_s": sol.wall_time_s,
+        "tuned": {(_short(n) if n != "K_drag" else n): v for n, v in sol.params.items()},
+        "start": {(_short(n) if n != "K_drag" else n): v[2] for n, v in spec.variables.items()},
+        "bounds": {(_short(n) if n != "K_drag" else n): [v[0], v[1]] for n, v in spec.variables.items()},
+        "gradient": grad,
+        "gradient_note": "d criterion / d value at the solution: minus IPOPT's bound multipliers (zero where no bound is active)",
+        "active": active,
+        "limits_ratio": sol.limits,
+        "criterion_empirical": out.empirical["criterion"],
+        "criterion_tuned_resimulated": out.resim["criterion_sim"],
+        "improvement": 1 - out.resim["criterion_sim"] / out.empirical["criterion"],
+        "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
+        "resimulation": out.resim,
+        "nlp": {"variables": sol.n_variables, "constraints": sol.n_constraints, "jacobian_nonzeros": sol.jac_nnz},
+        "ipopt_log": log_path.name,
+    }
+    _figures(out, outdir)
+    atomic_write_text(outdir / "tune.json", json_text(report))
+    tuned_path = outdir / "tuned.yaml"
+    if out.ok:
+        atomic_write_text(tuned_path, tuned_fragment(out, str(path)))
+    elif tuned_path.exists():
+        tuned_path.unlink()  # a stale fragment must not pass for this run's result
+    if getattr(args, "json", False):
+        print(json.dumps(json.loads(json_text(report))))
+    elif not getattr(args, "quiet", False):
+        gains = ", ".join(f"{k} = {v:.6g}" for k, v in report["tuned"].items())
+        print(f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}")
+        print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
+              f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
+    if not out.ok:
+        raise TuningError(f"tuning failed: {out.message} (no tuned.yaml written; see {outdir / 'tune.json'})")
+    return 0
+
+
+def run_compare(args) -> int:
+    path = Path(args.problem)
+    pf = load_problem(path)
+    spec = parse_tune(pf, str(path))
+    outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
+    tuned_path = Path(args.tuned) if args.tuned else outdir / "tuned.yaml"
+    if not tuned_path.exists():
+        raise ProblemFileError(str(tuned_path), "", "no such file (run hopper-opt tune first, or give --tuned)")
+    frag = yaml.safe_load(tuned_path.read_text()) or {}
+    case = args.case or frag.get("case") or spec.case
+    if case not in pf.cases:
+        raise ProblemFileError(str(path), "--case", f"no case {case!r}")
+    tuned_pf = load_problem(path, gains_as_sets(tuned_path))
+    emp_prob, tun_prob = pf.cases[case], tuned_pf.cases[case]
+    rows = {}
+    results = {}
+    for label, prob in (("empirical", emp_prob), ("tuned", tun_prob)):
+        res = simulate_problem(prob)
+        if not res.ok:
+            raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
+        t0, _, a0 = _start_state(prob, res, spec)
+        _, t1 = phase_plan(res, spec, t0)
+        crit = criterion_of_run(res, spec, t0, t1)
+        rows[label] = _compare_metrics(prob, res, crit, spec, t0, t1)
+        results[label] = res
+    report = {"problem": pf.name, "case": case, "criterion_definition": __doc__.split("\n\n")[1].strip(),
+              "empirical": rows["empirical"], "tuned": rows["tuned"]}  # fmt: skip
+    outdir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(outdir / "compare.json", json_text(report))
+    atomic_write_text(outdir / "compare.md", compare_table(report, spec))
+    _compare_figures(results, outdir, rows)
+    if not getattr(args, "quiet", False):
+        e, t = rows["empirical"]["criterion"], rows["tuned"]["criterion"]
+        print(f"{pf.name}/{case}: criterion {e:.6g} (empirical) vs {t:.6g} (tuned), {100 * (1 - t / e):.1f} % lower -> {outdir / 'compare.md'}")
+    return 0
+
+
+def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
+    m = res.metrics
+    run = res.run
+    sel = (run.t >= t0) & (run.t <= t1)
+    alpha = run.column("alpha")[sel]
+    gains = {k: prob.controllers["wheel"][k] for k in ("k_p", "k_d", "k_i")}
+    gains["K_drag"] = prob.parameters["K_drag"]
+    gains["law"] = prob.controllers["wheel"]["law"]
+    n_str = max(1, sum(e.name == "touchdown" for e in run.events if t0 < e.t <= t1))
+    E = run.column("E_drag")
+    e_drag = float(np.interp(t1, run.t, E) - np.interp(t0, run.t, E))
+    out = {
+        "gains": gains,
+        "criterion": crit["criterion"],
+        "horizon_s": [t0, t1],
+        "alpha_rms": float(np.sqrt(np.mean(alpha**2))),
+        "alpha_peak": float(np.max(np.abs(alpha))),
+        "dbeta_peak": crit["dbeta_peak"],
+        "dbeta_final": float(np.interp(t1, run.t, run.column("dbeta"))),
+        "tau_rw_peak": crit["tau_rw_peak"],
+        "drag_energy_per_stride": e_drag / n_str,
+        "omega_max": spec.omega_max,
+        "tau_max": spec.tau_max,
+        "limits_ok": bool(crit["dbeta_peak"] <= spec.omega_max and crit["tau_rw_peak"] <= spec.tau_max),
+        "full_horizon_metrics": m,
+    }
+    if res.strides:
+        st = [s for s in res.strides if t0 - 1e-9 <= s["t_apex"] <= t1]
+        w = [s["dbeta_apex"] for s in st]
+        out["dbeta_growth_per_stride"] = float(np.mean(np.diff(w))) if len(w) > 1 else 0.0
+        g = prob.controllers["gait"]
+        h = [s["apex_height"] for s in st[1:]] or [math.nan]
+        v = [s["apex_speed"] for s in st[1:]] or [math.nan]
+        out["apex_height_max_rel_err"] = float(np.max(np.abs(np.array(h) / g["apex_height"] - 1)))
+        out["apex_speed_max_rel_err"] = float(np.max(np.abs(np.array(v) / g["apex_speed"] - 1)))
+    else:
+        d = run.column("dbeta")[sel]
+        out["dbeta_growth_per_stride"] = None
+        out["dbeta_drift_last_s"] = float(np.polyfit(run.t[sel][-1000:], d[-1000:], 1)[0]) if d.size > 2 else 0.0
+    return out
+
+
+def compare_table(report: dict, spec: TuneSpec) -> str:
+    e, t = report["empirical"], report["tuned"]
+
+    def f(v, fmt="{:.4g}"):
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+    lines = [
+        f"# {report['problem']} / {report['case']}: empirical against tuned gains",
+        "",
+        f"Horizon {e['horizon_s'][0]:.4f} s to {e['horizon_s'][1]:.4f} s; limits |dbeta| <= {spec.omega_max:g} rad/s, |tau_rw| <= {spec.tau_max:g} N m.",
+        "",
+        "| | empirical | tuned | change |",
+        "|---|---|---|---|",
+    ]
+    gk = ["k_p", "k_d", "k_i", "K_drag"]
+    lines.append("| gains (k_p, k_d, k_i, K_drag) | " + ", ".join(f(e["gains"][k]) for k in gk) + " | "
+                 + ", ".join(f(t["gains"][k]) for k in gk) + " | |")  # fmt: skip
+    keys = [
+        ("criterion", "criterion"), ("alpha_rms", "RMS body angle [rad]"), ("alpha_peak", "peak body angle [rad]"),
+        ("dbeta_peak", "peak wheel speed [rad/s]"), ("dbeta_final", "final wheel speed [rad/s]"),
+        ("dbeta_growth_per_stride", "wheel-speed growth per stride [rad/s]"), ("tau_rw_peak", "peak wheel torque [N m]"),
+        ("drag_energy_per_stride", "drag energy per stride [J]"), ("apex_height_max_rel_err", "apex height error (max, rel.)"),
+        ("apex_speed_max_rel_err", "apex speed error (max, rel.)"),
+    ]  # fmt: skip
+    for k, lab in keys:
+        a, b = e.get(k), t.get(k)
+        ch = "-"
+        if isinstance(a, (int, float)) and isinstance(b, (int, float)) and a:
+            ch = f"{100 * (b / a - 1):+.1f} %"
+        lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
+    lines.append(f"| limits met | {e['limits_ok']} | {t['limits_ok']} | |")
+    lines += ["", "Criterion: " + report["criterion_definition"].replace("\n", " "), ""]
+    return "\n".join(lines) + "\n"
+
+
+def _compare_figures(results: dict[str, CaseResult], outdir: Path, rows) -> None:
+    import matplotlib.pyplot as plt
+
+    from .figures import plot_time
+
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    for ax, var in zip(axes, ("alpha", "dbeta", "tau_rw")):
+        plot_time(results, var, ax=ax, events=False)
+        t0, t1 = rows["tuned"]["horizon_s"]
+        ax.axvspan(t0, t1, color="0.93", zorder=0)
+    for ax in axes[:-1]:
+        ax.set_xlabel("")
+    fig.suptitle("Empirical against tuned gains (shaded: the tuning horizon)", fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, outdir / "compare.png")
+    plt.close(fig)
