@@ -89,7 +89,9 @@ __all__ = [
     "touchdown_angle",
 ]
 
+# Gauss-Legendre rule on [0, 1] (nodes, weights).
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(32)
+_GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
 _GL_X.flags.writeable = False
 _GL_W.flags.writeable = False
 
@@ -236,10 +238,11 @@ def touchdown_angle(psi_td, xi_td):
     xi_td [-] is the virtual leg length in units of rho_0 (xi_td*cos(psi_td) <= 1).
     The printed (3.11) loses the sign (NOTES).
     """
-    scalar = isinstance(psi_td, (float, int)) and isinstance(xi_td, (float, int))  # math: hot path
+    scalar = isinstance(psi_td, (float, int)) and isinstance(xi_td, (float, int))  # the hot path
     psi = psi_td if scalar else np.asarray(psi_td, dtype=float)
     arg = xi_td * math.cos(psi) if scalar else np.asarray(xi_td, dtype=float) * np.cos(psi)
-    if np.any(arg > 1.0 + 1e-12) or np.any(arg < -1.0):
+    bad = (arg > 1.0 + 1e-12) | (arg < -1.0)
+    if bad if scalar else np.any(bad):
         raise ValueError(f"xi_td*cos(psi_td) must be in [-1, 1], got {arg}")
     if scalar:
         return math.copysign(math.acos(min(max(arg, -1.0), 1.0)), psi) if psi != 0 else 0.0
@@ -464,35 +467,59 @@ def _rest_length(psi, D: float, xp=np, curvature: bool = False):
     return D * s + root, slope, curv
 
 
-@dataclass(frozen=True, slots=True)
 class _Trajectory:
-    """xi(t) = P0 + P1 t + exp(-sig t)(A cos(wd t) + B sin(wd t)); psi from psi' = p(1 - 2(xi - 1))."""
+    """Closed-form approximate stance for one secant rate l1 of the rest length.
 
-    psi_td: float
-    p: float
-    w2: float
-    sig: float
-    wd: float
-    P0: float
-    P1: float
-    A: float
-    B: float
+    xi(t) = P0 + P1 t + exp(-sig t)(A cos(wd t) + B sin(wd t)) solves
+    xi'' + c xi' + w2 (xi - 1) = p^2 - 1 + kappa (xi_td + l1 t - 1) + c l1 from
+    (xi_td, dxi_td), sig = c/2, wd = sqrt(w2 - sig^2); psi from
+    psi' = p(1 - 2(xi - 1)) integrated in closed form.
+    """
 
-    def state(self, t, xp=np):
-        """(xi, xi', xi'', psi, psi') at t (closed form); xp = math for a float, numpy for arrays."""
-        sig, wd, w2, A, B, p = self.sig, self.wd, self.w2, self.A, self.B, self.p
-        e = xp.exp(-sig * t)
-        sn, cs = xp.sin(wd * t), xp.cos(wd * t)
+    __slots__ = (
+        "p",
+        "sig",
+        "wd",
+        "P0",
+        "P1",
+        "A",
+        "B",
+        "ca",
+        "sa",
+        "cb",
+        "sb",
+        "k0",
+        "k1",
+        "k2",
+        "kh",
+        "kc",
+    )
+
+    def __init__(self, psi_td, p, w2, sig, wd, xi_td, dxi_td, kappa, c, l1):
+        P1 = kappa * l1 / w2
+        P0 = 1.0 + (p * p - 1.0 + kappa * (xi_td - 1.0) + c * (l1 - P1)) / w2
+        A = xi_td - P0
+        B = (dxi_td - P1 + sig * A) / wd
         ca, sa = wd * B - sig * A, -(sig * B + wd * A)  # xi' = P1 + e*(ca*cos + sa*sin)
-        x = self.P0 + self.P1 * t + e * (A * cs + B * sn)
-        dx = self.P1 + e * (ca * cs + sa * sn)
-        ddx = e * ((wd * sa - sig * ca) * cs - (sig * sa + wd * ca) * sn)
-        ic = (e * (wd * sn - sig * cs) + sig) / w2
-        is_ = (wd - e * (sig * sn + wd * cs)) / w2
-        ps = self.psi_td + p * (
-            (1.0 - 2.0 * (self.P0 - 1.0)) * t - self.P1 * t * t - 2.0 * (A * ic + B * is_)
-        )
-        return x, dx, ddx, ps, p * (3.0 - 2.0 * x)
+        q2 = 2.0 * p / w2
+        self.p, self.sig, self.wd, self.P0, self.P1, self.A, self.B = p, sig, wd, P0, P1, A, B
+        self.ca, self.sa = ca, sa
+        self.cb, self.sb = wd * sa - sig * ca, -(sig * sa + wd * ca)  # xi'' = e*(cb*cos + sb*sin)
+        # psi = k0 + t*(k1 - k2*t) - kh*e*sin - kc*(1 - e*cos)
+        self.k0, self.k1, self.k2 = psi_td, p * (3.0 - 2.0 * P0), p * P1
+        self.kh, self.kc = q2 * (A * wd - B * sig), q2 * (A * sig + B * wd)
+
+    def state(self, t, xp=np, rates=False):
+        """(xi, xi', psi) at t, with rates=True also (xi'', psi'); xp = math for a float, numpy for arrays."""
+        e = xp.exp(-self.sig * t)
+        wt = self.wd * t
+        es, ec = e * xp.sin(wt), e * xp.cos(wt)
+        x = (self.P0 + self.P1 * t) + (self.A * ec + self.B * es)
+        dx = self.P1 + (self.ca * ec + self.sa * es)
+        ps = (self.k0 + t * (self.k1 - self.k2 * t)) - (self.kh * es + self.kc * (1.0 - ec))
+        if not rates:
+            return x, dx, ps
+        return x, dx, ps, self.cb * ec + self.sb * es, self.p * (3.0 - 2.0 * x)
 
 
 def _spring_force(traj: _Trajectory, t, D: float, kappa: float, c: float, xp=np, rate=False):
@@ -501,11 +528,12 @@ def _spring_force(traj: _Trajectory, t, D: float, kappa: float, c: float, xp=np,
     rho' = xi' - l' with l' = l_psi(psi)*p/xi^2.  Returns (F_s, l', rho'), and
     with rate=True also dF_s/dt (psi' of the closed form; for Newton on liftoff).
     """
-    x, dx, ddx, ps, dps = traj.state(t, xp)
     p = traj.p
     if not rate:
+        x, dx, ps = traj.state(t, xp)
         l, lp = _rest_length(ps, D, xp)
     else:
+        x, dx, ps, ddx, dps = traj.state(t, xp, rates=True)
         l, lp, lpp = _rest_length(ps, D, xp, curvature=True)
     q = p / (x * x)
     ld = lp * q
@@ -524,13 +552,14 @@ def _liftoff_time(force, half: float, t_guess: float | None) -> float:
     by a scan of 0.1*half steps from 0.4*half (from 0.02*half for unusually
     short stances) up to 4*half and solved by Newton kept inside the bracket
     (bisection when a step would leave it).  With t_guess (the liftoff of a
-    nearby stance) plain Newton from there comes first; it is accepted if it
-    converges to a downward crossing before 1.5*half: the radial motion is a
-    damped oscillation of period 2*half, so the spring cannot unload, reload
-    and unload again that early, and such a crossing is the first one.
+    nearby stance) plain Newton from there comes first; its root is taken if
+    the scan interval around it has the sign change and it lies before
+    1.5*half (the radial motion is a damped oscillation of period 2*half, so
+    the spring cannot unload, reload and unload again that early and the
+    scan would stop in that interval).
     """
-    t_max = 4.0 * half
-    if t_guess is not None and 0.0 < t_guess < 1.5 * half:
+    t_max, step, t_scan = 4.0 * half, 0.1 * half, 0.4 * half
+    if t_guess is not None and 0.0 < t_guess < t_max:
         t = t_guess
         for _ in range(12):
             f, df = force(t)
@@ -538,12 +567,15 @@ def _liftoff_time(force, half: float, t_guess: float | None) -> float:
                 break
             dt = f / df
             t -= dt
-            if not (0.02 * half < t < 1.5 * half):
+            if not (0.0 < t < t_max):
                 break
             if abs(dt) <= 1e-9 * t:  # quadratic convergence: the last step leaves ~1e-18
-                return t
-    step = 0.1 * half
-    a = 4.0 * step
+                if t_scan <= t < 1.5 * half:
+                    a = t_scan + step * math.floor((t - t_scan) / step)
+                    if force(a)[0] > 0.0 >= force(a + step)[0]:
+                        return t
+                break
+    a = t_scan
     fa = force(a)[0]
     if fa <= 0.0:  # unusually short stance: restart the scan near touchdown
         a = 0.02 * half
@@ -624,29 +656,23 @@ def slipt_stance_map(
         raise ValueError(f"damping c = {c} is overcritical for the stance (omega0^2 = {w2})")
     wd = math.sqrt(w2 - sig * sig)
     l1 = slope_td * p
-    base = 1.0 + (p * p - 1.0 + kappa * (xi_td - 1.0)) / w2
     half = math.pi / wd
 
     T = t_guess
     for _ in range(refinements + 1):
-        P1 = kappa * l1 / w2
-        P0 = base + c * (l1 - P1) / w2
-        A = xi_td - P0
-        B = (dxi - P1 + sig * A) / wd
-        traj = _Trajectory(psi_td, p, w2, sig, wd, P0, P1, A, B)
+        traj = _Trajectory(psi_td, p, w2, sig, wd, xi_td, dxi, kappa, c, l1)
 
         def force(t: float, traj: _Trajectory = traj) -> tuple[float, float]:
             f, _, _, df = _spring_force(traj, t, D, kappa, c, math, rate=True)
             return f, df
 
         T = _liftoff_time(force, half, T)
-        l1 = (_rest_length(traj.state(T, math)[3], D, math)[0] - xi_td) / T
+        l1 = (_rest_length(traj.state(T, math)[2], D, math)[0] - xi_td) / T
 
-    xi_lo, dxi_lo, _, psi_lo, _ = traj.state(T, math)
+    xi_lo, dxi_lo, psi_lo = traj.state(T, math)
     dpsi_lo = p / (xi_lo * xi_lo)
-    tq = 0.5 * T * (_GL_X + 1.0)
-    wq = 0.5 * T * _GL_W
-    fq, ldq, rdq = _spring_force(traj, tq, D, kappa, c, np)
+    wq = T * _GL_W
+    fq, ldq, rdq = _spring_force(traj, T * _GL_X, D, kappa, c, np)
     W = float(wq @ (fq * ldq))
     rate = float(wq @ (rdq * rdq))
     dy, z, vy, vz = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo)
@@ -724,7 +750,9 @@ def _xi_range(
     return bounds[0], hi
 
 
-def _solve_xi(residual, lo: float, hi: float, step: float = 0.02) -> tuple[float, bool]:
+def _solve_xi(
+    residual, lo: float, hi: float, step: float = 0.02, xtol: float = 1e-12
+) -> tuple[float, bool]:
     """Largest-xi root of residual (hip work minus requirement, decreasing in xi) on [lo, hi].
 
     Scans down from hi (the hip work grows as xi_td falls); where the model has
@@ -744,7 +772,7 @@ def _solve_xi(residual, lo: float, hi: float, step: float = 0.02) -> tuple[float
         if not math.isfinite(r):
             return x_prev, True
         if r >= 0.0:
-            return brentq(residual, float(x), x_prev, xtol=1e-12), False
+            return brentq(residual, float(x), x_prev, xtol=xtol), False
         x_prev = float(x)
     return lo, True
 
@@ -814,13 +842,11 @@ def predict_apex(
     scale = math.sqrt(2.0 * kin) / math.hypot(st.vy_lo, st.vz_lo)
     vy, vz = st.vy_lo * scale, st.vz_lo * scale
     z_next = st.z_lo + 0.5 * max(vz, 0.0) ** 2
-    return ApexPrediction(
-        z_next, vy, st.hip_work, st.rate_integral, e_lo, v_td, True, st.t_stance
-    )
+    return ApexPrediction(z_next, vy, st.hip_work, st.rate_integral, e_lo, v_td, True, st.t_stance)
 
 
 def _root_decreasing(
-    f, lo: float, hi: float, guess: float | None = None, step: float = 0.05
+    f, lo: float, hi: float, guess: float | None = None, step: float = 0.05, xtol: float = 1e-12
 ) -> tuple[float, bool]:
     """Root of a decreasing f on [lo, hi]: bracket outward from guess, then brentq; (x, clipped).
 
@@ -844,7 +870,7 @@ def _root_decreasing(
             break
         if f1 * f0 <= 0.0:
             a, b = (x0, x1) if x0 < x1 else (x1, x0)
-            return brentq(f, a, b, xtol=1e-12), False
+            return brentq(f, a, b, xtol=xtol), False
         x0, f0 = x1, f1
         step *= 2.0
 
@@ -870,20 +896,29 @@ def _psi_domain(
 
 
 def neutral_angle(
-    kappa: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, psi_max: float = 1.2
+    kappa: float,
+    z_apex: float,
+    dy_apex: float,
+    dz_apex: float = 0.0,
+    psi_max: float = 1.2,
+    xtol: float = 1e-12,
 ) -> float:
     """Neutral touchdown angle (3.34) [rad] of the passive map (xi_td = 1, no losses).
 
     The psi_td for which the predicted next apex speed equals the current one
-    (brentq on the difference; argmin of its square if no sign change).
+    (brentq on the difference, to xtol; argmin of its square if no sign change).
     """
     side = 1.0 if dy_apex >= 0 else -1.0
     lo, hi = _psi_domain(z_apex, dz_apex, 1.0, psi_max, side)
+    t_hint: list[float | None] = [None]  # stance time of the last evaluation: the next guess
 
     def f(psi: float) -> float:
-        return predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None).dy - dy_apex
+        pr = predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None, t_guess=t_hint[0])
+        if math.isfinite(pr.t_stance):
+            t_hint[0] = pr.t_stance
+        return pr.dy - dy_apex
 
-    return _root_decreasing(f, lo, hi)[0]
+    return _root_decreasing(f, lo, hi, xtol=xtol)[0]
 
 
 def _fd_jacobian(fun, x0: float, x1: float, h: float = 1e-6) -> tuple[float, float, float, float]:
@@ -900,9 +935,10 @@ def _broyden(
     """Root of fun: (x0, x1) -> (r0, r1) by Newton steps with Broyden's (good) Jacobian update.
 
     jac = (d r0/d x0, d r0/d x1, d r1/d x0, d r1/d x1), an estimate at the start.
-    Returns (x0, x1, jac) at the first point whose Newton step is below tol in
-    both components (superlinear convergence: the error is well below tol),
-    or None (residual undefined, singular Jacobian or no convergence).
+    A step into a region where fun is undefined (nan) is halved.  Returns
+    (x0, x1, jac) at the first point whose Newton step is below tol in both
+    components (superlinear convergence: the error is well below tol), or None
+    (residual undefined, singular Jacobian or no convergence).
     """
     a, b, c, d = jac
     r0, r1 = fun(x0, x1)
@@ -914,8 +950,14 @@ def _broyden(
         s1 = (c * r0 - a * r1) / det
         if abs(s0) <= tol and abs(s1) <= tol:
             return x0, x1, (a, b, c, d)
+        for _ in range(6):  # halve the step where the residual is undefined
+            n0, n1 = fun(x0 + s0, x1 + s1)
+            if math.isfinite(n0) and math.isfinite(n1):
+                break
+            s0, s1 = 0.5 * s0, 0.5 * s1
+        else:
+            return None
         x0, x1 = x0 + s0, x1 + s1
-        n0, n1 = fun(x0, x1)
         ss = s0 * s0 + s1 * s1
         u0 = (n0 - r0 - a * s0 - b * s1) / ss
         u1 = (n1 - r1 - c * s0 - d * s1) / ss
@@ -987,6 +1029,11 @@ class _WarmStart:
     xi: float
     jac: tuple[float, float, float, float] | None
     t_stance: float
+
+
+COLD_XTOL = 1e-4
+COLD_MODE = "raibert_fixed"
+WARM_MODE = "stored"
 
 
 class GaitController:
@@ -1144,18 +1191,18 @@ class GaitController:
         def residuals(psi: float, xi: float) -> tuple[float, float]:
             return energy_residual(psi, xi), speed_residual(psi, xi)
 
-        def solve_energy(psi: float) -> tuple[float, bool]:
+        def solve_energy(psi: float, xtol: float = 1e-12) -> tuple[float, bool]:
             lo, hi = _xi_range(psi, z, dz, P.xi_bounds)
-            return _solve_xi(lambda xi: energy_residual(psi, xi), lo, hi)
+            return _solve_xi(lambda xi: energy_residual(psi, xi), lo, hi, xtol=xtol)
 
         def solve_speed(xi: float, guess: float) -> tuple[float, bool]:
             lo, hi = _psi_domain(z, dz, xi, P.psi_max, side)
             return _root_decreasing(lambda psi: speed_residual(psi, xi), lo, hi, guess=guess)
 
-        def neutral() -> float:
+        def neutral(xtol: float = 1e-12) -> float:
             if side > 0:
-                return neutral_angle(kap, z, dy, dz, P.psi_max)
-            return -neutral_angle(kap, z, -dy, dz, P.psi_max)
+                return neutral_angle(kap, z, dy, dz, P.psi_max, xtol)
+            return -neutral_angle(kap, z, -dy, dz, P.psi_max, xtol)
 
         def interior(sol: tuple[float, float, tuple[float, ...]] | None) -> bool:
             # An interior root, on the branches the 1-D solves take: the energy residual
@@ -1175,11 +1222,26 @@ class GaitController:
 
         sol = None
         if warm is not None:
-            jac = warm.jac if warm.jac is not None else _fd_jacobian(residuals, warm.psi, warm.xi)
+            jac = warm.jac
+            if jac is None or WARM_MODE == "fd":
+                jac = _fd_jacobian(residuals, warm.psi, warm.xi)
             sol = _broyden(residuals, warm.psi, warm.xi, jac)
-        if not interior(sol):
-            psi0 = neutral()
-            xi0 = solve_energy(psi0)[0]
+        if not interior(sol):  # cold start: rough 1-D solves give the start
+            if COLD_MODE == "neutral":
+                psi0 = neutral(COLD_XTOL)
+                xi0 = solve_energy(psi0, COLD_XTOL)[0]
+            else:
+                lo_, hi_ = _psi_domain(z, dz, 0.95, P.psi_max, side)
+                psi0 = side * math.asin(min(0.5 * abs(dy) * math.pi / math.sqrt(kap), 0.9))
+                psi0 = min(max(psi0, lo_), hi_)
+                if COLD_MODE == "raibert_secant":
+                    xlo, xhi = _xi_range(psi0, z, dz, P.xi_bounds)
+                    r_hi = energy_residual(psi0, xhi)
+                    r_lo = energy_residual(psi0, xhi - 0.05)
+                    xi0 = xhi - 0.05 * r_hi / (r_hi - r_lo)
+                    xi0 = min(max(xi0, xlo), xhi - 1e-3)
+                else:
+                    xi0 = 0.95
             sol = _broyden(residuals, psi0, xi0, _fd_jacobian(residuals, psi0, xi0))
         if interior(sol):
             psi, xi, jac = sol
@@ -1189,9 +1251,7 @@ class GaitController:
             jac = None
         pr = predict(psi, xi)
         clipped = bool(clip_e or clip_s or not pr.feasible)
-        self._warm = (
-            None if clipped else _WarmStart(side, float(psi), float(xi), jac, pr.t_stance)
-        )
+        self._warm = None if clipped else _WarmStart(side, float(psi), float(xi), jac, pr.t_stance)
         loss = model_loss(pr) if math.isfinite(pr.rate_integral) else bias
         w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0
         theta = float(touchdown_angle(psi, xi))

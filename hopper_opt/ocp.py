@@ -34,6 +34,11 @@ class Phase:
     params: np.ndarray  # parameter vector in force (decision entries are replaced)
     duration_guess: float
     fixed_duration: float | None = None
+    # The simulator arms a guard only once its witness is positive (a witness that
+    # starts at or below zero is ignored): after liftoff, the flight hip PD first
+    # pushes the toe slightly into the ground.  The mode sign is held from the
+    # node at this time (s after the phase start) on, as the simulator does.
+    armed_after: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,9 @@ class OcpOptions:
     intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
     steps: int = 4  # RK4 steps per interval
     duration_bounds: tuple[float, float] = (0.3, 3.0)  # relative to the guess
+    # hard limits are held at the nodes with this relative back-off, so that they
+    # also hold between the nodes (checked by the re-simulation)
+    limit_margin: float = 0.01
     ipopt: dict = field(default_factory=dict)
 
 
@@ -152,10 +160,16 @@ class MultiPhaseOcp:
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self.idx: dict[str, object] = {}
         names = list(self.decision)
-        p_dec = MX.sym("p_dec", len(names))
-        w.append(p_dec)
-        lbw += [self.decision[n][0] for n in names]
-        ubw += [self.decision[n][1] for n in names]
+        # decision parameters scaled to [0, 1] between their bounds (K_drag ~ 1e-4
+        # and k_i ~ 1e3 would otherwise differ by seven orders of magnitude)
+        lo = np.array([self.decision[n][0] for n in names])
+        hi = np.array([self.decision[n][1] for n in names])
+        self.p_lo, self.p_span = lo, hi - lo
+        u_dec = MX.sym("u_dec", len(names))
+        p_dec = ca.DM(lo) + ca.DM(hi - lo) * u_dec
+        w.append(u_dec)
+        lbw += [0.0] * len(names)
+        ubw += [1.0] * len(names)
         T_vars, node_vars = [], []
         x_prev_end = None
         total_T = 0
@@ -196,15 +210,17 @@ class MultiPhaseOcp:
             ubg += [0.0] * (nx * N)
             xs = Xk[: nx - 1, :]
             # mode signs held inside (z_t >= 0 in flight, F_z^ground >= 0 in stance)
-            if ph.mode in self.mode_path:
-                mp = self.mode_path[ph.mode].map(N - 1)(xs[:, 1:N], ca.repmat(Pk, 1, N - 1))
+            j0 = 1 + int(np.ceil(N * ph.armed_after / ph.duration_guess)) if ph.armed_after > 0 else 1
+            if ph.mode in self.mode_path and j0 < N:
+                n_in = N - j0
+                mp = self.mode_path[ph.mode].map(n_in)(xs[:, j0:N], ca.repmat(Pk, 1, n_in))
                 g.append(ca.vec(mp))
-                lbg += [0.0] * (N - 1)
-                ubg += [np.inf] * (N - 1)
+                lbg += [0.0] * n_in
+                ubg += [np.inf] * n_in
             for name, fn in self.path.items():
                 v = fn.map(N + 1)(xs, ca.repmat(Pk, 1, N + 1))
                 g.append(ca.vec(v))
-                b = self.path_bounds[name]
+                b = self.path_bounds[name] * (1 - opt.limit_margin)
                 lbg += [-b] * (N + 1)
                 ubg += [b] * (N + 1)
             xe = Xk[: nx - 1, N]
@@ -256,7 +272,7 @@ class MultiPhaseOcp:
         """Initial guess by forward RK4 roll-out of the plan with the start gains."""
         names = self.names
         p0 = np.array([self.decision[n][2] for n in names])
-        parts = [p0]
+        parts = [(p0 - self.p_lo) / self.p_span]
         x = np.concatenate([self.x0, [0.0]])
         for k, ph in enumerate(self.phases):
             N = self.options.intervals[ph.mode]
@@ -299,7 +315,8 @@ class MultiPhaseOcp:
         wopt = np.asarray(res["x"]).ravel()
         parts = self._unpack(wopt)
         pd = np.asarray(parts[0]).ravel()
-        lam = np.asarray(res["lam_x"]).ravel()[: len(self.names)]
+        # d J / d p = -lam_u / (upper - lower) for the scaled parameters u
+        lam = np.asarray(res["lam_x"]).ravel()[: len(self.names)] / self.p_span
         gval = np.asarray(res["g"]).ravel()
         viol = np.maximum(self.lbg - gval, 0) + np.maximum(gval - self.ubg, 0)
         bviol = np.maximum(self.lbw - wopt, 0) + np.maximum(wopt - self.ubw, 0)
@@ -371,6 +388,7 @@ class _Recorder(ca.Callback):
         self.history["objective"].append(f)
         self.history["infeasibility"].append(inf)
         if self.user is not None:
-            pd = np.asarray(d["x"]).ravel()[: len(self.ocp.names)]
+            u = np.asarray(d["x"]).ravel()[: len(self.ocp.names)]
+            pd = self.ocp.p_lo + self.ocp.p_span * u
             self.user(len(self.history["objective"]) - 1, f, inf, dict(zip(self.ocp.names, pd)))
         return [0]

@@ -235,6 +235,21 @@ def _start_state(prob: Problem, res: CaseResult, spec: TuneSpec):
     return a0.t, x0, a0
 
 
+def _armed_after(run, mode: str, ta: float, tb: float) -> float:
+    """Time after ta at which the mode's witness (z_t in flight, F_z^ground in
+    stance) first becomes positive in the run: when the simulator arms it."""
+    sel = (run.t > ta + 1e-12) & (run.t < tb - 1e-12)
+    if mode == "flight":
+        w = run.column("z_t")[sel]
+    else:
+        w = run.outputs()["F_ground_z"][sel]
+    t = run.t[sel]
+    pos = np.nonzero(w > 0)[0]
+    if pos.size == 0 or pos[0] == 0:
+        return 0.0
+    return float(t[pos[0]] - ta)
+
+
 def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase], float]:
     """Phases (mode, ending guard, parameters, duration) of the empirical run."""
     run = res.run
@@ -250,7 +265,8 @@ def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase],
             break
         rowp = int(np.searchsorted(run.t, t_prev + 1e-12)) - 1
         params = run.P[max(rowp, 0)].copy()
-        phases.append(Phase(mode=mode, end_guard=e.name, params=params, duration_guess=e.t - t_prev))
+        phases.append(Phase(mode=mode, end_guard=e.name, params=params, duration_guess=e.t - t_prev,
+                            armed_after=_armed_after(run, mode, t_prev, e.t)))  # fmt: skip
         t_prev, mode = e.t, e.mode_after
         if e.name == "apex":
             n_apex += 1
@@ -278,15 +294,13 @@ class TuneOutcome:
     message: str
 
 
-def _resimulate(prob: Problem, spec: TuneSpec, gains: dict[str, float], t0: float, t1: float, start_event) -> CaseResult:
-    """The event simulation of a case with the given gains over [t0, t1]."""
+def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
+    """The case re-simulated from its own initial state with the given gains, up
+    to just past t1 (the same run as the empirical one, so the gait controller's
+    stride commands and its loss-estimate history are the same)."""
     dt = prob.simulation.dt
-    if start_event is not None:
-        names = monopod_system(*laws_of(prob)).state_names
-        init = {n: float(start_event.x_post[names.index(n)]) for n in prob.initial_state}
-        horizon = math.ceil((t1 - t0) / dt + 2) * dt
-        prob = dataclasses.replace(prob, initial_state=init,
-                                   simulation=dataclasses.replace(prob.simulation, horizon=horizon))  # fmt: skip
+    horizon = min(prob.simulation.horizon, math.ceil(t1 / dt + 2) * dt)
+    prob = dataclasses.replace(prob, simulation=dataclasses.replace(prob.simulation, horizon=horizon))
     return simulate_problem(prob, overrides=gains)
 
 
@@ -297,7 +311,7 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     base = simulate_problem(prob, overrides=start)
     if not base.ok:
         raise TuningError(f"the simulation at the start values did not complete: {base.run.stop_reason}")
-    t0, x0, a0 = _start_state(prob, base, spec)
+    t0, x0, _ = _start_state(prob, base, spec)
     phases, t1 = phase_plan(base, spec, t0)
     system = monopod_system(*laws_of(prob), smooth_eps=SMOOTH_EPS)
     system = dataclasses.replace(system, values=parameter_values(prob))
@@ -323,9 +337,8 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
     sol = ocp.solve(w0, ip, callback=progress)
     empirical = criterion_of_run(base, spec, t0, t1)
-    tuned_res = _resimulate(prob, spec, sol.params, t0, t1, a0)
-    resim = check_resimulation(ocp, sol, tuned_res, spec, t0 if a0 is None else 0.0,
-                               (t1 - t0) if a0 is not None else t1)  # fmt: skip
+    tuned_res = _resimulate(prob, sol.params, t1)
+    resim = check_resimulation(ocp, sol, tuned_res, spec, t0, t1 - t0)
     msgs = []
     if not sol.success:
         msgs.append(f"IPOPT ended with {sol.status}")
@@ -367,6 +380,7 @@ def check_resimulation(ocp: MultiPhaseOcp, sol: OcpSolution, res: CaseResult, sp
     ends = np.cumsum(sol.durations)[: len(want)]
     dur_err = float(np.max(np.abs(np.diff(np.concatenate([[0], t_ev])) - np.diff(np.concatenate([[0], ends]))))) if want else 0.0
     st_err = 0.0
+    by_state: dict[str, float] = {}
     j = 0
     for k, ph in enumerate(ocp.phases):
         x_ocp = sol.nodes[k][-1, : len(OCP_STATES)]
@@ -374,12 +388,16 @@ def check_resimulation(ocp: MultiPhaseOcp, sol: OcpSolution, res: CaseResult, sp
             x_sim = events[j].x_pre[sel]
             j += 1
         else:
-            row = int(np.argmin(np.abs(run.t - (t_start + ends[-1] if len(ends) else span))))
+            row = int(np.argmin(np.abs(run.t - (t_start + float(np.sum(sol.durations))))))
             x_sim = run.X[row, sel]
         scale = np.maximum(1.0, np.abs(x_sim))
-        st_err = max(st_err, float(np.max(np.abs(x_ocp - x_sim) / scale)))
+        err = np.abs(x_ocp - x_sim) / scale
+        st_err = max(st_err, float(np.max(err)))
+        for n, v in zip(OCP_STATES, err):
+            by_state[n] = max(by_state.get(n, 0.0), float(v))
     out["max_duration_mismatch_s"] = dur_err
     out["max_state_mismatch"] = st_err
+    out["state_mismatch_by_state"] = by_state
     out["state_tol"] = spec.state_tol
     out["duration_tol"] = spec.duration_tol
     why = []
@@ -468,7 +486,7 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
     plt.close(fig)
     # OCP nodes over the re-simulation
     run = out.tuned_result.run
-    t_shift = out.t0 if out.resim.get("from_apex") is False else 0.0
+    t_shift = out.t0
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     idx = {n: OCP_STATES.index(n) for n in ("alpha", "dbeta", "z_b")}
     for ax, n, lab in zip(axes, ("alpha", "dbeta", "z_b"), (r"$\alpha$ [rad]", r"$\dot\beta$ [rad/s]", "$z_b$ [m]")):
@@ -581,7 +599,7 @@ def run_compare(args) -> int:
         res = simulate_problem(prob)
         if not res.ok:
             raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
-        t0, _, a0 = _start_state(prob, res, spec)
+        t0, _, _ = _start_state(prob, res, spec)
         _, t1 = phase_plan(res, spec, t0)
         crit = criterion_of_run(res, spec, t0, t1)
         rows[label] = _compare_metrics(prob, res, crit, spec, t0, t1)
