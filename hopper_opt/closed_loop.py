@@ -65,16 +65,38 @@ class HybridSystem:
 
 
 # Extra closed-loop states of the monopod, after the 12 of Table 4.1.
-MONOPOD_EXTRA = ("int_alpha", "y_v", "W_hip", "W_rw", "E_damper", "E_drag", "E_impact")
+MONOPOD_EXTRA = ("int_alpha", "y_v", "W_hip", "W_rw", "E_damper", "E_drag", "E_impact", "J")
 MONOPOD_GAINS = (
     "wheel.k_p", "wheel.k_d", "wheel.k_i",
     "hip.k_p", "hip.k_d", "hip.angle",
     "gait.theta_td", "gait.psi_td",
+    "crit.w_alpha", "crit.w_omega", "crit.w_tau", "crit.w_drag", "crit.omega_max", "crit.tau_max",
 )  # fmt: skip
+# the tuning criterion's weights are off (0) unless a tuning sets them
+CRITERION_DEFAULTS = {
+    "crit.w_alpha": 0.0, "crit.w_omega": 0.0, "crit.w_tau": 0.0, "crit.w_drag": 0.0,
+    "crit.omega_max": 1.0, "crit.tau_max": 1.0,
+}  # fmt: skip
 WHEEL_LAWS = ("none", "pd", "pid")
 HIP_LAWS = ("none", "standing_pd", "constant_angle_pd", "gait")
 PENDULUM_LAWS = ("none", "pd", "pd_wheel_speed")
 PENDULUM_GAINS = ("pendulum.k_p", "pendulum.k_d", "pendulum.k_w", "pendulum.w_d", "tau_d")
+
+
+def criterion_integrand(xs: dict, pv: dict, tau_rw: SX, smooth_eps: float = 0.0) -> SX:
+    """Integrand of the tuning criterion (tune.py), J' [1]:
+
+    w_alpha alpha^2 + w_omega (beta'/omega_max)^2 + w_tau (tau_rw/tau_max)^2
+    + w_drag K_drag |beta'|^3, weights and limits are the ``crit.*`` parameters.
+    """
+    w = xs["dbeta"]
+    aw = ca.sqrt(w * w + smooth_eps**2) if smooth_eps > 0 else ca.fabs(w)
+    return (
+        pv["crit.w_alpha"] * xs["alpha"] ** 2
+        + pv["crit.w_omega"] * (w / pv["crit.omega_max"]) ** 2
+        + pv["crit.w_tau"] * (tau_rw / pv["crit.tau_max"]) ** 2
+        + pv["crit.w_drag"] * pv["K_drag"] * aw**3
+    )
 
 
 def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> HybridSystem:
@@ -143,8 +165,9 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> Hyb
         acc = [sol["dd" + n] for n in ("y_b", "z_b", "y_t", "z_t", "beta", "alpha")]
         pw = model.powers()
         extra = ca.vertcat(
-            alpha, 0, pw["hip"], pw["wheel"], pw["damper"], pw["drag"], 0
-        )  # int_alpha, y_v, accounts
+            alpha, 0, pw["hip"], pw["wheel"], pw["damper"], pw["drag"], 0,
+            criterion_integrand(xs, pv, tau_rw, smooth_eps),
+        )  # int_alpha, y_v, energy accounts, tuning criterion  # fmt: skip
         f = ca.vertcat(x12[6:12], *acc, extra)
         if mode == "stance":  # the toe is pinned: no drift of its position
             f[2] = 0

@@ -20,7 +20,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-
 SX = ca.SX
 
 

@@ -46,10 +46,15 @@ What the thesis prints and what is reconstructed (each docstring says which):
 * Reconstructed: the speed map uses the direction of the predicted liftoff
   velocity and its magnitude from the energy balance E_lo = E_td + W - E_loss.
 * (3.11) with the sign: theta_td = sign(psi_td)*arccos(xi_td*cos(psi_td)).
-* Reconstructed: psi_td and xi_td are solved together: a fixed point of the
-  two 1-D solves (3.36) (speed, brentq on the difference) and W(xi_td) = dE
-  (energy, brentq), secant-accelerated, started at the neutral angle (3.34) of
-  the passive map; the thesis solves xi_td at the neutral angle only.
+* Reconstructed: psi_td and xi_td are solved together, as the root of the
+  speed residual (3.36) (predicted next apex speed minus target) and the
+  energy residual W(xi_td) - dE: Newton steps with Broyden updates, started
+  from the previous stride's solution (warm start) or from Raibert's
+  neutral-point estimate.  Where that finds no interior root (a bound is
+  active) the fixed point of the two 1-D solves (speed, brentq on the
+  difference; energy, brentq), secant-accelerated from the neutral angle
+  (3.34) of the passive map, gives the clipped commands.  The thesis solves
+  xi_td at the neutral angle only.
 
 Limits: the (3.18) torque injects energy only while the body sweeps past the
 virtual toe (W ~ D * psi sweep), so hopping in place or reversing the running
@@ -433,7 +438,8 @@ class SlipTStance:
     position (dy_lo, z_lo) relative to v and velocity (vy_lo, vz_lo) at liftoff
     as the model predicts them; hip_work = int tau*phi' dt (3.29) [m g rho_0];
     rate_integral = int rho'^2 dt (the damping loss is c times it);
-    theta_td, D = y_v - y_t (virtual minus physical toe) [rho_0].
+    theta_td, D = y_v - y_t (virtual minus physical toe) [rho_0];
+    liftoff_times the liftoff time of each refinement pass (the last is t_stance).
     """
 
     t_stance: float
@@ -449,6 +455,7 @@ class SlipTStance:
     rate_integral: float
     theta_td: float
     D: float
+    liftoff_times: tuple[float, ...] = ()
 
 
 def _rest_length(psi, D: float, xp=np, curvature: bool = False):
@@ -510,7 +517,7 @@ class _Trajectory:
         self.kh, self.kc = q2 * (A * wd - B * sig), q2 * (A * sig + B * wd)
 
     def state(self, t, xp=np, rates=False):
-        """(xi, xi', psi) at t, with rates=True also (xi'', psi'); xp = math for a float, numpy for arrays."""
+        """(xi, xi', psi) at t, with rates=True also (xi'', psi'); xp: math (float) or numpy."""
         e = xp.exp(-self.sig * t)
         wt = self.wd * t
         es, ec = e * xp.sin(wt), e * xp.cos(wt)
@@ -569,7 +576,7 @@ def _liftoff_time(force, half: float, t_guess: float | None) -> float:
             t -= dt
             if not (0.0 < t < t_max):
                 break
-            if abs(dt) <= 1e-9 * t:  # quadratic convergence: the last step leaves ~1e-18
+            if abs(dt) <= 1e-9 * t:  # quadratic convergence: error after this step ~dt^2
                 if t_scan <= t < 1.5 * half:
                     a = t_scan + step * math.floor((t - t_scan) / step)
                     if force(a)[0] > 0.0 >= force(a + step)[0]:
@@ -615,7 +622,7 @@ def slipt_stance_map(
     dz_td: float,
     c: float = 0.0,
     refinements: int = 2,
-    t_guess: float | None = None,
+    t_guess: float | tuple[float, ...] | None = None,
 ) -> SlipTStance:
     """Approximate SLIP-T stance under the (3.18) torque (dimensionless), spring kappa, damper c.
 
@@ -628,7 +635,12 @@ def slipt_stance_map(
     w = sqrt(kappa + 3p^2), has the closed-form solution
     xi = P0 + P1*t + exp(-c t/2)*(A*cos(wd t) + B*sin(wd t)), and
     psi' = p*(1 - 2(xi - 1)) integrates in closed form.  Liftoff when the
-    spring force is back to zero, F_s = 0 (1-D root).  Hip work (3.29) as
+    spring force is back to zero, F_s = 0 (1-D root: first sign change on a
+    scan, then Newton with the closed-form dF_s/dt; with t_guess, a start for
+    the first pass or for each pass (the liftoff_times of a nearby stance),
+    Newton starts there and two scan points confirm the bracket: the same
+    root, see :func:`_liftoff_time`; later passes start from the previous
+    pass's root).  Hip work (3.29) as
     int F_s*dl/dt dt (tau*phi' = F_xi*xi' - F_s*rho' with F_xi ~= F_s,
     rho' ~= xi' - l'), and int rho'^2 dt, by Gauss-Legendre quadrature along
     the approximate trajectory with l' = l_psi(psi)*p/xi^2.
@@ -658,15 +670,18 @@ def slipt_stance_map(
     l1 = slope_td * p
     half = math.pi / wd
 
-    T = t_guess
-    for _ in range(refinements + 1):
+    guesses = t_guess if isinstance(t_guess, tuple) else (t_guess,)
+    times: list[float] = []
+    T = None
+    for i in range(refinements + 1):
         traj = _Trajectory(psi_td, p, w2, sig, wd, xi_td, dxi, kappa, c, l1)
 
         def force(t: float, traj: _Trajectory = traj) -> tuple[float, float]:
             f, _, _, df = _spring_force(traj, t, D, kappa, c, math, rate=True)
             return f, df
 
-        T = _liftoff_time(force, half, T)
+        T = _liftoff_time(force, half, guesses[i] if i < len(guesses) else T)
+        times.append(T)
         l1 = (_rest_length(traj.state(T, math)[2], D, math)[0] - xi_td) / T
 
     xi_lo, dxi_lo, psi_lo = traj.state(T, math)
@@ -690,6 +705,7 @@ def slipt_stance_map(
         rate_integral=rate,
         theta_td=theta,
         D=D,
+        liftoff_times=tuple(times),
     )
 
 
@@ -750,9 +766,7 @@ def _xi_range(
     return bounds[0], hi
 
 
-def _solve_xi(
-    residual, lo: float, hi: float, step: float = 0.02, xtol: float = 1e-12
-) -> tuple[float, bool]:
+def _solve_xi(residual, lo: float, hi: float, step: float = 0.02) -> tuple[float, bool]:
     """Largest-xi root of residual (hip work minus requirement, decreasing in xi) on [lo, hi].
 
     Scans down from hi (the hip work grows as xi_td falls); where the model has
@@ -772,7 +786,7 @@ def _solve_xi(
         if not math.isfinite(r):
             return x_prev, True
         if r >= 0.0:
-            return brentq(residual, float(x), x_prev, xtol=xtol), False
+            return brentq(residual, float(x), x_prev, xtol=1e-12), False
         x_prev = float(x)
     return lo, True
 
@@ -786,7 +800,7 @@ def _solve_xi(
 class ApexPrediction:
     """Approximate next apex (dimensionless): height z, speed dy; plus stance numbers.
 
-    hip_work, rate_integral and t_stance as in :class:`SlipTStance`;
+    hip_work, rate_integral and liftoff_times as in :class:`SlipTStance`;
     energy_lo the liftoff energy used (E_td + hip_work - loss); feasible
     False if the model could not produce a stride (then z, dy are nan).
     """
@@ -798,7 +812,12 @@ class ApexPrediction:
     energy_lo: float
     touchdown_speed: float
     feasible: bool
-    t_stance: float = math.nan
+    liftoff_times: tuple[float, ...] = ()
+
+    @property
+    def t_stance(self) -> float:
+        """Predicted stance time (nan if the stance model failed)."""
+        return self.liftoff_times[-1] if self.liftoff_times else math.nan
 
 
 def predict_apex(
@@ -811,7 +830,7 @@ def predict_apex(
     c: float = 0.0,
     loss: float | None = 0.0,
     toe_mass: float = 0.0,
-    t_guess: float | None = None,
+    t_guess: float | tuple[float, ...] | None = None,
 ) -> ApexPrediction:
     """Approximate apex return map f_a = f_l2a o f_t2l o f_a2t (3.21), dimensionless.
 
@@ -819,7 +838,7 @@ def predict_apex(
     predicts and takes its magnitude from E_lo = E_apex + W - E_loss, with
     E_loss = loss + c*int rho'^2 + 0.5*toe_mass*|v_td|^2 (toe_mass = m_t/m).
     ``loss=None`` ignores all losses and the hip work (passive map).
-    t_guess: starting estimate of the stance time (see :func:`slipt_stance_map`).
+    t_guess: starting estimate of the liftoff times (see :func:`slipt_stance_map`).
     """
     nan = float("nan")
     try:
@@ -837,16 +856,18 @@ def predict_apex(
     v_td = math.sqrt(v_td2)
     if kin <= 0:
         return ApexPrediction(
-            nan, nan, st.hip_work, st.rate_integral, e_lo, v_td, False, st.t_stance
+            nan, nan, st.hip_work, st.rate_integral, e_lo, v_td, False, st.liftoff_times
         )
     scale = math.sqrt(2.0 * kin) / math.hypot(st.vy_lo, st.vz_lo)
     vy, vz = st.vy_lo * scale, st.vz_lo * scale
     z_next = st.z_lo + 0.5 * max(vz, 0.0) ** 2
-    return ApexPrediction(z_next, vy, st.hip_work, st.rate_integral, e_lo, v_td, True, st.t_stance)
+    return ApexPrediction(
+        z_next, vy, st.hip_work, st.rate_integral, e_lo, v_td, True, st.liftoff_times
+    )
 
 
 def _root_decreasing(
-    f, lo: float, hi: float, guess: float | None = None, step: float = 0.05, xtol: float = 1e-12
+    f, lo: float, hi: float, guess: float | None = None, step: float = 0.05
 ) -> tuple[float, bool]:
     """Root of a decreasing f on [lo, hi]: bracket outward from guess, then brentq; (x, clipped).
 
@@ -870,7 +891,7 @@ def _root_decreasing(
             break
         if f1 * f0 <= 0.0:
             a, b = (x0, x1) if x0 < x1 else (x1, x0)
-            return brentq(f, a, b, xtol=xtol), False
+            return brentq(f, a, b, xtol=1e-12), False
         x0, f0 = x1, f1
         step *= 2.0
 
@@ -896,29 +917,23 @@ def _psi_domain(
 
 
 def neutral_angle(
-    kappa: float,
-    z_apex: float,
-    dy_apex: float,
-    dz_apex: float = 0.0,
-    psi_max: float = 1.2,
-    xtol: float = 1e-12,
+    kappa: float, z_apex: float, dy_apex: float, dz_apex: float = 0.0, psi_max: float = 1.2
 ) -> float:
     """Neutral touchdown angle (3.34) [rad] of the passive map (xi_td = 1, no losses).
 
     The psi_td for which the predicted next apex speed equals the current one
-    (brentq on the difference, to xtol; argmin of its square if no sign change).
+    (brentq on the difference; argmin of its square if no sign change).
     """
     side = 1.0 if dy_apex >= 0 else -1.0
     lo, hi = _psi_domain(z_apex, dz_apex, 1.0, psi_max, side)
-    t_hint: list[float | None] = [None]  # stance time of the last evaluation: the next guess
+    hint: list[tuple[float, ...]] = [()]  # liftoff times of the last evaluation: the next guess
 
     def f(psi: float) -> float:
-        pr = predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None, t_guess=t_hint[0])
-        if math.isfinite(pr.t_stance):
-            t_hint[0] = pr.t_stance
+        pr = predict_apex(kappa, psi, 1.0, z_apex, dy_apex, dz_apex, loss=None, t_guess=hint[0])
+        hint[0] = pr.liftoff_times or hint[0]
         return pr.dy - dy_apex
 
-    return _root_decreasing(f, lo, hi, xtol=xtol)[0]
+    return _root_decreasing(f, lo, hi)[0]
 
 
 def _fd_jacobian(fun, x0: float, x1: float, h: float = 1e-6) -> tuple[float, float, float, float]:
@@ -1018,22 +1033,17 @@ class GaitParameters:
 
 @dataclass(frozen=True)
 class _WarmStart:
-    """The last unclipped solution (dimensionless), the start of the next :meth:`GaitController.commands`.
+    """The last unclipped solution (dimensionless): start of the next GaitController.commands.
 
     side of running, psi_td, xi_td, the Broyden Jacobian of the two residuals
-    there (None: to be estimated) and the predicted stance time.
+    there (None: to be estimated) and the liftoff times of its stance.
     """
 
     side: float
     psi: float
     xi: float
     jac: tuple[float, float, float, float] | None
-    t_stance: float
-
-
-COLD_XTOL = 1e-4
-COLD_MODE = "raibert_fixed"
-WARM_MODE = "stored"
+    liftoff_times: tuple[float, ...]
 
 
 class GaitController:
@@ -1048,7 +1058,12 @@ class GaitController:
 
     Use: ``cmd = ctl.commands(apex)`` at an apex, run the stride, then
     ``ctl.observe(apex, next_apex, cmd)``; apex states are (y_b, z_b, dy_b, dz_b)
-    in SI.  The only mutable state is the learnt loss bias (:attr:`loss_bias` [J]).
+    in SI.  Mutable state: the learnt loss bias (:attr:`loss_bias` [J]) and the
+    warm start, the last unclipped solution (psi_td, xi_td, the Jacobian of the
+    two residuals there and the liftoff times of its stance).  The warm start
+    only moves the start of the next solve: warm- and cold-started commands
+    agree to ~1e-9 (solver tolerances; ``commands(apex, warm_start=False)``
+    ignores it).  :meth:`reset` forgets both.
     """
 
     def __init__(
@@ -1161,20 +1176,19 @@ class GaitController:
         kap, c, bias = self.kappa, self.c, self._loss_bias
         warm = self._warm if (warm_start and self._warm and self._warm.side == side) else None
         cache: dict[tuple[float, float], ApexPrediction] = {}
-        t_hint = [warm.t_stance if warm else None]
+        hint = [warm.liftoff_times if warm else ()]
 
         def predict(psi: float, xi: float) -> ApexPrediction:
-            # predict_apex memoised within this call, its stance time the next one's guess.
+            # predict_apex memoised within this call, its liftoff times the next one's guess.
             # hip_work, rate_integral and touchdown_speed do not depend on the loss
             # arguments, so one evaluation serves both residuals.
             pr = cache.get((psi, xi))
             if pr is None:
                 pr = predict_apex(
-                    kap, psi, xi, z, dy, dz, c=c, loss=bias, toe_mass=mt, t_guess=t_hint[0]
+                    kap, psi, xi, z, dy, dz, c=c, loss=bias, toe_mass=mt, t_guess=hint[0]
                 )
                 cache[(psi, xi)] = pr
-                if math.isfinite(pr.t_stance):
-                    t_hint[0] = pr.t_stance
+                hint[0] = pr.liftoff_times or hint[0]
             return pr
 
         def model_loss(pr: ApexPrediction) -> float:
@@ -1191,22 +1205,31 @@ class GaitController:
         def residuals(psi: float, xi: float) -> tuple[float, float]:
             return energy_residual(psi, xi), speed_residual(psi, xi)
 
-        def solve_energy(psi: float, xtol: float = 1e-12) -> tuple[float, bool]:
+        def solve_energy(psi: float) -> tuple[float, bool]:
             lo, hi = _xi_range(psi, z, dz, P.xi_bounds)
-            return _solve_xi(lambda xi: energy_residual(psi, xi), lo, hi, xtol=xtol)
+            return _solve_xi(lambda xi: energy_residual(psi, xi), lo, hi)
 
         def solve_speed(xi: float, guess: float) -> tuple[float, bool]:
             lo, hi = _psi_domain(z, dz, xi, P.psi_max, side)
             return _root_decreasing(lambda psi: speed_residual(psi, xi), lo, hi, guess=guess)
 
-        def neutral(xtol: float = 1e-12) -> float:
+        def neutral() -> float:
             if side > 0:
-                return neutral_angle(kap, z, dy, dz, P.psi_max, xtol)
-            return -neutral_angle(kap, z, -dy, dz, P.psi_max, xtol)
+                return neutral_angle(kap, z, dy, dz, P.psi_max)
+            return -neutral_angle(kap, z, -dy, dz, P.psi_max)
+
+        def cold_start() -> tuple[float, float]:
+            # psi: Raibert's neutral-point estimate asin(v*T_s/2) for the stance time
+            # T_s = pi/sqrt(kappa) of the bare spring; xi a quarter down its range.
+            lo, hi = _psi_domain(z, dz, 1.0, P.psi_max, side)
+            psi = side * math.asin(min(0.5 * abs(dy) * math.pi / math.sqrt(kap), 0.9))
+            psi = min(max(psi, lo), hi)
+            lo, hi = _xi_range(psi, z, dz, P.xi_bounds)
+            return psi, hi - 0.25 * (hi - lo)
 
         def interior(sol: tuple[float, float, tuple[float, ...]] | None) -> bool:
-            # An interior root, on the branches the 1-D solves take: the energy residual
-            # decreasing in xi, the speed residual decreasing in psi*side.
+            # An interior root on the branches the 1-D solves take: both residuals
+            # decreasing (energy in xi, speed in psi; on either running side).
             if sol is None:
                 return False
             psi, xi, jac = sol
@@ -1216,33 +1239,17 @@ class GaitController:
                 xi_lo < xi < xi_hi
                 and psi_lo < psi < psi_hi
                 and jac[1] < 0.0
-                and side * jac[2] < 0.0
+                and jac[2] < 0.0
                 and predict(psi, xi).feasible
             )
 
         sol = None
         if warm is not None:
-            jac = warm.jac
-            if jac is None or WARM_MODE == "fd":
-                jac = _fd_jacobian(residuals, warm.psi, warm.xi)
+            jac = warm.jac or _fd_jacobian(residuals, warm.psi, warm.xi)
             sol = _broyden(residuals, warm.psi, warm.xi, jac)
-        if not interior(sol):  # cold start: rough 1-D solves give the start
-            if COLD_MODE == "neutral":
-                psi0 = neutral(COLD_XTOL)
-                xi0 = solve_energy(psi0, COLD_XTOL)[0]
-            else:
-                lo_, hi_ = _psi_domain(z, dz, 0.95, P.psi_max, side)
-                psi0 = side * math.asin(min(0.5 * abs(dy) * math.pi / math.sqrt(kap), 0.9))
-                psi0 = min(max(psi0, lo_), hi_)
-                if COLD_MODE == "raibert_secant":
-                    xlo, xhi = _xi_range(psi0, z, dz, P.xi_bounds)
-                    r_hi = energy_residual(psi0, xhi)
-                    r_lo = energy_residual(psi0, xhi - 0.05)
-                    xi0 = xhi - 0.05 * r_hi / (r_hi - r_lo)
-                    xi0 = min(max(xi0, xlo), xhi - 1e-3)
-                else:
-                    xi0 = 0.95
-            sol = _broyden(residuals, psi0, xi0, _fd_jacobian(residuals, psi0, xi0))
+        if not interior(sol):
+            psi, xi = cold_start()
+            sol = _broyden(residuals, psi, xi, _fd_jacobian(residuals, psi, xi))
         if interior(sol):
             psi, xi, jac = sol
             clip_e = clip_s = False
@@ -1251,7 +1258,9 @@ class GaitController:
             jac = None
         pr = predict(psi, xi)
         clipped = bool(clip_e or clip_s or not pr.feasible)
-        self._warm = None if clipped else _WarmStart(side, float(psi), float(xi), jac, pr.t_stance)
+        self._warm = (
+            None if clipped else _WarmStart(side, float(psi), float(xi), jac, pr.liftoff_times)
+        )
         loss = model_loss(pr) if math.isfinite(pr.rate_integral) else bias
         w = pr.hip_work if math.isfinite(pr.hip_work) else 0.0
         theta = float(touchdown_angle(psi, xi))

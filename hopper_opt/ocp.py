@@ -314,7 +314,8 @@ class MultiPhaseOcp:
         st = solver.stats()
         wopt = np.asarray(res["x"]).ravel()
         parts = self._unpack(wopt)
-        pd = np.asarray(parts[0]).ravel()
+        # IPOPT may relax bounds by ~1e-8: report values inside them
+        pd = self.p_lo + self.p_span * np.clip((np.asarray(parts[0]).ravel() - self.p_lo) / self.p_span, 0, 1)
         # d J / d p = -lam_u / (upper - lower) for the scaled parameters u
         lam = np.asarray(res["lam_x"]).ravel()[: len(self.names)] / self.p_span
         gval = np.asarray(res["g"]).ravel()

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .closed_loop import HybridSystem, monopod_system, pendulum_system
+from .closed_loop import CRITERION_DEFAULTS, HybridSystem, monopod_system, pendulum_system
 from .errors import SimulationError
 from .problem import Problem
 from .simulate import SimulationOptions, SimulationResult, Simulator
@@ -63,6 +63,7 @@ def parameter_values(problem: Problem) -> dict[str, float]:
         vals[f"hip.{k}"] = c["hip"][k]
     vals["gait.theta_td"] = 0.0
     vals["gait.psi_td"] = 0.0
+    vals.update(CRITERION_DEFAULTS)
     return vals
 
 

@@ -48,6 +48,11 @@ OCP_STATES = (
     "dbeta", "dalpha", "int_alpha", "y_v",
 )  # fmt: skip
 SMOOTH_EPS = 1e-3  # rad/s: smoothing of |beta'| in the NLP (models.signed_square)
+CRITERION = (
+    "time average over the tuning horizon of w_alpha*alpha^2 + w_omega*(dbeta/omega_max)^2"
+    " + w_tau*(tau_rw/tau_max)^2 + w_drag*K_drag*|dbeta|^3, with the hard limits"
+    " |dbeta| <= omega_max and |tau_rw| <= tau_max"
+)
 
 
 @dataclass(frozen=True)
@@ -181,37 +186,23 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
     )  # fmt: skip
 
 
-def integrand(system: HybridSystem, spec: TuneSpec, mode: str, smooth_eps: float = 0.0) -> ca.SX:
-    """The criterion's integrand L of one mode (see the module docstring)."""
-    X, P = system.X, system.P
-    s = {n: X[i] for i, n in enumerate(system.state_names)}
-    K = P[system.param_names.index("K_drag")]
-    tau = system.outputs["tau_rw"][mode]
-    w = s["dbeta"]
-    aw = ca.sqrt(w * w + smooth_eps**2) if smooth_eps > 0 else ca.fabs(w)
-    return (
-        spec.w_alpha * s["alpha"] ** 2
-        + spec.w_omega * (w / spec.omega_max) ** 2
-        + spec.w_tau * (tau / spec.tau_max) ** 2
-        + spec.w_drag * K * aw**3
-    )
+def criterion_values(spec: TuneSpec) -> dict[str, float]:
+    """The ``crit.*`` parameters of the closed loop for this criterion."""
+    return {
+        "crit.w_alpha": spec.w_alpha, "crit.w_omega": spec.w_omega, "crit.w_tau": spec.w_tau,
+        "crit.w_drag": spec.w_drag, "crit.omega_max": spec.omega_max, "crit.tau_max": spec.tau_max,
+    }  # fmt: skip
 
 
-def criterion_of_run(res: CaseResult, spec: TuneSpec, t0: float, t1: float) -> dict[str, float]:
-    """Time average of L over [t0, t1] from a simulated trajectory (trapezoid on
-    the output grid and event rows), with the peak |beta'| and |tau_rw|."""
+def criterion_of_run(res: CaseResult, t0: float, t1: float) -> dict[str, float]:
+    """The criterion over [t0, t1] of a run simulated with the criterion's
+    weights: (J(t1) - J(t0))/(t1 - t0), J integrated by the simulator itself
+    (closed_loop.criterion_integrand); and the peak |beta'| and |tau_rw| there."""
     run = res.run
-    sys_ = run.system
-    L = np.zeros(len(run.t))
-    for k, mode in enumerate(sys_.modes):
-        rows = np.nonzero(run.mode == k)[0]
-        if rows.size:
-            f = ca.Function("L", [sys_.X, sys_.P], [integrand(sys_, spec, mode)]).map(rows.size)
-            L[rows] = np.asarray(f(run.X[rows].T, run.P[rows].T)).ravel()
+    J = run.column("J")
     sel = (run.t >= t0 - 1e-12) & (run.t <= t1 + 1e-12)
-    t, y = run.t[sel], L[sel]
+    val = float((np.interp(t1, run.t, J) - np.interp(t0, run.t, J)) / (t1 - t0))
     out = run.outputs()
-    val = float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)) / (t[-1] - t[0]))
     return {
         "criterion": val,
         "dbeta_peak": float(np.max(np.abs(run.column("dbeta")[sel]))),
@@ -304,22 +295,43 @@ def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult
     return simulate_problem(prob, overrides=gains)
 
 
+def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: list[Phase],
+              h_lambda: float = 1.0) -> tuple[int, float]:  # fmt: skip
+    """RK4 steps per shooting interval that resolve the stiffest closed loop the
+    bounds allow: h*|lambda_max| <= h_lambda (RK4's stability limit on the real
+    axis is 2.79).  lambda_max is the largest eigenvalue modulus of the
+    right-hand side's Jacobian along the empirical run, with the decision
+    parameters at their start values and at their upper bounds."""
+    run = base.run
+    J = {m: ca.Function("J", [system.X, system.P], [ca.jacobian(system.rhs[m], system.X)]) for m in system.modes}
+    rows = np.linspace(0, len(run.t) - 1, 200).astype(int)
+    lam = 0.0
+    for corner in ("start", "upper"):
+        for r in rows:
+            p = run.P[r].copy()
+            for n, (lo, hi, st) in spec.variables.items():
+                p[system.param_names.index(n)] = st if corner == "start" else hi
+            A = np.asarray(J[system.modes[int(run.mode[r])]](run.X[r], p))
+            lam = max(lam, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    h_max = max(p.duration_guess / spec.intervals[p.mode] for p in phases)
+    return max(spec.steps, int(math.ceil(h_max * lam / h_lambda))), lam
+
+
 def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     """Run the whole tuning (see the module docstring)."""
     prob = problem_file.cases[spec.case]
     start = {n: v[2] for n, v in spec.variables.items()}
-    base = simulate_problem(prob, overrides=start)
+    base = simulate_problem(prob, overrides=start | criterion_values(spec))
     if not base.ok:
         raise TuningError(f"the simulation at the start values did not complete: {base.run.stop_reason}")
     t0, x0, _ = _start_state(prob, base, spec)
     phases, t1 = phase_plan(base, spec, t0)
     system = monopod_system(*laws_of(prob), smooth_eps=SMOOTH_EPS)
-    system = dataclasses.replace(system, values=parameter_values(prob))
-    modes = {m: integrand(system, spec, m, SMOOTH_EPS) for m in system.modes}
+    system = dataclasses.replace(system, values=parameter_values(prob) | criterion_values(spec))
     guards = {g.name: g for g in system.guards}
     ocps = {}
-    # the integrand differs per mode only through tau_rw's expression (identical here)
-    L = modes["flight"]
+    # the criterion's integrand: the simulator's own J' (the same in both modes)
+    L = system.rhs["flight"][system.state_names.index("J")]
     lim = {
         "omega_max": (system.X[system.state_names.index("dbeta")], spec.omega_max),
         "tau_max": (system.outputs["tau_rw"]["flight"], spec.tau_max),
@@ -328,7 +340,8 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     periodic = ("alpha", "dalpha", "dbeta", "int_alpha") if spec.periodic else ()
     if spec.periodic and prob.controllers["wheel"]["law"] != "pid":
         periodic = ("alpha", "dalpha", "dbeta")
-    opts = OcpOptions(intervals=spec.intervals, steps=spec.steps)
+    steps, lam = rk4_steps(system, spec, base, phases)
+    opts = OcpOptions(intervals=spec.intervals, steps=steps)
     ocp = MultiPhaseOcp(system, OCP_STATES, L, phases, spec.variables, x0,
                         path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
                         horizon=(t1 - t0) if spec.time is not None else None)  # fmt: skip
@@ -336,8 +349,8 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     w0 = ocp.guess([p.duration_guess for p in phases])
     ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
     sol = ocp.solve(w0, ip, callback=progress)
-    empirical = criterion_of_run(base, spec, t0, t1)
-    tuned_res = _resimulate(prob, sol.params, t1)
+    empirical = criterion_of_run(base, t0, t1)
+    tuned_res = _resimulate(prob, sol.params | criterion_values(spec), t1)
     resim = check_resimulation(ocp, sol, tuned_res, spec, t0, t1 - t0)
     msgs = []
     if not sol.success:
@@ -354,6 +367,8 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     if not resim["ok"]:
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
     ok = not msgs
+    resim["rk4_steps"] = steps
+    resim["lambda_max"] = lam
     return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
                        "; ".join(msgs) if msgs else "ok")  # fmt: skip
 
@@ -368,7 +383,7 @@ def check_resimulation(ocp: MultiPhaseOcp, sol: OcpSolution, res: CaseResult, sp
     want = [p.end_guard for p in ocp.phases if p.end_guard is not None]
     got = [e.name for e in events[: len(want)]]
     out: dict[str, Any] = {"phase_sequence_ok": got == want, "ok": False, "why": ""}
-    crit = criterion_of_run(res, spec, t_start, t_start + float(np.sum(sol.durations)))
+    crit = criterion_of_run(res, t_start, t_start + float(np.sum(sol.durations)))
     out.update({"criterion_sim": crit["criterion"], "criterion_ocp": sol.objective,
                 "dbeta_peak": crit["dbeta_peak"], "tau_rw_peak": crit["tau_rw_peak"]})  # fmt: skip
     if got != want:
@@ -596,15 +611,17 @@ def run_compare(args) -> int:
     rows = {}
     results = {}
     for label, prob in (("empirical", emp_prob), ("tuned", tun_prob)):
-        res = simulate_problem(prob)
+        res = simulate_problem(prob, overrides=criterion_values(spec))
         if not res.ok:
             raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
         t0, _, _ = _start_state(prob, res, spec)
         _, t1 = phase_plan(res, spec, t0)
-        crit = criterion_of_run(res, spec, t0, t1)
+        crit = criterion_of_run(res, t0, t1)
         rows[label] = _compare_metrics(prob, res, crit, spec, t0, t1)
         results[label] = res
-    report = {"problem": pf.name, "case": case, "criterion_definition": __doc__.split("\n\n")[1].strip(),
+    report = {"problem": pf.name, "case": case, "criterion_definition": CRITERION,
+              "weights": {"w_alpha": spec.w_alpha, "w_omega": spec.w_omega, "w_tau": spec.w_tau,
+                          "w_drag": spec.w_drag, "omega_max": spec.omega_max, "tau_max": spec.tau_max},
               "empirical": rows["empirical"], "tuned": rows["tuned"]}  # fmt: skip
     outdir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(outdir / "compare.json", json_text(report))
@@ -689,7 +706,9 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
             ch = f"{100 * (b / a - 1):+.1f} %"
         lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
     lines.append(f"| limits met | {e['limits_ok']} | {t['limits_ok']} | |")
-    lines += ["", "Criterion: " + report["criterion_definition"].replace("\n", " "), ""]
+    w = report.get("weights", {})
+    lines += ["", "Criterion: " + report["criterion_definition"]
+              + (" (" + ", ".join(f"{k} = {v:g}" for k, v in w.items()) + ")" if w else "") + ".", ""]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

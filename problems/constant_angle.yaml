@@ -38,3 +38,19 @@ cases:
   reaction_wheel: {}
   drag_wheel:
     parameters: {K_drag: 4.0e-4 N m s^2}     # Sec. 5.4
+tune:
+  case: drag_wheel
+  variables:                 # start: the case's empirical values (5.7), K_drag of Sec. 5.4
+    k_p: {lower: 1, upper: 400}
+    k_d: {lower: 0.5, upper: 100}
+    k_i: {lower: 0, upper: 2000}
+    K_drag: {lower: 1.0e-4, upper: 1.0e-3}   # the realisable range of Sec. 5.4
+  criterion:
+    w_alpha: 1.0e4           # 1/rad^2: 0.01 rad of body angle weighs 1
+    w_omega: 1
+    w_tau: 1
+    omega_max: 200 rad/s     # reconstructed motor limits (not in the thesis)
+    tau_max: 150 N m         # the hip's first kick asks ~141 N m of the wheel
+  horizon: {time: 2 s}
+  discretisation: {stance: 100, steps: 20}
+  ipopt: {max_iter: 300, tol: 1.0e-8}

@@ -45,3 +45,17 @@ cases:
   no_wheel_control:                          # Fig. 4.9
     controllers:
       wheel: {law: none}
+tune:
+  case: reaction_wheel
+  variables:                 # start: the empirical 40/20 of Sec. 4.4.1
+    k_p: {lower: 1, upper: 400}
+    k_d: {lower: 0.5, upper: 100}
+  criterion:
+    w_alpha: 1.0e4           # 1/rad^2: 0.01 rad of body angle weighs 1
+    w_omega: 1
+    w_tau: 1
+    omega_max: 2000 rad/s    # reconstructed motor limits (not in the thesis)
+    tau_max: 30 N m
+  horizon: {time: 2 s}
+  discretisation: {flight: 16, stance: 100, steps: 20}
+  ipopt: {max_iter: 300, tol: 1.0e-8}

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from hopper_opt import gait
 from hopper_opt.gait import (
     GaitController,
     Scaling,
@@ -175,6 +176,10 @@ def test_touchdown_angle_sign_and_geometry():
         assert abs(math.sin(theta)) >= abs(xi * math.sin(psi)) - 1e-15
     with pytest.raises(ValueError):
         touchdown_angle(0.0, 1.2)
+    # Arrays take the numpy branch, floats the math one: the same numbers (round-off).
+    psi, xi = np.array([0.3, -0.3, 0.0, -0.6]), np.array([0.97, 0.97, 1.0, 0.85])
+    expected = [touchdown_angle(float(p), float(x)) for p, x in zip(psi, xi)]
+    np.testing.assert_allclose(touchdown_angle(psi, xi), expected, rtol=0, atol=1e-15)
 
 
 def test_virtual_toe_placement():
@@ -350,6 +355,41 @@ def test_hip_work_model_against_slipt_stance(c, psi_deg, xi):
         assert st.t_stance == pytest.approx(t_true, rel=0.03)  # stance time: measured <= 2 %
 
 
+def test_stance_time_guess_does_not_change_the_stance():
+    # t_guess only starts the liftoff solve (Newton) elsewhere; it must give the root of the
+    # scan: equal to the root-finder tolerance (1e-13 in t) for guesses up to 20 % off.
+    for psi_deg in (5.0, 10.0, 15.0, 25.0):
+        for xi in (0.8, 0.9, 0.97, 1.0):
+            for c in (0.0, C_DAMP):
+                psi = math.radians(psi_deg)
+                vz = _touchdown(1.25, 1.0, psi, xi)[2]
+                try:
+                    ref = slipt_stance_map(KAPPA, psi, xi, 1.0, vz, c)
+                except ValueError:  # no stance from the scan: none from a guess either
+                    for guess in (0.3, 0.5, 0.7):
+                        with pytest.raises(ValueError):
+                            slipt_stance_map(KAPPA, psi, xi, 1.0, vz, c, t_guess=guess)
+                    continue
+                for factor in (0.8, 0.95, 1.05, 1.2):
+                    st = slipt_stance_map(KAPPA, psi, xi, 1.0, vz, c, t_guess=factor * ref.t_stance)
+                    assert st.t_stance == pytest.approx(ref.t_stance, rel=1e-11)
+                    assert st.hip_work == pytest.approx(ref.hip_work, rel=1e-9, abs=1e-13)
+                    assert st.rate_integral == pytest.approx(ref.rate_integral, rel=1e-9)
+                    assert st.vy_lo == pytest.approx(ref.vy_lo, rel=1e-9)
+                    assert st.vz_lo == pytest.approx(ref.vz_lo, rel=1e-9, abs=1e-12)
+    # A grazing stance (slow, low apex, xi_td at its bound): the spring force dips to ~0 between
+    # two scan points without a sign change there, so the scan finds no liftoff; Newton from a
+    # guess would find the near-double root, and the scan check must reject it.
+    za, vy = 0.2 / RHO0, 0.5 / math.sqrt(G * RHO0)
+    for psi in (0.0822386, 0.0823):
+        vz = _touchdown(za, vy, psi, 0.8)[2]
+        with pytest.raises(ValueError, match="no liftoff"):
+            slipt_stance_map(KAPPA, psi, 0.8, vy, vz, C_DAMP)
+        for guess in (0.4, 0.6, 0.8):
+            with pytest.raises(ValueError, match="no liftoff"):
+                slipt_stance_map(KAPPA, psi, 0.8, vy, vz, C_DAMP, t_guess=guess)
+
+
 def test_hip_work_is_linear_in_compression_not_table_3_7():
     w = {xi: _slipt_truth(20.0, xi, 0.0)[2] for xi in (0.99, 0.98, 0.96)}
     # NOTES: roughly linear in (1 - xi_td); the exact ratios are 2.0 and 4.0 within 3 %.
@@ -484,3 +524,42 @@ def test_closed_loop_apex_regulation(z0, v0):
     # The loss correction gives integral action on the apex energy: it settles on the target.
     e_target = M * (G * Z_TARGET + 0.5 * V_TARGET**2)
     assert rows[-1][3] == pytest.approx(e_target, rel=1e-4)  # converged to ~1e-6 by stride 20
+
+
+def test_warm_start_agrees_with_cold_start():
+    # The warm start (the last commands) only moves the start of the solve: along the closed
+    # loop the commands agree with a cold start to the solver tolerances (measured <= 2e-9).
+    ctl = _controller()
+    apex = np.array([0.0, 0.266, 1.2281, 0.0])
+    for _ in range(8):
+        warm = ctl.commands(apex)
+        cold = ctl.commands(apex, warm_start=False)
+        for name in ("psi_td", "xi_td", "theta_td", "predicted_apex_height", "dE_model"):
+            assert getattr(warm, name) == pytest.approx(getattr(cold, name), rel=1e-6)
+        assert not warm.clipped and not cold.clipped
+        nxt, _ = _hopper_stride(apex, warm)
+        ctl.observe(apex, nxt, warm)
+        apex = nxt
+    ctl.reset()  # forgets the loss bias and the warm start: a fresh controller again
+    assert ctl.commands(apex) == _controller().commands(apex)
+
+
+def test_commands_need_few_stance_evaluations(monkeypatch):
+    # What makes the planner fast: a handful of stance-map evaluations per call.  Measured on
+    # this loop: 10 for the cold start, then 9, 6, 5, 4, 4, ... and 1-3 once the apex settles
+    # (the alternation of 1-D solves it replaces needed ~120 per call).
+    real = gait.slipt_stance_map
+    calls = []
+    monkeypatch.setattr(gait, "slipt_stance_map", lambda *a, **k: calls.append(1) or real(*a, **k))
+    ctl = _controller()
+    apex = np.array([0.0, 0.266, 1.2281, 0.0])
+    counts = []
+    for _ in range(10):
+        n0 = len(calls)
+        cmd = ctl.commands(apex)
+        counts.append(len(calls) - n0)
+        nxt, _ = _hopper_stride(apex, cmd)
+        ctl.observe(apex, nxt, cmd)
+        apex = nxt
+    assert counts[0] <= 15 and max(counts) <= 12, counts
+    assert max(counts[4:]) <= 5, counts
