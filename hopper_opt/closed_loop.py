@@ -91,10 +91,12 @@ def criterion_integrand(xs: dict, pv: dict, tau_rw: SX, smooth_eps: float = 0.0)
     """
     w = xs["dbeta"]
     aw = ca.sqrt(w * w + smooth_eps**2) if smooth_eps > 0 else ca.fabs(w)
+    w_om, w_tau = pv["crit.w_omega"], pv["crit.w_tau"]
+    # a term whose weight is 0 is exactly 0, even with its limit left at 0
     return (
         pv["crit.w_alpha"] * xs["alpha"] ** 2
-        + pv["crit.w_omega"] * (w / pv["crit.omega_max"]) ** 2
-        + pv["crit.w_tau"] * (tau_rw / pv["crit.tau_max"]) ** 2
+        + ca.if_else(w_om != 0, w_om * (w / pv["crit.omega_max"]) ** 2, 0)
+        + ca.if_else(w_tau != 0, w_tau * (tau_rw / pv["crit.tau_max"]) ** 2, 0)
         + pv["crit.w_drag"] * pv["K_drag"] * aw**3
     )
 
