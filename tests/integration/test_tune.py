@@ -1,0 +1,65 @@
+"""`hopper-opt tune` and `compare` end to end on a one-stride locomotion problem."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hopper_opt.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def short_locomotion(tmp_path: Path, **criterion) -> Path:
+    data = yaml.safe_load((ROOT / "problems/locomotion.yaml").read_text())
+    data["simulation"]["horizon"] = "1 s"
+    data["tune"]["horizon"] = {"strides": 1}
+    data["tune"]["criterion"].update(criterion)
+    path = tmp_path / "locomotion_short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_tune_then_compare(tmp_path):
+    prob = short_locomotion(tmp_path)
+    out = tmp_path / "tune"
+    assert main(["tune", str(prob), "--out", str(out), "--quiet"]) == 0
+    rep = json.loads((out / "tune.json").read_text())
+    for key in ("status", "iterations", "objective", "infeasibility", "wall_time_s", "tuned",
+                "gradient", "active", "resimulation"):  # fmt: skip
+        assert key in rep
+    assert rep["status"] == "Solve_Succeeded"
+    assert set(rep["tuned"]) == {"k_p", "k_d", "k_i", "K_drag"}
+    rs = rep["resimulation"]
+    assert rs["ok"] and rs["phase_sequence_ok"]
+    assert rs["max_duration_mismatch_s"] < 1e-4
+    # the OCP's criterion and the event simulator's agree (RK4 against erk at 1e-10)
+    assert rs["criterion_ocp"] == pytest.approx(rs["criterion_sim"], rel=1e-3)
+    assert rep["criterion_tuned_resimulated"] < 0.8 * rep["criterion_empirical"]
+    assert (out / "ipopt.log").stat().st_size > 0
+    assert (out / "convergence.png").exists() and (out / "ocp_vs_resimulation.png").exists()
+    # the fragment loads back into simulate
+    sim_out = tmp_path / "sim"
+    assert main(["simulate", str(prob), "--case", "drag_pid", "--gains", str(out / "tuned.yaml"),
+                 "--out", str(sim_out), "--quiet"]) == 0  # fmt: skip
+    assert main(["compare", str(prob), "--out", str(out), "--quiet"]) == 0
+    cmp_ = json.loads((out / "compare.json").read_text())
+    assert cmp_["tuned"]["criterion"] < 0.8 * cmp_["empirical"]["criterion"]
+    assert cmp_["tuned"]["gains"]["k_p"] == pytest.approx(rep["tuned"]["k_p"], rel=1e-12)
+    assert "| criterion |" in (out / "compare.md").read_text()
+
+
+def test_tuning_that_cannot_succeed(tmp_path, capsys):
+    # the hip's stance torque alone is ~14 N m: no wheel gains stay under 0.5 N m
+    prob = short_locomotion(tmp_path, tau_max="0.5 N m")
+    out = tmp_path / "tune"
+    code = main(["tune", str(prob), "--out", str(out), "--quiet"])
+    assert code == 4
+    err = capsys.readouterr().err
+    assert "tau_max" in err and "Traceback" not in err
+    assert not (out / "tuned.yaml").exists()
+    rep = json.loads((out / "tune.json").read_text())
+    assert rep["ok"] is False
