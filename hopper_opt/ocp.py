@@ -245,7 +245,7 @@ class MultiPhaseOcp:
                 g.append(b[i] - a[i])
                 lbg.append(0.0)
                 ubg.append(0.0)
-        if self.horizon is not None and len(phases) > 1:
+        if self.horizon is not None:
             g.append(total_T - self.horizon)  # the last phase ends at the horizon
             lbg.append(0.0)
             ubg.append(0.0)
