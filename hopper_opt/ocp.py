@@ -8,7 +8,8 @@ duration as a decision variable (time scaling, bounded away from zero), N
 shooting intervals and M classical RK4 steps per interval, written with the
 same CasADi right-hand sides as the simulator.  Guards are equalities at the
 phase ends, their signs are held at every node inside (z_t >= 0 in flight,
-F_z^ground >= 0 in stance), and the decision parameters (gains, K_drag) are
+F_z^ground >= 0 in stance), each guard crosses in its direction (its rate
+is <= 0 at the phase end), and the decision parameters (gains, K_drag) are
 shared by every interval.  Solved by IPOPT with exact derivatives.
 """
 
@@ -139,6 +140,14 @@ class MultiPhaseOcp:
         self.guard_fn = {
             n: ca.Function(f"g_{n}", [x, P], [restrict(g.expr)]) for n, g in guards.items()
         }
+        # the crossing direction: the witness falls through zero at the phase end
+        self.guard_rate_fn = {
+            n: ca.Function(
+                f"gdot_{n}", [x, P],
+                [ca.jtimes(restrict(g.expr), x, restrict(system.rhs[g.mode])[sel])],
+            )  # fmt: skip
+            for n, g in guards.items()
+        }
         self.reset_fn = {
             n: ca.Function(f"r_{n}", [x, P], [restrict(g.reset)[sel]]) for n, g in guards.items()
         }
@@ -227,6 +236,9 @@ class MultiPhaseOcp:
             if ph.end_guard is not None:
                 g.append(self.guard_fn[ph.end_guard](xe, Pk))
                 lbg.append(0.0)
+                ubg.append(0.0)
+                g.append(self.guard_rate_fn[ph.end_guard](xe, Pk))
+                lbg.append(-np.inf)
                 ubg.append(0.0)
                 x_next = self.reset_fn[ph.end_guard](xe, Pk)
                 # the next phase's parameters apply after the event (stride commands)

@@ -236,7 +236,9 @@ def _armed_after(run, mode: str, ta: float, tb: float) -> float:
         w = run.outputs()["F_ground_z"][sel]
     t = run.t[sel]
     pos = np.nonzero(w > 0)[0]
-    if pos.size == 0 or pos[0] == 0:
+    if pos.size == 0:
+        return tb - ta  # never armed in this phase: no sign is held
+    if pos[0] == 0:
         return 0.0
     return float(t[pos[0]] - ta)
 
@@ -267,7 +269,8 @@ def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase],
         raise TuningError("the empirical run ended before the tuning horizon")
     rowp = int(np.searchsorted(run.t, t_prev + 1e-12)) - 1
     phases.append(Phase(mode=mode, end_guard=None, params=run.P[max(rowp, 0)].copy(),
-                        duration_guess=t_end - t_prev))  # fmt: skip
+                        duration_guess=t_end - t_prev,
+                        armed_after=_armed_after(run, mode, t_prev, t_end)))  # fmt: skip
     return phases, t_end
 
 

@@ -49,7 +49,7 @@ tune:
   case: reaction_wheel
   variables:                 # start: the empirical 40/20 of Sec. 4.4.1
     k_p: {lower: 1, upper: 400}
-    k_d: {lower: 0.5, upper: 100}
+    k_d: {lower: 0.5, upper: 40}   # with I_b = 0.013 kg m^2, k_d/I_b sets the stiffness
   criterion:
     w_alpha: 1.0e4           # 1/rad^2: 0.01 rad of body angle weighs 1
     w_omega: 1
