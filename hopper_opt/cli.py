@@ -92,6 +92,12 @@ def cmd_compare(args) -> int:
     return run_compare(args)
 
 
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    return run_bench(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hopper-opt", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -122,6 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path)
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_compare)
+    b = sub.add_parser("bench", help="benchmarks: simulator vs SciPy, tuner vs black-box search, scaling")
+    b.add_argument("--quick", action="store_true", help="a short run (for CI)")
+    b.add_argument("--out", type=Path, help="output folder (default results/bench/)")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=cmd_bench)
     return ap
 
 
