@@ -92,6 +92,24 @@ def cmd_compare(args) -> int:
     return run_compare(args)
 
 
+def cmd_animate(args) -> int:
+    from .animate import run_animate
+
+    return run_animate(args)
+
+
+def cmd_fit_drag(args) -> int:
+    from .fit_drag import run_fit_drag
+
+    return run_fit_drag(args)
+
+
+def cmd_show(args) -> int:
+    from .show import run_show
+
+    return run_show(args)
+
+
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
@@ -128,6 +146,25 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path)
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_compare)
+    a = sub.add_parser("animate", help="a GIF of the hopper from a simulated case folder")
+    a.add_argument("result_dir", type=Path)
+    a.add_argument("--out", type=Path, help="the GIF (default RESULT_DIR/animation.gif)")
+    a.add_argument("--fps", type=int, default=25)
+    a.add_argument("--speed", type=float, default=0.5, help="playback speed (1 = real time)")
+    a.add_argument("--quiet", action="store_true")
+    a.set_defaults(func=cmd_animate)
+    f = sub.add_parser("fit-drag", help="K_drag from motor current against speed (Sec. 5.5)")
+    f.add_argument("data", type=Path)
+    f.add_argument("--torque-constant", type=float, help="the motor's torque constant [N m/A] (else from the file)")
+    f.add_argument("--out", type=Path)
+    f.add_argument("--quiet", action="store_true")
+    f.set_defaults(func=cmd_fit_drag)
+    w = sub.add_parser("show", help="the resolved problem: every value, its unit and its origin")
+    w.add_argument("problem")
+    w.add_argument("--case")
+    w.add_argument("--set", action="append", metavar="KEY.PATH=VALUE")
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_show)
     b = sub.add_parser("bench", help="benchmarks: simulator vs SciPy, tuner vs black-box search, scaling")
     b.add_argument("--quick", action="store_true", help="a short run (for CI)")
     b.add_argument("--out", type=Path, help="output folder (default results/bench/)")
