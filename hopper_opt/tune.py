@@ -644,7 +644,7 @@ def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
     gains = {k: prob.controllers["wheel"][k] for k in ("k_p", "k_d", "k_i")}
     gains["K_drag"] = prob.parameters["K_drag"]
     gains["law"] = prob.controllers["wheel"]["law"]
-    n_str = max(1, sum(e.name == "touchdown" for e in run.events if t0 < e.t <= t1))
+    n_str = sum(e.name == "touchdown" for e in run.events if t0 < e.t <= t1)
     E = run.column("E_drag")
     e_drag = float(np.interp(t1, run.t, E) - np.interp(t0, run.t, E))
     out = {
@@ -656,7 +656,8 @@ def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
         "dbeta_peak": crit["dbeta_peak"],
         "dbeta_final": float(np.interp(t1, run.t, run.column("dbeta"))),
         "tau_rw_peak": crit["tau_rw_peak"],
-        "drag_energy_per_stride": e_drag / n_str,
+        "drag_energy": e_drag,
+        "drag_energy_per_stride": e_drag / n_str if n_str else None,
         "omega_max": spec.omega_max,
         "tau_max": spec.tau_max,
         "limits_ok": bool(crit["dbeta_peak"] <= spec.omega_max and crit["tau_rw_peak"] <= spec.tau_max),
@@ -699,7 +700,7 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
         ("criterion", "criterion"), ("alpha_rms", "RMS body angle [rad]"), ("alpha_peak", "peak body angle [rad]"),
         ("dbeta_peak", "peak wheel speed [rad/s]"), ("dbeta_final", "final wheel speed [rad/s]"),
         ("dbeta_growth_per_stride", "wheel-speed growth per stride [rad/s]"), ("tau_rw_peak", "peak wheel torque [N m]"),
-        ("drag_energy_per_stride", "drag energy per stride [J]"), ("apex_height_max_rel_err", "apex height error (max, rel.)"),
+        ("drag_energy", "drag energy over the horizon [J]"), ("drag_energy_per_stride", "drag energy per stride [J]"), ("apex_height_max_rel_err", "apex height error (max, rel.)"),
         ("apex_speed_max_rel_err", "apex speed error (max, rel.)"),
     ]  # fmt: skip
     for k, lab in keys:

@@ -1,0 +1,10 @@
+# Tuned by hopper-opt tune from problems/standing.yaml, case reaction_wheel.
+# Criterion 0.711375 (OCP), 0.711375 re-simulated; empirical 9.2199.
+# Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml
+case: reaction_wheel
+controllers:
+  wheel:
+    law: pd
+    k_p: 400.0
+    k_d: 40.0
+    k_i: 0.0
