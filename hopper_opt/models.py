@@ -26,8 +26,11 @@ import numpy as np
 SX = ca.SX
 
 
-def _symbols(names: tuple[str, ...]) -> dict[str, SX]:
-    return {n: SX.sym(n) for n in names}
+class _NamedParameters:
+    """Parameters by name: ``par()['k']`` is the symbol of k."""
+
+    def par(self) -> dict[str, SX]:
+        return {n: self.p[i] for i, n in enumerate(self.params)}
 
 
 def signed_square(w: SX, smooth_eps: float = 0.0) -> SX:
@@ -51,7 +54,7 @@ PENDULUM_PARAMS = ("g", "m_rw", "m_p", "I_rw", "I_p", "rho_rw", "rho_p")
 
 
 @dataclass(frozen=True)
-class Pendulum:
+class Pendulum(_NamedParameters):
     """Reaction-wheel pendulum (2.1)-(2.9): theta from hanging down, beta relative."""
 
     x: SX
@@ -63,9 +66,6 @@ class Pendulum:
     @staticmethod
     def build() -> Pendulum:
         return Pendulum(x=SX.sym("x", 4), p=SX.sym("p", len(PENDULUM_PARAMS)), tau=SX.sym("tau"))
-
-    def par(self) -> dict[str, SX]:
-        return {n: self.p[i] for i, n in enumerate(self.params)}
 
     def lumped(self) -> dict[str, SX]:
         """m, rho (2.5) and I (2.3) of the whole system."""
@@ -144,7 +144,7 @@ def leg_kinematics(y_b, z_b, y_t, z_t, dy_b, dz_b, dy_t, dz_t) -> dict[str, SX]:
 
 
 @dataclass(frozen=True)
-class SlipT:
+class SlipT(_NamedParameters):
     """SLIP-T (3.4)/(3.5): point-mass body held level, massless leg, toe mass."""
 
     x: SX
@@ -157,43 +157,48 @@ class SlipT:
     def build() -> SlipT:
         return SlipT(x=SX.sym("x", 8), p=SX.sym("p", len(SLIPT_PARAMS)), tau=SX.sym("tau"))
 
-    def par(self) -> dict[str, SX]:
-        return {n: self.p[i] for i, n in enumerate(self.params)}
-
     def kin(self) -> dict[str, SX]:
         return leg_kinematics(*[self.x[i] for i in range(8)])
 
     def rhs(self, phase: str) -> SX:
         """(3.4) in flight (body ballistic) or (3.5) in stance (toe pinned)."""
-        q, kn = self.par(), self.kin()
-        rho, th, drho = kn["rho"], kn["phi"], kn["drho"]
-        s, c = ca.sin(th), ca.cos(th)
-        spring = q["k"] * (rho - q["rho_0"]) + q["d"] * drho  # = -F_s
-        v = self.x[4:8]
-        if phase == "flight":
-            acc = ca.vertcat(
-                0,
-                -q["g"],
-                self.tau * c / (q["m_t"] * rho) - s * spring / q["m_t"],
-                self.tau * s / (q["m_t"] * rho) + c * spring / q["m_t"] - q["g"],
-            )
-        elif phase == "stance":
-            acc = ca.vertcat(
-                -self.tau * c / (q["m_b"] * rho) + s * spring / q["m_b"],
-                -self.tau * s / (q["m_b"] * rho) - c * spring / q["m_b"] - q["g"],
-                0,
-                0,
-            )
-        else:
-            raise ValueError(f"phase must be 'flight' or 'stance', not {phase!r}")
-        return ca.vertcat(v, acc)
+        q = self.par()
+        return _slipt_rhs(
+            self.x, self.tau, phase, q["g"], q["k"], q["d"], q["m_b"], q["m_t"], q["rho_0"]
+        )
+
+
+def _slipt_rhs(x: SX, tau: SX, phase: str, g, k, d, m_b, m_t, rho_0) -> SX:
+    """SLIP-T (3.4)/(3.5); with g = m_b = rho_0 = 1, k = kappa, d = c, m_t = n_t
+    it is the dimensionless (3.9)/(3.10)."""
+    kn = leg_kinematics(*[x[i] for i in range(8)])
+    rho, th, drho = kn["rho"], kn["phi"], kn["drho"]
+    s, c = ca.sin(th), ca.cos(th)
+    spring = k * (rho - rho_0) + d * drho  # = -F_s
+    if phase == "flight":
+        acc = ca.vertcat(
+            0,
+            -g,
+            tau * c / (m_t * rho) - s * spring / m_t,
+            tau * s / (m_t * rho) + c * spring / m_t - g,
+        )
+    elif phase == "stance":
+        acc = ca.vertcat(
+            -tau * c / (m_b * rho) + s * spring / m_b,
+            -tau * s / (m_b * rho) - c * spring / m_b - g,
+            0,
+            0,
+        )
+    else:
+        raise ValueError(f"phase must be 'flight' or 'stance', not {phase!r}")
+    return ca.vertcat(x[4:8], acc)
 
 
 SLIPT_DIMLESS_PARAMS = ("kappa", "c", "n_t")
 
 
 @dataclass(frozen=True)
-class SlipTDimensionless:
+class SlipTDimensionless(_NamedParameters):
     """SLIP-T in the dimensionless form (3.9)/(3.10) (Table 3.4: m = rho_0 = g = 1)."""
 
     x: SX
@@ -209,25 +214,7 @@ class SlipTDimensionless:
     def rhs(self, phase: str) -> SX:
         """(3.9) in flight or (3.10) in stance; tau is tau/(m g rho_0)."""
         kappa, c_d, n_t = self.p[0], self.p[1], self.p[2]
-        kn = leg_kinematics(*[self.x[i] for i in range(8)])
-        rho, th, drho = kn["rho"], kn["phi"], kn["drho"]
-        s, c = ca.sin(th), ca.cos(th)
-        spring = kappa * (rho - 1) + c_d * drho
-        v = self.x[4:8]
-        if phase == "flight":
-            acc = ca.vertcat(
-                0,
-                -1,
-                self.tau * c / (n_t * rho) - s * spring / n_t,
-                self.tau * s / (n_t * rho) + c * spring / n_t - 1,
-            )
-        elif phase == "stance":
-            acc = ca.vertcat(
-                -self.tau * c / rho + s * spring, -self.tau * s / rho - c * spring - 1, 0, 0
-            )
-        else:
-            raise ValueError(f"phase must be 'flight' or 'stance', not {phase!r}")
-        return ca.vertcat(v, acc)
+        return _slipt_rhs(self.x, self.tau, phase, 1, kappa, c_d, 1, n_t, 1)
 
 
 def slipt_dimensionless_params(g, k, d, m_b, m_t, rho_0) -> dict[str, float]:
@@ -266,7 +253,7 @@ PHASES = ("flight", "stance")
 
 
 @dataclass(frozen=True)
-class Monopod:
+class Monopod(_NamedParameters):
     """Planar monopod with reaction wheel (4.1)-(4.4) and drag wheel (5.2)-(5.5).
 
     ``x`` is the 12-state of Table 4.1 in the order of MONOPOD_STATES, ``p`` the
@@ -291,9 +278,6 @@ class Monopod:
             tau_rw=SX.sym("tau_rw"),
             smooth_eps=smooth_eps,
         )
-
-    def par(self) -> dict[str, SX]:
-        return {n: self.p[i] for i, n in enumerate(self.params)}
 
     def s(self) -> dict[str, SX]:
         """The states by name."""
