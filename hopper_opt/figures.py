@@ -85,7 +85,7 @@ THESIS_FIGURES: dict[str, tuple[FigureSpec, ...]] = {
         FigureSpec("fig4_19_body_angle_pid.png", "Fig. 4.19: body angle, wheel PD vs PID", "time", ("alpha",), cases=("rw_pd", "rw_pid")),
         FigureSpec("fig5_7_body_angle_wheel_speed_drag.png", "Fig. 5.7: body angle and wheel speed, drag wheel vs reaction wheel (PID)", "time2", ("alpha", "dbeta"), cases=("drag_pid", "rw_pid")),
         FigureSpec("fig5_8_torque_speed_drag.png", "Fig. 5.8: wheel torque against speed, drag wheel", "phase", ("tau_rw",), "dbeta", ("drag_pid",)),
-        FigureSpec("apex_per_stride.png", "Apex height and forward speed per stride", "apex", cases=("rw_pd", "rw_pid", "drag_pid")),
+        FigureSpec("apex_per_stride.png", "Apex height and forward speed per stride (the same for every wheel: the translation does not depend on it)", "apex", cases=("rw_pd", "rw_pid", "drag_pid")),
     ),
 }  # fmt: skip
 
