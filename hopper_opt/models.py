@@ -99,7 +99,8 @@ class Pendulum(_NamedParameters):
     def linearisation(self) -> tuple[SX, SX]:
         """(2.10)/(2.15): A, B of x_bar' = A x_bar + B tau about theta = pi.
 
-        State x_bar = [theta - pi, theta', beta, beta'].
+        State x_bar = [theta - pi, beta, theta', beta'] (the model's order; (2.15)
+        prints [theta_bar, theta_bar', beta, beta']).
         """
         xb = SX.sym("xb", 4)
         tau = SX.sym("tau")
