@@ -132,7 +132,9 @@ class MultiPhaseOcp:
         self.step = {
             m: rk4_interval(
                 ca.Function(f"fa_{m}", [xa, P], [self.f[m](xa[:nx], P)]),
-                self.nx, P.numel(), options.steps,
+                self.nx,
+                P.numel(),
+                options.steps,
             )  # fmt: skip
             for m in system.modes
         }
@@ -143,7 +145,8 @@ class MultiPhaseOcp:
         # the crossing direction: the witness falls through zero at the phase end
         self.guard_rate_fn = {
             n: ca.Function(
-                f"gdot_{n}", [x, P],
+                f"gdot_{n}",
+                [x, P],
                 [ca.jtimes(restrict(g.expr), x, restrict(system.rhs[g.mode])[sel])],
             )  # fmt: skip
             for n, g in guards.items()
@@ -152,7 +155,8 @@ class MultiPhaseOcp:
             n: ca.Function(f"r_{n}", [x, P], [restrict(g.reset)[sel]]) for n, g in guards.items()
         }
         self.path = {
-            k: ca.Function(f"lim_{k}", [x, P], [restrict(e)]) for k, (e, _) in (path_limits or {}).items()
+            k: ca.Function(f"lim_{k}", [x, P], [restrict(e)])
+            for k, (e, _) in (path_limits or {}).items()
         }
         self.path_bounds = {k: b for k, (_, b) in (path_limits or {}).items()}
         self.mode_path = {
@@ -219,7 +223,11 @@ class MultiPhaseOcp:
             ubg += [0.0] * (nx * N)
             xs = Xk[: nx - 1, :]
             # mode signs held inside (z_t >= 0 in flight, F_z^ground >= 0 in stance)
-            j0 = 1 + int(np.ceil(N * ph.armed_after / ph.duration_guess)) if ph.armed_after > 0 else 1
+            j0 = (
+                1 + int(np.ceil(N * ph.armed_after / ph.duration_guess))
+                if ph.armed_after > 0
+                else 1
+            )
             if ph.mode in self.mode_path and j0 < N:
                 n_in = N - j0
                 mp = self.mode_path[ph.mode].map(n_in)(xs[:, j0:N], ca.repmat(Pk, 1, n_in))
@@ -250,7 +258,7 @@ class MultiPhaseOcp:
                 x_prev_end = ca.vertcat(x_next, Xk[nx - 1, N])
             else:
                 x_prev_end = Xk[:, N]
-        if self.periodic and len(phases) >= 6:
+        if self.periodic and len(phases) >= 3:
             # the last stride (3 phases) repeats in the chosen states
             a, b = node_vars[-3][:, 0], node_vars[-1][:, -1]
             for i in self.periodic:
@@ -277,8 +285,12 @@ class MultiPhaseOcp:
                 for j, n in enumerate(names):
                     Pk[self.pnames.index(n)] = p_dec[j]
                 N = node_vars[k].shape[1] - 1
-                vals.append(ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1))))
-            self._limits[name] = ca.Function(f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))])
+                vals.append(
+                    ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1)))
+                )
+            self._limits[name] = ca.Function(
+                f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))]
+            )
 
     def guess(self, durations: list[float]) -> np.ndarray:
         """Initial guess by forward RK4 roll-out of the plan with the start gains."""
@@ -327,7 +339,9 @@ class MultiPhaseOcp:
         wopt = np.asarray(res["x"]).ravel()
         parts = self._unpack(wopt)
         # IPOPT may relax bounds by ~1e-8: report values inside them
-        pd = self.p_lo + self.p_span * np.clip((np.asarray(parts[0]).ravel() - self.p_lo) / self.p_span, 0, 1)
+        pd = self.p_lo + self.p_span * np.clip(
+            (np.asarray(parts[0]).ravel() - self.p_lo) / self.p_span, 0, 1
+        )
         # d J / d p = -lam_u / (upper - lower) for the scaled parameters u
         lam = np.asarray(res["lam_x"]).ravel()[: len(self.names)] / self.p_span
         gval = np.asarray(res["g"]).ravel()
@@ -349,7 +363,9 @@ class MultiPhaseOcp:
             limits=limits,
             n_variables=int(self.w.numel()),
             n_constraints=int(self.g.numel()),
-            jac_nnz=int(solver.get_function("nlp_jac_g").sparsity_out(1).nnz()) if _has(solver, "nlp_jac_g") else -1,
+            jac_nnz=int(solver.get_function("nlp_jac_g").sparsity_out(1).nnz())
+            if _has(solver, "nlp_jac_g")
+            else -1,
             hess_nnz=-1,
         )
 
@@ -397,7 +413,14 @@ class _Recorder(ca.Callback):
         d = {ca.nlpsol_out(i): arg[i] for i in range(self.get_n_in())}
         f = float(d["f"])
         gv = np.asarray(d["g"]).ravel()
-        inf = float(max((np.maximum(self.ocp.lbg - gv, 0) + np.maximum(gv - self.ocp.ubg, 0)).max(initial=0), 0))
+        inf = float(
+            max(
+                (np.maximum(self.ocp.lbg - gv, 0) + np.maximum(gv - self.ocp.ubg, 0)).max(
+                    initial=0
+                ),
+                0,
+            )
+        )
         self.history["objective"].append(f)
         self.history["infeasibility"].append(inf)
         if self.user is not None:

@@ -85,20 +85,35 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         raise _err(src, "tune", "missing: this problem file has no tune section")
     if not isinstance(raw, dict):
         raise _err(src, "tune", "expected a mapping")
-    allowed = ("case", "variables", "criterion", "horizon", "periodic", "discretisation", "ipopt", "resimulation")
+    allowed = (
+        "case",
+        "variables",
+        "criterion",
+        "horizon",
+        "periodic",
+        "discretisation",
+        "ipopt",
+        "resimulation",
+    )
     bad = [k for k in raw if k not in allowed]
     if bad:
         raise _err(src, f"tune.{bad[0]}", f"unknown key; the keys of tune are {', '.join(allowed)}")
     case = raw.get("case", next(iter(problem_file.cases)))
     if case not in problem_file.cases:
-        raise _err(src, "tune.case", f"no case {case!r}; the cases are {', '.join(problem_file.cases)}")
+        raise _err(
+            src, "tune.case", f"no case {case!r}; the cases are {', '.join(problem_file.cases)}"
+        )
     prob = problem_file.cases[case]
     if prob.model != "monopod":
         raise _err(src, "tune", "tuning is defined for the monopod")
     wheel = prob.controllers["wheel"]
     vars_raw = raw.get("variables")
     if not isinstance(vars_raw, dict) or not vars_raw:
-        raise _err(src, "tune.variables", "expected a mapping of k_p, k_d, k_i, K_drag to {lower, upper, start}")
+        raise _err(
+            src,
+            "tune.variables",
+            "expected a mapping of k_p, k_d, k_i, K_drag to {lower, upper, start}",
+        )
     variables = {}
     for name, spec in vars_raw.items():
         path = f"tune.variables.{name}"
@@ -124,7 +139,14 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
             raise _err(src, path + ".start", f"{start} is outside the bounds [{lo}, {hi}]")
         variables[SHORT[name]] = (lo, hi, start)
     crit = raw.get("criterion") or {}
-    ck = {"w_alpha": "1/rad^2", "w_omega": "1", "w_tau": "1", "w_drag": "1/W", "omega_max": "rad/s", "tau_max": "N m"}
+    ck = {
+        "w_alpha": "1/rad^2",
+        "w_omega": "1",
+        "w_tau": "1",
+        "w_drag": "1/W",
+        "omega_max": "rad/s",
+        "tau_max": "N m",
+    }
     if not isinstance(crit, dict) or [k for k in crit if k not in ck]:
         bad = [k for k in crit if k not in ck] if isinstance(crit, dict) else ["?"]
         raise _err(src, f"tune.criterion.{bad[0]}", f"unknown key; the keys are {', '.join(ck)}")
@@ -139,7 +161,11 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
                 v = _number(src, f"tune.criterion.{k}", v, "1")
         v = _number(src, f"tune.criterion.{k}", v, "1" if unit in ("1/rad^2", "1/W") else unit)
         if v < 0 or (k in ("omega_max", "tau_max") and v <= 0):
-            raise _err(src, f"tune.criterion.{k}", "must be positive" if k.endswith("max") else "must be >= 0")
+            raise _err(
+                src,
+                f"tune.criterion.{k}",
+                "must be positive" if k.endswith("max") else "must be >= 0",
+            )
         cv[k] = v
     hz = raw.get("horizon") or {}
     if not isinstance(hz, dict) or len(hz) != 1 or next(iter(hz)) not in ("strides", "time"):
@@ -148,13 +174,21 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
     if "strides" in hz:
         strides = hz["strides"]
         if isinstance(strides, bool) or not isinstance(strides, int) or not 1 <= strides <= 100:
-            raise _err(src, "tune.horizon.strides", "expected a whole number of strides from 1 to 100")
+            raise _err(
+                src, "tune.horizon.strides", "expected a whole number of strides from 1 to 100"
+            )
         if prob.controllers["hip"]["law"] != "gait":
-            raise _err(src, "tune.horizon.strides", "strides need the gait controller; give a time instead")
+            raise _err(
+                src, "tune.horizon.strides", "strides need the gait controller; give a time instead"
+            )
     else:
         time = _number(src, "tune.horizon.time", hz["time"], "s")
         if not 0 < time <= prob.simulation.horizon:
-            raise _err(src, "tune.horizon.time", f"must be in (0, {prob.simulation.horizon}] s (the case's horizon)")
+            raise _err(
+                src,
+                "tune.horizon.time",
+                f"must be in (0, {prob.simulation.horizon}] s (the case's horizon)",
+            )
     periodic = raw.get("periodic", False)
     if not isinstance(periodic, bool):
         raise _err(src, "tune.periodic", "expected true or false")
@@ -163,14 +197,18 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
     disc = raw.get("discretisation") or {}
     dk = ("flight", "stance", "steps")
     if not isinstance(disc, dict) or [k for k in disc if k not in dk]:
-        raise _err(src, "tune.discretisation", f"expected a mapping of {', '.join(dk)} (whole numbers)")
+        raise _err(
+            src, "tune.discretisation", f"expected a mapping of {', '.join(dk)} (whole numbers)"
+        )
     dv = {"flight": 12, "stance": 16, "steps": 4}
     for k, v in disc.items():
         if isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= 2000:
             raise _err(src, f"tune.discretisation.{k}", "expected a whole number from 2 to 2000")
         dv[k] = v
     ipopt = raw.get("ipopt") or {}
-    if not isinstance(ipopt, dict) or not all(isinstance(v, (int, float, str)) for v in ipopt.values()):
+    if not isinstance(ipopt, dict) or not all(
+        isinstance(v, (int, float, str)) for v in ipopt.values()
+    ):
         raise _err(src, "tune.ipopt", "expected a mapping of IPOPT option names to values")
     rs = raw.get("resimulation") or {}
     if not isinstance(rs, dict) or [k for k in rs if k not in ("state_tol", "duration_tol")]:
@@ -294,7 +332,9 @@ def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult
     stride commands and its loss-estimate history are the same)."""
     dt = prob.simulation.dt
     horizon = min(prob.simulation.horizon, math.ceil(t1 / dt + 2) * dt)
-    prob = dataclasses.replace(prob, simulation=dataclasses.replace(prob.simulation, horizon=horizon))
+    prob = dataclasses.replace(
+        prob, simulation=dataclasses.replace(prob.simulation, horizon=horizon)
+    )
     return simulate_problem(prob, overrides=gains)
 
 
@@ -306,7 +346,10 @@ def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: li
     right-hand side's Jacobian along the empirical run, with the decision
     parameters at their start values and at their upper bounds."""
     run = base.run
-    J = {m: ca.Function("J", [system.X, system.P], [ca.jacobian(system.rhs[m], system.X)]) for m in system.modes}
+    J = {
+        m: ca.Function("J", [system.X, system.P], [ca.jacobian(system.rhs[m], system.X)])
+        for m in system.modes
+    }
     rows = np.linspace(0, len(run.t) - 1, 200).astype(int)
     lam = 0.0
     for corner in ("start", "upper"):
@@ -326,13 +369,14 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     start = {n: v[2] for n, v in spec.variables.items()}
     base = simulate_problem(prob, overrides=start | criterion_values(spec))
     if not base.ok:
-        raise TuningError(f"the simulation at the start values did not complete: {base.run.stop_reason}")
+        raise TuningError(
+            f"the simulation at the start values did not complete: {base.run.stop_reason}"
+        )
     t0, x0, _ = _start_state(prob, base, spec)
     phases, t1 = phase_plan(base, spec, t0)
     system = monopod_system(*laws_of(prob), smooth_eps=SMOOTH_EPS)
     system = dataclasses.replace(system, values=parameter_values(prob) | criterion_values(spec))
     guards = {g.name: g for g in system.guards}
-    ocps = {}
     # the criterion's integrand: the simulator's own J' (the same in both modes)
     L = system.rhs["flight"][system.state_names.index("J")]
     lim = {
@@ -348,7 +392,6 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     ocp = MultiPhaseOcp(system, OCP_STATES, L, phases, spec.variables, x0,
                         path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
                         horizon=(t1 - t0) if spec.time is not None else None)  # fmt: skip
-    ocps["main"] = ocp
     w0 = ocp.guess([p.duration_guess for p in phases])
     ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
     sol = ocp.solve(w0, ip, callback=progress)
@@ -362,11 +405,17 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
         if ratio > 1 + 1e-6:
             bound = spec.omega_max if name == "omega_max" else spec.tau_max
             what = "|dbeta|" if name == "omega_max" else "|tau_rw|"
-            msgs.append(f"the limit {what} <= {name} = {bound:g} is violated by a factor {ratio:.3g}")
+            msgs.append(
+                f"the limit {what} <= {name} = {bound:g} is violated by a factor {ratio:.3g}"
+            )
     if resim["dbeta_peak"] > spec.omega_max * (1 + 1e-6):
-        msgs.append(f"re-simulated, |dbeta| reaches {resim['dbeta_peak']:.4g} rad/s > omega_max = {spec.omega_max:g}")
+        msgs.append(
+            f"re-simulated, |dbeta| reaches {resim['dbeta_peak']:.4g} rad/s > omega_max = {spec.omega_max:g}"
+        )
     if resim["tau_rw_peak"] > spec.tau_max * (1 + 1e-6):
-        msgs.append(f"re-simulated, |tau_rw| reaches {resim['tau_rw_peak']:.4g} N m > tau_max = {spec.tau_max:g}")
+        msgs.append(
+            f"re-simulated, |tau_rw| reaches {resim['tau_rw_peak']:.4g} N m > tau_max = {spec.tau_max:g}"
+        )
     if not resim["ok"]:
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
     ok = not msgs
@@ -396,7 +445,15 @@ def check_resimulation(ocp: MultiPhaseOcp, sol: OcpSolution, res: CaseResult, sp
         return out
     t_ev = np.array([e.t for e in events[: len(want)]]) - t_start
     ends = np.cumsum(sol.durations)[: len(want)]
-    dur_err = float(np.max(np.abs(np.diff(np.concatenate([[0], t_ev])) - np.diff(np.concatenate([[0], ends]))))) if want else 0.0
+    dur_err = (
+        float(
+            np.max(
+                np.abs(np.diff(np.concatenate([[0], t_ev])) - np.diff(np.concatenate([[0], ends])))
+            )
+        )
+        if want
+        else 0.0
+    )
     st_err = 0.0
     by_state: dict[str, float] = {}
     j = 0
@@ -462,7 +519,9 @@ def gains_as_sets(path: Path) -> list[str]:
         raise _err(src, "", "no such file") from None
     except yaml.YAMLError as e:
         raise _err(src, "", f"is not valid YAML ({e})") from None
-    if not isinstance(data, dict) or [k for k in data if k not in ("case", "controllers", "parameters")]:
+    if not isinstance(data, dict) or [
+        k for k in data if k not in ("case", "controllers", "parameters")
+    ]:
         raise _err(src, "", "expected a tuned.yaml fragment with case, controllers and parameters")
     sets = []
     for k, v in (data.get("controllers") or {}).get("wheel", {}).items():
@@ -479,7 +538,11 @@ def _progress(args):
 
     def show(it: int, f: float, inf: float, p: dict) -> None:
         gains = " ".join(f"{_short(k)}={v:.4g}" for k, v in p.items())
-        print(f"\r  iter {it:3d}  objective {f:.6g}  infeasibility {inf:.2e}  {gains}   ", end="", flush=True)
+        print(
+            f"\r  iter {it:3d}  objective {f:.6g}  infeasibility {inf:.2e}  {gains}   ",
+            end="",
+            flush=True,
+        )
 
     return show
 
@@ -507,13 +570,22 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
     t_shift = out.t0
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     idx = {n: OCP_STATES.index(n) for n in ("alpha", "dbeta", "z_b")}
-    for ax, n, lab in zip(axes, ("alpha", "dbeta", "z_b"), (r"$\alpha$ [rad]", r"$\dot\beta$ [rad/s]", "$z_b$ [m]")):
+    for ax, n, lab in zip(
+        axes, ("alpha", "dbeta", "z_b"), (r"$\alpha$ [rad]", r"$\dot\beta$ [rad/s]", "$z_b$ [m]")
+    ):
         ax.plot(run.t, run.column(n), lw=1, label="re-simulation (event simulator)")
         tk = t_shift
         for k, nodes in enumerate(out.solution.nodes):
             T = out.solution.durations[k]
             tt = tk + np.linspace(0, T, nodes.shape[0])
-            ax.plot(tt, nodes[:, idx[n]], ".", ms=3, color="tab:red", label="OCP nodes" if k == 0 else None)
+            ax.plot(
+                tt,
+                nodes[:, idx[n]],
+                ".",
+                ms=3,
+                color="tab:red",
+                label="OCP nodes" if k == 0 else None,
+            )
             tk += T
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
@@ -531,7 +603,9 @@ def run_tune(args) -> int:
     spec = parse_tune(pf, str(path))
     if args.case:
         if args.case not in pf.cases:
-            raise ProblemFileError(str(path), "--case", f"no case {args.case!r}; the cases are {', '.join(pf.cases)}")
+            raise ProblemFileError(
+                str(path), "--case", f"no case {args.case!r}; the cases are {', '.join(pf.cases)}"
+            )
         spec = dataclasses.replace(spec, case=args.case)
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     outdir.mkdir(parents=True, exist_ok=True)
@@ -553,7 +627,9 @@ def run_tune(args) -> int:
             active.append(f"{_short(n) if n != 'K_drag' else n} = upper bound {hi:g}")
     for name, ratio in sol.limits.items():
         if ratio > 1 - 1e-4:
-            active.append(f"{name} (|{'dbeta' if name == 'omega_max' else 'tau_rw'}| reaches {ratio:.6f} of the limit)")
+            active.append(
+                f"{name} (|{'dbeta' if name == 'omega_max' else 'tau_rw'}| reaches {ratio:.6f} of the limit)"
+            )
     report = {
         "status": sol.status,
         "ok": out.ok,
@@ -565,7 +641,9 @@ def run_tune(args) -> int:
         "wall_time_s": sol.wall_time_s,
         "tuned": {(_short(n) if n != "K_drag" else n): v for n, v in sol.params.items()},
         "start": {(_short(n) if n != "K_drag" else n): v[2] for n, v in spec.variables.items()},
-        "bounds": {(_short(n) if n != "K_drag" else n): [v[0], v[1]] for n, v in spec.variables.items()},
+        "bounds": {
+            (_short(n) if n != "K_drag" else n): [v[0], v[1]] for n, v in spec.variables.items()
+        },
         "gradient": grad,
         "gradient_note": "d criterion / d value at the solution: minus IPOPT's bound multipliers (zero where no bound is active)",
         "active": active,
@@ -575,7 +653,11 @@ def run_tune(args) -> int:
         "improvement": 1 - out.resim["criterion_sim"] / out.empirical["criterion"],
         "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
         "resimulation": out.resim,
-        "nlp": {"variables": sol.n_variables, "constraints": sol.n_constraints, "jacobian_nonzeros": sol.jac_nnz},
+        "nlp": {
+            "variables": sol.n_variables,
+            "constraints": sol.n_constraints,
+            "jacobian_nonzeros": sol.jac_nnz,
+        },
         "ipopt_log": log_path.name,
     }
     _figures(out, outdir)
@@ -589,11 +671,15 @@ def run_tune(args) -> int:
         print(json.dumps(json.loads(json_text(report))))
     elif not getattr(args, "quiet", False):
         gains = ", ".join(f"{k} = {v:.6g}" for k, v in report["tuned"].items())
-        print(f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}")
+        print(
+            f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}"
+        )
         print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
               f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
     if not out.ok:
-        raise TuningError(f"tuning failed: {out.message} (no tuned.yaml written; see {outdir / 'tune.json'})")
+        raise TuningError(
+            f"tuning failed: {out.message} (no tuned.yaml written; see {outdir / 'tune.json'})"
+        )
     return 0
 
 
@@ -604,7 +690,9 @@ def run_compare(args) -> int:
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     tuned_path = Path(args.tuned) if args.tuned else outdir / "tuned.yaml"
     if not tuned_path.exists():
-        raise ProblemFileError(str(tuned_path), "", "no such file (run hopper-opt tune first, or give --tuned)")
+        raise ProblemFileError(
+            str(tuned_path), "", "no such file (run hopper-opt tune first, or give --tuned)"
+        )
     frag = yaml.safe_load(tuned_path.read_text()) or {}
     case = args.case or frag.get("case") or spec.case
     if case not in pf.cases:
@@ -632,7 +720,9 @@ def run_compare(args) -> int:
     _compare_figures(results, outdir, rows)
     if not getattr(args, "quiet", False):
         e, t = rows["empirical"]["criterion"], rows["tuned"]["criterion"]
-        print(f"{pf.name}/{case}: criterion {e:.6g} (empirical) vs {t:.6g} (tuned), {100 * (1 - t / e):.1f} % lower -> {outdir / 'compare.md'}")
+        print(
+            f"{pf.name}/{case}: criterion {e:.6g} (empirical) vs {t:.6g} (tuned), {100 * (1 - t / e):.1f} % lower -> {outdir / 'compare.md'}"
+        )
     return 0
 
 
@@ -660,7 +750,9 @@ def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
         "drag_energy_per_stride": e_drag / n_str if n_str else None,
         "omega_max": spec.omega_max,
         "tau_max": spec.tau_max,
-        "limits_ok": bool(crit["dbeta_peak"] <= spec.omega_max and crit["tau_rw_peak"] <= spec.tau_max),
+        "limits_ok": bool(
+            crit["dbeta_peak"] <= spec.omega_max and crit["tau_rw_peak"] <= spec.tau_max
+        ),
         "full_horizon_metrics": m,
     }
     if res.strides:
@@ -675,7 +767,9 @@ def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
     else:
         d = run.column("dbeta")[sel]
         out["dbeta_growth_per_stride"] = None
-        out["dbeta_drift_last_s"] = float(np.polyfit(run.t[sel][-1000:], d[-1000:], 1)[0]) if d.size > 2 else 0.0
+        out["dbeta_drift_last_s"] = (
+            float(np.polyfit(run.t[sel][-1000:], d[-1000:], 1)[0]) if d.size > 2 else 0.0
+        )
     return out
 
 
@@ -683,7 +777,9 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
     e, t = report["empirical"], report["tuned"]
 
     def f(v, fmt="{:.4g}"):
-        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+        return (
+            "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+        )
 
     lines = [
         f"# {report['problem']} / {report['case']}: empirical against tuned gains",
