@@ -355,7 +355,7 @@ def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: li
     for corner in ("start", "upper"):
         for r in rows:
             p = run.P[r].copy()
-            for n, (lo, hi, st) in spec.variables.items():
+            for n, (_lo, hi, st) in spec.variables.items():
                 p[system.param_names.index(n)] = st if corner == "start" else hi
             A = np.asarray(J[system.modes[int(run.mode[r])]](run.X[r], p))
             lam = max(lam, float(np.max(np.abs(np.linalg.eigvals(A)))))
