@@ -625,11 +625,11 @@ def run_tune(args) -> int:
             active.append(f"{_short(n) if n != 'K_drag' else n} = lower bound {lo:g}")
         if abs(v - hi) <= tol:
             active.append(f"{_short(n) if n != 'K_drag' else n} = upper bound {hi:g}")
+    margin = OcpOptions().limit_margin
     for name, ratio in sol.limits.items():
-        if ratio > 1 - 1e-4:
-            active.append(
-                f"{name} (|{'dbeta' if name == 'omega_max' else 'tau_rw'}| reaches {ratio:.6f} of the limit)"
-            )
+        if ratio > 1 - margin - 1e-4:  # held at the nodes with the back-off
+            what = "dbeta" if name == "omega_max" else "tau_rw"
+            active.append(f"{name} (|{what}| reaches {ratio:.6f} of the limit at the nodes, {1 - margin:g} allowed there)")
     report = {
         "status": sol.status,
         "ok": out.ok,
