@@ -129,6 +129,9 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
     last = grid & (t >= t[-1] - 1.0)
     out = run.outputs()
     m: dict[str, Any] = {
+        "problem": problem.name,
+        "case": problem.case,
+        "parameters": dict(problem.parameters),  # SI; also the drawing sizes for `animate`
         "ok": run.ok,
         "stop_reason": run.stop_reason,
         "t_final": float(t[-1]),

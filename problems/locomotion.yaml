@@ -37,9 +37,12 @@ initial_state:         # Table 4.5 (a)
   dalpha: 0 rad/s
 controllers:
   wheel: {law: pd, k_p: 40, k_d: 20}          # Sec. 4.4.2
-  # stance: (3.18) about the virtual toe; flight: PD on the absolute leg angle to theta_td.
-  # Reconstructed: the flight PD gains are not given; those of Sec. 4.4.1 (40/1) are used.
-  hip: {law: gait, k_p: 40, k_d: 1}
+  # The gait law: (3.18) about the virtual toe in stance, PD on the absolute leg angle to
+  # theta_td in flight.
+  hip:
+    law: gait
+    k_p: 40       # reconstructed: the flight PD gains are not given; those of Sec. 4.4.1
+    k_d: 1        # reconstructed: as k_p
   gait:
     apex_height: 0.23 m                       # Sec. 4.4.2
     apex_speed: 1.5 m/s                       # Sec. 4.4.2

@@ -8,8 +8,8 @@ description: >
 model: monopod
 parameters:            # Table 4.4 (b)
   g: 9.81 m/s^2
-  k: 15000 N/m         # NOTES: one garbled cell holds k and d
-  d: 100 N s/m
+  k: 15000 N/m         # reconstructed: one garbled cell holds k and d (NOTES)
+  d: 100 N s/m         # reconstructed: the same garbled cell
   m_rw: 1 kg
   m_b: 3 kg
   m_t: 0.2 kg

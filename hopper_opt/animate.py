@@ -1,0 +1,349 @@
+"""`hopper-opt animate`: a GIF of a simulated case, from its result folder.
+
+Reads ``trajectory.csv`` (and ``events.csv``, ``metrics.json`` when present)
+as ``hopper-opt simulate`` writes them and draws, frame by frame, what the
+thesis's snapshot figures (Figs 4.7, 4.13, 5.2) draw once:
+
+* monopod: the ground, the body (a box of b_l x b_w rotated by alpha), the
+  wheel (a circle at the body's centre with a mark at the absolute wheel angle
+  alpha + beta), the leg as a spring zig-zag from the body to the toe, the toe,
+  the time, phase and stride; the camera follows the body horizontally.
+* pendulum: the pivot, the rod at theta (theta = pi upright), the wheel at the
+  rod's end with a mark at theta + beta, the time and theta - pi.
+
+A result folder does not hold the problem's drawing sizes b_l, b_w, r_rw (or
+the pendulum's rho_rw).  They are read from ``metrics.json`` when it carries
+them (top level or under ``parameters``); otherwise they default to sizes
+scaled to the leg length at the start (b_l = 0.95 rho, b_w = 0.2 rho,
+r_rw = 0.25 rho, the proportions of Tables 4.4, 4.5 and 5.1) and a pendulum of
+unit length.  As in hopper_opt.figures.draw_hopper, the wheel is drawn with
+radius r_rw/2.
+
+Frames are sampled from the trajectory every ``speed/fps`` seconds of
+simulated time (the state of the last row at or before the frame's time), so a
+run of T seconds gives floor(T*fps/speed) + 1 frames, played at ``fps``.  The
+GIF is drawn at 480 x 300 pixels and written whole (a temporary name in the
+same folder, then renamed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ProblemFileError
+
+MONOPOD_NEEDED = ("t", "phase", "y_b", "z_b", "y_t", "z_t", "beta", "alpha")
+PENDULUM_NEEDED = ("t", "theta", "beta")
+MAX_FRAMES = 3000
+FIG_SIZE = (4.8, 3.0)  # inches
+DPI = 100
+
+
+def _read_csv(path: Path, needed: tuple[str, ...], text_cols: tuple[str, ...] = ()) -> dict:
+    """The columns of a result CSV as arrays; ProblemFileError naming the
+    file, the column and the line for anything missing or malformed."""
+    src = str(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise ProblemFileError(src, "", "no such file (expected a case folder written by "
+                               "hopper-opt simulate)") from None  # fmt: skip
+    except (OSError, UnicodeDecodeError) as e:
+        raise ProblemFileError(src, "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    if not rows:
+        raise ProblemFileError(src, "", "is empty (expected a header line and rows)")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in needed if c not in header]
+    if missing:
+        raise ProblemFileError(src, missing[0], f"missing column; expected the columns "
+                               f"{', '.join(needed)}")  # fmt: skip
+    idx = {c: header.index(c) for c in header}
+    body = rows[1:]
+    out: dict[str, np.ndarray] = {}
+    for c in header:
+        if c in text_cols:
+            vals = []
+            for ln, r in enumerate(body, start=2):
+                if len(r) != len(header):
+                    raise ProblemFileError(src, f"line {ln}", f"has {len(r)} fields, the header {len(header)}")
+                vals.append(r[idx[c]])
+            out[c] = np.array(vals, dtype=object)
+            continue
+        if c not in needed:
+            continue
+        col = np.empty(len(body))
+        for ln, r in enumerate(body, start=2):
+            if len(r) != len(header):
+                raise ProblemFileError(src, f"line {ln}", f"has {len(r)} fields, the header {len(header)}")
+            try:
+                col[ln - 2] = float(r[idx[c]])
+            except ValueError:
+                raise ProblemFileError(src, f"line {ln}, column {c}",
+                                       f"{r[idx[c]]!r} is not a number") from None  # fmt: skip
+            if not math.isfinite(col[ln - 2]):
+                raise ProblemFileError(src, f"line {ln}, column {c}", "expected a finite number")
+        out[c] = col
+    return out
+
+
+def _sizes(folder: Path, model: str, leg: float) -> dict[str, float]:
+    """Drawing sizes: from metrics.json if it holds them, else scaled defaults."""
+    if model == "pendulum":
+        sizes = {"rho_rw": 1.0, "r_rw": 0.15}
+    else:
+        sizes = {"b_l": 0.95 * leg, "b_w": 0.2 * leg, "r_rw": 0.25 * leg}
+    mpath = folder / "metrics.json"
+    if mpath.exists():
+        try:
+            m = json.loads(mpath.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            m = {}
+        if isinstance(m, dict):
+            found = {}
+            for src in (m, m.get("parameters") if isinstance(m.get("parameters"), dict) else {}):
+                for k in ("b_l", "b_w", "r_rw", "rho_rw"):
+                    v = src.get(k)
+                    if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
+                        found[k] = float(v)
+            if model == "pendulum" and "rho_rw" in found and "r_rw" not in found:
+                found["r_rw"] = 0.15 * found["rho_rw"]
+            sizes.update({k: v for k, v in found.items() if k in sizes})
+    return sizes
+
+
+def frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
+    """Simulated times of the frames: every speed/fps seconds from t0 to t1."""
+    step = speed / fps
+    n = int(math.floor((t1 - t0) / step + 1e-9)) + 1
+    return t0 + step * np.arange(n)
+
+
+def _rows_at(t: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Index of the last trajectory row at or before each frame time (event
+    rows hold the state after the reset, so they win at equal times)."""
+    return np.clip(np.searchsorted(t, times + 1e-12, side="right") - 1, 0, len(t) - 1)
+
+
+def _spring(yb, zb, yt, zt, amp, n=12):
+    s = np.linspace(0.0, 1.0, n + 1)
+    dy, dz = yt - yb, zt - zb
+    L = math.hypot(dy, dz) or 1.0
+    k = np.arange(n + 1)
+    wig = np.where((k % 2 == 1) & (s > 0.15) & (s < 0.85), amp, 0.0) * np.where(k % 4 == 1, 1, -1)
+    return yb + s * dy + wig * (-dz / L), zb + s * dz + wig * (dy / L)
+
+
+def _time_fmt(step: float) -> str:
+    decimals = max(2, int(math.ceil(-math.log10(step))) + 1) if step < 0.01 else 2
+    return f"{{:.{decimals}f}}"
+
+
+def _monopod_frames(fig, ax, tr, ev, sizes, times, rows):
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    yb, zb, yt, zt = tr["y_b"], tr["z_b"], tr["y_t"], tr["z_t"]
+    alpha, beta, phase = tr["alpha"], tr["beta"], tr["phase"]
+    leg = sizes["leg"]
+    bl, bw, r = sizes["b_l"], sizes["b_w"], sizes["r_rw"]
+    zlo = -0.12 * leg
+    zhi = max(float(np.max(zb)), float(np.max(zt))) + 0.55 * leg
+    height = zhi - zlo
+    width = height * (FIG_SIZE[0] / FIG_SIZE[1]) * 0.92
+    ax.set_ylim(zlo, zhi)
+    ax.set_aspect("equal", adjustable="box")
+    # ground: a line and hatch ticks fixed in the world, so the motion shows
+    y_lo, y_hi = float(np.min(yb)) - width, float(np.max(yb)) + width
+    gap = 0.25 * leg
+    ticks = np.arange(math.floor(y_lo / gap) * gap, y_hi + gap, gap)
+    ax.axhline(0.0, color="0.25", lw=1.4, zorder=1)
+    ax.add_collection(LineCollection([[(y, 0.0), (y - 0.4 * gap, -0.4 * gap)] for y in ticks],
+                                     colors="0.55", lw=0.8, zorder=1))  # fmt: skip
+    (box,) = ax.plot([], [], color="k", lw=1.4, zorder=3)
+    wheel = plt.Circle((0, 0), 0.5 * r, fill=False, color="tab:red", lw=1.3, zorder=4)
+    ax.add_patch(wheel)
+    (mark,) = ax.plot([], [], color="tab:red", lw=1.3, zorder=4)
+    (spring,) = ax.plot([], [], color="tab:blue", lw=1.2, zorder=2)
+    (toe,) = ax.plot([], [], "o", color="tab:blue", ms=4, zorder=3)
+    label = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=8, family="monospace")
+    # the camera moves: no x ticks (the ground's hatch shows the motion, the text y_b)
+    ax.set_xticks([])
+    ax.set_ylabel("z [m]", fontsize=8)
+    ax.tick_params(labelsize=7)
+    corners = np.array([[-bl / 2, -bw / 2], [bl / 2, -bw / 2], [bl / 2, bw / 2],
+                        [-bl / 2, bw / 2], [-bl / 2, -bw / 2]])  # fmt: skip
+    touchdowns = np.sort(ev.get("touchdown", np.zeros(0)))
+    tf = _time_fmt(float(times[1] - times[0]) if len(times) > 1 else 1.0)
+    amp = 0.05 * leg
+
+    def draw(k: int) -> None:
+        i = rows[k]
+        ca_, sa_ = math.cos(alpha[i]), math.sin(alpha[i])
+        pts = corners @ np.array([[ca_, -sa_], [sa_, ca_]]).T + (yb[i], zb[i])
+        box.set_data(pts[:, 0], pts[:, 1])
+        wheel.center = (yb[i], zb[i])
+        ang = alpha[i] + beta[i]
+        mark.set_data([yb[i], yb[i] + 0.5 * r * math.cos(ang)], [zb[i], zb[i] + 0.5 * r * math.sin(ang)])
+        spring.set_data(*_spring(yb[i], zb[i], yt[i], zt[i], amp))
+        toe.set_data([yt[i]], [zt[i]])
+        ax.set_xlim(yb[i] - width / 2, yb[i] + width / 2)
+        n_td = int(np.searchsorted(touchdowns, times[k] + 1e-12, side="right"))
+        label.set_text(f"t = {tf.format(times[k])} s  {phase[i]:<7s} stride {n_td}\n"
+                       f"y_b = {yb[i]:6.3f} m  alpha = {math.degrees(alpha[i]):+6.2f} deg")  # fmt: skip
+
+    return draw
+
+
+def _pendulum_frames(fig, ax, tr, sizes, times, rows):
+    import matplotlib.pyplot as plt
+
+    theta, beta = tr["theta"], tr["beta"]
+    L, r = sizes["rho_rw"], sizes["r_rw"]
+    cz = -L * np.cos(theta[rows])
+    zlo = min(-0.25 * L, float(np.min(cz)) - 1.3 * r)
+    zhi = max(0.25 * L, float(np.max(cz)) + 1.3 * r)
+    half = 0.5 * (zhi - zlo) * FIG_SIZE[0] / FIG_SIZE[1] * 0.9
+    ax.set_xlim(-half, half)
+    ax.set_ylim(zlo, zhi)
+    ax.set_aspect("equal", adjustable="box")
+    # the pivot on its stand
+    ax.plot([-0.08 * L, 0.0, 0.08 * L, -0.08 * L], [-0.08 * L, 0.0, -0.08 * L, -0.08 * L],
+            color="0.3", lw=1.2, zorder=1)  # fmt: skip
+    ax.plot([-0.2 * L, 0.2 * L], [-0.08 * L, -0.08 * L], color="0.25", lw=1.4, zorder=1)
+    (rod,) = ax.plot([], [], color="k", lw=2.0, zorder=2)
+    wheel = plt.Circle((0, 0), r, fill=False, color="tab:red", lw=1.5, zorder=3)
+    ax.add_patch(wheel)
+    (mark,) = ax.plot([], [], color="tab:red", lw=1.5, zorder=3)
+    ax.plot([0], [0], "o", color="k", ms=4, zorder=4)
+    label = ax.text(0.98, 0.04, "", transform=ax.transAxes, va="bottom", ha="right", fontsize=8, family="monospace")
+    ax.set_xlabel("y [m]", fontsize=8)
+    ax.set_ylabel("z [m]", fontsize=8)
+    ax.tick_params(labelsize=7)
+    tf = _time_fmt(float(times[1] - times[0]) if len(times) > 1 else 1.0)
+
+    def draw(k: int) -> None:
+        i = rows[k]
+        cy, cz = L * math.sin(theta[i]), -L * math.cos(theta[i])
+        rod.set_data([0.0, cy], [0.0, cz])
+        wheel.center = (cy, cz)
+        ang = theta[i] + beta[i]
+        mark.set_data([cy, cy + r * math.sin(ang)], [cz, cz - r * math.cos(ang)])
+        label.set_text(f"t = {tf.format(times[k])} s\n"
+                       f"theta - pi = {math.degrees(theta[i] - math.pi):+6.2f} deg")  # fmt: skip
+
+    return draw
+
+
+def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> dict:
+    """Write the GIF of one case folder; returns frames, size and timing."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import PillowWriter
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ProblemFileError(str(folder), "", "is not a folder (expected a case folder written "
+                               "by hopper-opt simulate, e.g. results/standing/reaction_wheel)")  # fmt: skip
+    if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= 100:
+        raise ProblemFileError("--fps", "", f"expected a whole number of frames per second from 1 to 100, got {fps!r}")
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+        raise ProblemFileError("--speed", "", f"expected a positive playback speed (1 = real time), got {speed!r}")
+    tpath = folder / "trajectory.csv"
+    try:
+        with open(tpath, encoding="utf-8") as fh:
+            header = [h.strip() for h in fh.readline().strip().split(",")]
+    except FileNotFoundError:
+        raise ProblemFileError(str(tpath), "", "no such file (expected a case folder written by "
+                               "hopper-opt simulate with outputs.trajectory true)") from None  # fmt: skip
+    except (OSError, UnicodeDecodeError) as e:
+        raise ProblemFileError(str(tpath), "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    model = "monopod" if "y_b" in header else "pendulum"
+    if model == "monopod":
+        tr = _read_csv(tpath, MONOPOD_NEEDED, text_cols=("phase",))
+    elif "theta" in header:
+        tr = _read_csv(tpath, PENDULUM_NEEDED)
+    else:
+        raise ProblemFileError(str(tpath), "header", "expected the monopod columns (t, phase, y_b, z_b, "
+                               "y_t, z_t, beta, alpha, ...) or the pendulum's (t, theta, beta, ...)")  # fmt: skip
+    t = tr["t"]
+    if t.size < 1:
+        raise ProblemFileError(str(tpath), "", "has no rows")
+    if np.any(np.diff(t) < 0):
+        bad = int(np.nonzero(np.diff(t) < 0)[0][0]) + 3
+        raise ProblemFileError(str(tpath), f"line {bad}, column t", "time must not decrease")
+    ev: dict[str, np.ndarray] = {}
+    epath = folder / "events.csv"
+    if model == "monopod" and epath.exists():
+        e = _read_csv(epath, ("t",), text_cols=("event",))
+        if "event" in e:
+            ev = {name: e["t"][e["event"] == name] for name in set(e["event"])}
+    if model == "monopod":
+        leg = float(math.hypot(tr["y_t"][0] - tr["y_b"][0], tr["z_t"][0] - tr["z_b"][0])) or 0.2
+        sizes = _sizes(folder, model, leg)
+        sizes["leg"] = leg
+    else:
+        sizes = _sizes(folder, model, 1.0)
+    times = frame_times(float(t[0]), float(t[-1]), fps, speed)
+    if times.size > MAX_FRAMES:
+        raise ProblemFileError("--speed", "", f"{t[-1] - t[0]:g} s at {fps} frames/s and speed {speed:g} "
+                               f"makes {times.size} frames, more than {MAX_FRAMES}; raise --speed or lower --fps")  # fmt: skip
+    rows = _rows_at(t, times)
+    t_start = time.perf_counter()
+    fig, ax = plt.subplots(figsize=FIG_SIZE)
+    try:
+        if model == "monopod":
+            draw = _monopod_frames(fig, ax, tr, ev, sizes, times, rows)
+        else:
+            draw = _pendulum_frames(fig, ax, tr, sizes, times, rows)
+        ax.set_title(f"{folder.parent.name}/{folder.name}  ({speed:g} x real time)", fontsize=8)
+        fig.subplots_adjust(left=0.12, right=0.98, bottom=0.14 if model == "pendulum" else 0.04, top=0.92)
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".gif")
+        os.close(fd)
+        try:
+            writer = PillowWriter(fps=fps)
+            with writer.saving(fig, tmp, DPI):
+                for k in range(times.size):
+                    draw(k)
+                    writer.grab_frame()
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, out)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+    finally:
+        plt.close(fig)
+    return {"frames": int(times.size), "bytes": out.stat().st_size, "model": model,
+            "seconds_simulated": float(t[-1] - t[0]), "wall_time_s": time.perf_counter() - t_start}  # fmt: skip
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def run_animate(args) -> int:
+    """The CLI: ``hopper-opt animate RESULT_DIR [--out GIF] [--fps N] [--speed X]``."""
+    folder = Path(args.result_dir)
+    out = Path(args.out) if getattr(args, "out", None) else folder / "animation.gif"
+    if out.suffix.lower() != ".gif":
+        raise ProblemFileError(str(out), "--out", "expected a file name ending in .gif")
+    info = animate_case(folder, out, fps=args.fps, speed=args.speed)
+    if not getattr(args, "quiet", False):
+        print(f"{folder}: {info['frames']} frames ({info['seconds_simulated']:.3g} s at {args.speed:g} x, "
+              f"{args.fps} frames/s), {info['bytes'] / 1e6:.2f} MB in {info['wall_time_s']:.1f} s -> {out}")  # fmt: skip
+    return 0

@@ -1,0 +1,475 @@
+"""A small Python API for notebooks: load, simulate, tune, compare.
+
+Example (tests/unit/test_api.py runs it, from the repository's root):
+
+>>> import hopper_opt.api as ho
+>>> p = ho.load("problems/standing.yaml", case="reaction_wheel", horizon=0.5)
+>>> p.simulation.horizon, p.controllers["wheel"]["k_p"]
+(0.5, 40.0)
+>>> sim = ho.simulate(p.with_values(k_p=60, k_d=25))
+>>> sim.ok, sim.metrics["stop_reason"], sim.problem.controllers["wheel"]["k_p"]
+(True, 'horizon', 60.0)
+>>> traj = sim.to_frame()   # a dict of numpy columns (a pandas DataFrame if pandas is installed)
+>>> len(traj["t"]) > 500, float(traj["alpha"][0])
+(True, 0.0)
+>>> fig, ax = sim.plot(var="alpha")
+>>> t = ho.tune("problems/locomotion.yaml", strides=1, horizon=1)   # one stride: ~5 s
+>>> t.status, t.ok, sorted(t.tuned)
+('Solve_Succeeded', True, ['K_drag', 'k_d', 'k_i', 'k_p'])
+>>> c = ho.compare("problems/locomotion.yaml", t)
+>>> c.report["tuned"]["criterion"] < c.report["empirical"]["criterion"]
+True
+>>> print(c.table().splitlines()[0])
+# locomotion / drag_pid: empirical against tuned gains
+
+Values are given by short names (``k_p``, ``K_drag``, ``horizon``, ...: see
+``short_names``) or by key path (``**{"controllers.hip.k_p": 30}``, or
+``controllers__hip__k_p=30``); a value is a number (SI), a text with a unit
+(``"30 deg"``) or a law name, exactly as after ``--set``.  Every bad value
+raises hopper_opt.errors.ProblemFileError naming the key and what is expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .errors import ProblemFileError
+from .problem import (
+    MONOPOD_INITIAL,
+    MONOPOD_PARAMETERS,
+    OUTPUTS,
+    PENDULUM_INITIAL,
+    PENDULUM_PARAMETERS,
+    SIMULATION,
+    Problem,
+    ProblemFile,
+    load_problem,
+)  # fmt: skip
+from .runner import CaseResult, simulate_problem
+
+__all__ = ["load", "simulate", "tune", "compare", "short_names",
+           "HopperProblem", "Simulation", "Tuning", "Comparison"]  # fmt: skip
+
+CRITERION_KEYS = ("w_alpha", "w_omega", "w_tau", "w_drag", "omega_max", "tau_max")
+
+
+def short_names(model: str) -> dict[str, str]:
+    """Short value names of a model -> their key paths (as after --set)."""
+    names: dict[str, str] = {}
+    if model == "monopod":
+        for k in ("k_p", "k_d", "k_i"):
+            names[k] = f"controllers.wheel.{k}"
+        names["wheel_law"] = "controllers.wheel.law"
+        for k in ("law", "k_p", "k_d", "angle"):
+            names[f"hip_{k}"] = f"controllers.hip.{k}"
+        for k in ("apex_height", "apex_speed", "loss_gain"):
+            names[k] = f"controllers.gait.{k}"
+        params, init = MONOPOD_PARAMETERS, MONOPOD_INITIAL
+    else:
+        for k in ("k_p", "k_d", "k_w", "w_d"):
+            names[k] = f"controllers.pendulum.{k}"
+        names["law"] = "controllers.pendulum.law"
+        names["tau_d"] = "disturbance.tau_d"
+        params, init = PENDULUM_PARAMETERS, PENDULUM_INITIAL
+    for k in params:
+        names.setdefault(k, f"parameters.{k}")
+    for k in init:
+        names.setdefault(k, f"initial_state.{k}")
+    for k in SIMULATION:
+        names.setdefault(k, f"simulation.{k}")
+    for k in OUTPUTS:
+        names.setdefault(k, f"outputs.{k}")
+    return names
+
+
+def _yaml_value(v: Any) -> str:
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, Path):
+        v = str(v)
+    try:
+        text = yaml.safe_dump(v, default_flow_style=True, width=10**9).strip()
+    except yaml.YAMLError:
+        raise ProblemFileError("api", repr(v), "expected a number, a text or a mapping") from None
+    if text.endswith("\n..."):
+        text = text[: -len("\n...")].strip()
+    return text
+
+
+def _sets(model: str, values: dict[str, Any], where: str = "api") -> list[str]:
+    names = short_names(model)
+    out = []
+    for key, v in values.items():
+        path = key.replace("__", ".")
+        if "." not in path:
+            if path not in names:
+                raise ProblemFileError(where, key, "unknown value name; the short names of a "
+                                       f"{model} are {', '.join(names)}, or give a key path "
+                                       "such as controllers.wheel.k_p")  # fmt: skip
+            path = names[path]
+        out.append(f"{path}={_yaml_value(v)}")
+    return out
+
+
+def _model_of(path: Path) -> str:
+    """The model named in a problem file (to map short names before loading)."""
+    pf = load_problem(path)
+    return next(iter(pf.cases.values())).model
+
+
+@dataclass(frozen=True)
+class HopperProblem:
+    """One case of a problem file with overrides, validated; the attributes of
+    hopper_opt.problem.Problem (parameters, controllers, simulation, ...) are
+    read through."""
+
+    path: Path
+    case: str
+    sets: tuple[str, ...]
+    problem: Problem = field(repr=False)
+    file: ProblemFile = field(repr=False)
+    case_given: bool = field(default=False, repr=False)
+
+    def __getattr__(self, name: str) -> Any:
+        # only for names the dataclass does not have (and never while it is built)
+        if name.startswith("_") or name in ("path", "case", "sets", "problem", "file", "case_given"):
+            raise AttributeError(name)
+        return getattr(self.problem, name)
+
+    def with_values(self, **values: Any) -> HopperProblem:
+        """A copy with more overrides (short names or key paths), validated."""
+        sets = self.sets + tuple(_sets(self.problem.model, values))
+        return _load(self.path, self.case, sets, self.case_given)
+
+    def origins(self) -> dict[str, Any]:
+        """Every value with its unit and origin, as ``hopper-opt show --json``."""
+        from .show import resolve_origins
+
+        return resolve_origins(self.path, self.case, list(self.sets))
+
+    def describe(self) -> str:
+        """The table of ``hopper-opt show``."""
+        from .show import table_text
+
+        return table_text(self.origins())
+
+
+def _load(path: Path, case: str | None, sets: tuple[str, ...], case_given: bool) -> HopperProblem:
+    pf = load_problem(path, list(sets))
+    prob = pf.case(case)
+    return HopperProblem(path=path, case=prob.case, sets=sets, problem=prob, file=pf,
+                         case_given=case_given)  # fmt: skip
+
+
+def load(path: str | Path, case: str | None = None, **overrides: Any) -> HopperProblem:
+    """Load one case of a problem file (default: its first), with overrides."""
+    path = Path(path)
+    sets = tuple(_sets(_model_of(path), overrides)) if overrides else ()
+    return _load(path, case, sets, case is not None)
+
+
+def _as_problem(problem: HopperProblem | Problem | str | Path) -> Problem:
+    if isinstance(problem, HopperProblem):
+        return problem.problem
+    if isinstance(problem, Problem):
+        return problem
+    return load(problem).problem
+
+
+@dataclass
+class Simulation:
+    """A simulated case: ``metrics``, ``strides``, ``to_frame()``, ``plot()``, ``save()``."""
+
+    result: CaseResult = field(repr=False)
+
+    @property
+    def problem(self) -> Problem:
+        return self.result.problem
+
+    @property
+    def ok(self) -> bool:
+        return self.result.ok
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return self.result.metrics
+
+    @property
+    def strides(self) -> list[dict[str, float]]:
+        """One row per stride (gait runs; empty otherwise), as strides.csv."""
+        return self.result.strides
+
+    def to_frame(self):
+        """The trajectory (the columns of trajectory.csv, SI units): a pandas
+        DataFrame if pandas is importable, else a dict of numpy arrays."""
+        from .results import trajectory_rows
+
+        cols, rows = trajectory_rows(self.result)
+        data = {}
+        for j, c in enumerate(cols):
+            col = [r[j] for r in rows]
+            data[c] = np.array(col, dtype=object if c == "phase" else float)
+        try:
+            import pandas as pd
+        except ImportError:
+            return data
+        return pd.DataFrame(data)
+
+    def plot(self, ax=None, var: str = "alpha"):
+        """One variable against time (hopper_opt.figures.VARIABLES); (fig, ax)."""
+        from .figures import VARIABLES, plot_time
+
+        if var not in VARIABLES:
+            raise ProblemFileError("plot", var, f"unknown variable; the variables are {', '.join(VARIABLES)}")
+        return plot_time({self.problem.case: self.result}, var, ax=ax)
+
+    def save(self, outdir: str | Path) -> list[Path]:
+        """Write the case folder (trajectory.csv, events.csv, metrics.json, ...)."""
+        from .results import write_case
+
+        return write_case(self.result, Path(outdir))
+
+
+def simulate(problem: HopperProblem | Problem | str | Path, **values: Any) -> Simulation:
+    """Simulate a case (a loaded problem, or a file's first case), with overrides."""
+    if values:
+        if isinstance(problem, Problem):
+            raise ProblemFileError("api", "simulate", "overrides need a problem from hopper_opt.api.load")
+        problem = (problem if isinstance(problem, HopperProblem) else load(problem)).with_values(**values)
+    return Simulation(simulate_problem(_as_problem(problem)))
+
+
+@dataclass
+class Tuning:
+    """A tuning: ``tuned`` (short names -> values), ``status``, ``ok``,
+    ``report``, ``plot()`` of the IPOPT convergence, ``tuned_yaml()``."""
+
+    outcome: Any = field(repr=False)
+    source: str
+    problem: HopperProblem = field(repr=False)
+
+    @property
+    def spec(self):
+        return self.outcome.spec
+
+    @property
+    def tuned(self) -> dict[str, float]:
+        return {n.split(".")[-1]: float(v) for n, v in self.outcome.solution.params.items()}
+
+    @property
+    def status(self) -> str:
+        return self.outcome.solution.status
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.outcome.ok)
+
+    @property
+    def message(self) -> str:
+        return self.outcome.message
+
+    @property
+    def report(self) -> dict[str, Any]:
+        out, sol, spec = self.outcome, self.outcome.solution, self.outcome.spec
+        crit_t = out.resim["criterion_sim"]
+        return {
+            "status": sol.status, "ok": out.ok, "message": out.message, "case": spec.case,
+            "iterations": sol.iterations, "objective": sol.objective,
+            "infeasibility": sol.infeasibility, "wall_time_s": sol.wall_time_s,
+            "tuned": self.tuned,
+            "start": {n.split(".")[-1]: v[2] for n, v in spec.variables.items()},
+            "bounds": {n.split(".")[-1]: [v[0], v[1]] for n, v in spec.variables.items()},
+            "limits_ratio": dict(sol.limits),
+            "criterion_empirical": out.empirical["criterion"],
+            "criterion_tuned_resimulated": crit_t,
+            "improvement": 1 - crit_t / out.empirical["criterion"],
+            "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
+            "resimulation": dict(out.resim),
+        }  # fmt: skip
+
+    def simulation(self) -> Simulation:
+        """The tuned gains re-simulated over the tuning horizon."""
+        return Simulation(self.outcome.tuned_result)
+
+    def tuned_yaml(self) -> str:
+        """The tuned.yaml fragment (``hopper-opt simulate ... --gains``)."""
+        from .tune import tuned_fragment
+
+        return tuned_fragment(self.outcome, self.source)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the tuned.yaml fragment (only for a successful tuning)."""
+        from .results import atomic_write_text
+
+        if not self.ok:
+            raise ProblemFileError(str(path), "", f"not written: the tuning failed ({self.message})")
+        atomic_write_text(Path(path), self.tuned_yaml())
+        return Path(path)
+
+    def plot(self, axes=None):
+        """IPOPT's objective and infeasibility per iteration; (fig, (ax1, ax2))."""
+        import matplotlib.pyplot as plt
+
+        h = self.outcome.solution.history
+        if axes is None:
+            fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
+        a1, a2 = axes
+        a1.semilogy(np.abs(h["objective"]) + 1e-300, ".-")
+        a1.set_ylabel("objective")
+        a2.semilogy(np.asarray(h["infeasibility"]) + 1e-300, ".-")
+        a2.set_ylabel("infeasibility")
+        a2.set_xlabel("IPOPT iteration")
+        for a in (a1, a2):
+            a.grid(alpha=0.3)
+        a1.set_title(f"IPOPT convergence: {self.status}", fontsize=10)
+        return a1.figure, (a1, a2)
+
+
+def _tune_sets(case, strides, time, criterion, ipopt) -> list[str]:
+    sets = []
+    if case is not None:
+        sets.append(f"tune.case={_yaml_value(case)}")
+    if strides is not None and time is not None:
+        raise ProblemFileError("api", "tune", "give strides or time, not both")
+    if strides is not None:
+        sets.append(f"tune.horizon={_yaml_value({'strides': strides})}")
+    if time is not None:
+        sets.append(f"tune.horizon={_yaml_value({'time': time})}")
+    for k, v in criterion.items():
+        sets.append(f"tune.criterion.{k}={_yaml_value(v)}")
+    for k, v in (ipopt or {}).items():
+        sets.append(f"tune.ipopt.{k}={_yaml_value(v)}")
+    return sets
+
+
+def tune(problem: HopperProblem | str | Path, *, case: str | None = None, strides: int | None = None,
+         time: float | None = None, ipopt: dict[str, Any] | None = None, verbose: bool = False,
+         **options: Any) -> Tuning:  # fmt: skip
+    """Tune the wheel gains and K_drag (hopper_opt.tune), as ``hopper-opt tune``.
+
+    ``strides``/``time`` replace the tune section's horizon, ``ipopt`` adds
+    IPOPT options, the criterion's keys (w_alpha, ..., omega_max, tau_max) set
+    the criterion; other keywords are overrides of the problem (short names or
+    key paths, e.g. ``horizon=1`` for the simulation horizon).  IPOPT prints
+    nothing unless ``verbose``.  A failed tuning is returned (``ok`` False,
+    ``message`` says why), not raised.
+    """
+    from .tune import parse_tune
+    from .tune import tune as run
+
+    if isinstance(problem, HopperProblem):
+        base = problem
+        if case is None and problem.case_given:
+            case = problem.case
+    else:
+        base = load(problem)
+    criterion = {k: options.pop(k) for k in list(options) if k in CRITERION_KEYS}
+    extra = _sets(base.problem.model, options) if options else []
+    sets = base.sets + tuple(extra) + tuple(_tune_sets(case, strides, time, criterion, ipopt))
+    hp = _load(base.path, case, sets, base.case_given or case is not None)
+    spec = parse_tune(hp.file, str(hp.path))
+    if hp.case != spec.case:
+        hp = _load(base.path, spec.case, sets, True)
+    if not verbose:
+        spec = dataclasses.replace(spec, ipopt={"print_level": 0, "sb": "yes", **spec.ipopt})
+    outcome = run(hp.file, spec)
+    return Tuning(outcome=outcome, source=str(hp.path), problem=hp)
+
+
+@dataclass
+class Comparison:
+    """Empirical against tuned gains: ``report`` (as compare.json),
+    ``table()`` (markdown, as compare.md), ``to_frame()``, ``simulations``."""
+
+    report: dict[str, Any]
+    spec: Any = field(repr=False)
+    simulations: dict[str, Simulation] = field(repr=False, default_factory=dict)
+
+    def table(self) -> str:
+        from .tune import compare_table
+
+        return compare_table(self.report, self.spec)
+
+    def to_frame(self):
+        """The scalar metrics, one row each: a pandas DataFrame (index: metric;
+        columns: empirical, tuned) if pandas is importable, else a dict of
+        columns ``metric``, ``empirical``, ``tuned``."""
+        e, t = self.report["empirical"], self.report["tuned"]
+        keys = [k for k in e if isinstance(e[k], (int, float)) and not isinstance(e[k], bool)]
+        keys = [f"gains.{k}" for k in ("k_p", "k_d", "k_i", "K_drag")] + keys
+
+        def get(row, k):
+            if k.startswith("gains."):
+                return float(row["gains"][k[6:]])
+            v = row.get(k)
+            return float(v) if isinstance(v, (int, float)) else float("nan")
+
+        data = {"metric": np.array(keys, dtype=object),
+                "empirical": np.array([get(e, k) for k in keys]),
+                "tuned": np.array([get(t, k) for k in keys])}  # fmt: skip
+        try:
+            import pandas as pd
+        except ImportError:
+            return data
+        return pd.DataFrame({"empirical": data["empirical"], "tuned": data["tuned"]}, index=keys)
+
+    def plot(self, ax=None, var: str = "alpha"):
+        """One variable of both runs against time; (fig, ax)."""
+        from .figures import plot_time
+
+        return plot_time({k: s.result for k, s in self.simulations.items()}, var, ax=ax, events=False)
+
+
+def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Path,
+            case: str | None = None) -> Comparison:  # fmt: skip
+    """Simulate the empirical case and the tuned gains (a Tuning, a dict of
+    short names such as ``{"k_p": 80, "K_drag": 2e-4}``, or a tuned.yaml file)
+    and compare them over the tuning horizon, as ``hopper-opt compare``.  With
+    a Tuning of the same file, its overrides and tune options (its horizon)
+    are used too."""
+    from . import tune as T
+
+    if isinstance(problem, HopperProblem):
+        base = problem
+    elif isinstance(tuned, Tuning) and Path(problem).resolve() == tuned.problem.path.resolve():
+        base = tuned.problem
+    else:
+        base = load(problem)
+    spec = T.parse_tune(base.file, str(base.path))
+    if isinstance(tuned, Tuning):
+        gains = _sets("monopod", tuned.tuned)
+        case = case or tuned.spec.case
+    elif isinstance(tuned, dict):
+        bad = [k for k in tuned if k not in T.SHORT]
+        if bad:
+            raise ProblemFileError("api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}")
+        gains = _sets("monopod", tuned)
+    else:
+        gains = T.gains_as_sets(Path(tuned))
+        frag = yaml.safe_load(Path(tuned).read_text()) or {}
+        case = case or (frag.get("case") if isinstance(frag, dict) else None)
+    case = case or spec.case
+    emp = _load(base.path, case, base.sets, True)
+    tun = _load(base.path, case, base.sets + tuple(gains), True)
+    rows, sims = {}, {}
+    for label, hp in (("empirical", emp), ("tuned", tun)):
+        res = simulate_problem(hp.problem, overrides=T.criterion_values(spec))
+        if not res.ok:
+            from .errors import TuningError
+
+            raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
+        t0, _, _ = T._start_state(hp.problem, res, spec)
+        _, t1 = T.phase_plan(res, spec, t0)
+        crit = T.criterion_of_run(res, t0, t1)
+        rows[label] = T._compare_metrics(hp.problem, res, crit, spec, t0, t1)
+        sims[label] = Simulation(res)
+    report = {"problem": base.file.name, "case": case, "criterion_definition": T.CRITERION,
+              "weights": {k: getattr(spec, k) for k in CRITERION_KEYS},
+              "empirical": rows["empirical"], "tuned": rows["tuned"]}  # fmt: skip
+    return Comparison(report=report, spec=spec, simulations=sims)

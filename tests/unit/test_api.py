@@ -1,0 +1,116 @@
+"""The Python API (hopper_opt.api): its docstring example runs, and its pieces hold up."""
+
+from __future__ import annotations
+
+import doctest
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import hopper_opt.api as ho  # noqa: E402
+from hopper_opt.errors import ProblemFileError  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def example():
+    """Run the module docstring's example (from the repository root); its
+    names (p, sim, t, c, ...) are returned for the checks below."""
+    mp = pytest.MonkeyPatch()
+    mp.chdir(ROOT)
+    try:
+        test = doctest.DocTestFinder().find(ho, "hopper_opt.api")[0]
+        runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+        runner.run(test, clear_globs=False)
+        results = runner.summarize(verbose=False)
+        yield results, test.globs
+    finally:
+        mp.undo()
+        plt.close("all")
+
+
+def test_docstring_example_runs(example):
+    results, _ = example
+    assert results.attempted >= 10
+    assert results.failed == 0
+
+
+def test_problem_overrides_by_short_name_and_key_path():
+    p = ho.load(ROOT / "problems/standing.yaml", case="no_wheel_control", horizon=0.2)
+    assert p.case == "no_wheel_control" and p.controllers["wheel"]["law"] == "none"
+    q = p.with_values(wheel_law="pd", k_p="50 N m/rad", K_drag=2e-4, **{"controllers.hip.k_p": 30})
+    assert q.controllers["wheel"] == {"law": "pd", "k_p": 50.0, "k_d": 20.0, "k_i": 0.0}
+    assert q.parameters["K_drag"] == 2e-4
+    assert q.controllers["hip"]["k_p"] == 30.0
+    assert q.simulation.horizon == 0.2
+    assert p.controllers["wheel"]["law"] == "none"  # p itself is unchanged
+    assert q.origins()["values"]["controllers.hip.k_p"]["origin"] == "override"
+    assert "rho_0" in q.describe()
+
+
+def test_bad_values_raise_problem_file_errors():
+    p = ho.load(ROOT / "problems/standing.yaml", horizon=0.2)
+    with pytest.raises(ProblemFileError, match="kp_wheel"):
+        p.with_values(kp_wheel=3)
+    with pytest.raises(ProblemFileError, match="controllers.wheel.k_p"):
+        p.with_values(k_p=-1)
+    with pytest.raises(ProblemFileError, match="no such file"):
+        ho.load(ROOT / "problems/nope.yaml")
+
+
+def test_simulation_frame_and_plot(example):
+    _, g = example
+    sim = g["sim"]
+    frame = sim.to_frame()
+    cols = list(frame.keys()) if isinstance(frame, dict) else list(frame.columns)
+    assert cols[:8] == ["t", "phase", "y_b", "z_b", "y_t", "z_t", "beta", "alpha"]
+    t = np.asarray(frame["t"], float)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(0.5)
+    assert set(frame["phase"]) <= {"flight", "stance"}
+    assert sim.metrics["alpha_final"] == pytest.approx(float(np.asarray(frame["alpha"])[-1]))
+    assert sim.strides == []  # not a gait run
+    fig, ax = plt.subplots()
+    fig2, ax2 = sim.plot(ax=ax, var="dbeta")
+    assert fig2 is fig and ax2 is ax and ax.lines[0].get_label() == "reaction_wheel"
+    plt.close("all")
+
+
+def test_pendulum_short_names():
+    sim = ho.simulate(ROOT / "problems/pendulum.yaml", horizon=0.1, k_p=20)
+    assert sim.ok and sim.problem.controllers["pendulum"]["k_p"] == 20.0
+    assert "tau" in sim.to_frame()
+
+
+def test_tuning_and_comparison(example):
+    _, g = example
+    t, c = g["t"], g["c"]
+    rep = t.report
+    assert rep["ok"] and rep["case"] == "drag_pid" and rep["horizon"]["strides"] == 1
+    assert rep["criterion_tuned_resimulated"] < rep["criterion_empirical"]
+    assert set(t.tuned) == set(rep["bounds"])
+    for k, (lo, hi) in rep["bounds"].items():
+        assert lo <= t.tuned[k] <= hi
+    assert "Tuned by hopper-opt tune" in t.tuned_yaml()
+    fig, (a1, a2) = t.plot()
+    assert len(a1.lines) == 1 and len(a1.lines[0].get_xdata()) == len(t.outcome.solution.history["objective"])
+    # the comparison ran over the tuning's horizon and carries the tuned gains
+    assert c.report["tuned"]["gains"]["k_p"] == pytest.approx(t.tuned["k_p"], rel=1e-12)
+    assert c.report["tuned"]["horizon_s"] == pytest.approx([rep["horizon"]["t0"], rep["horizon"]["t1"]])
+    assert "| criterion |" in c.table()
+    frame = c.to_frame()
+    if isinstance(frame, dict):
+        row = list(frame["metric"]).index("criterion")
+        assert frame["tuned"][row] == c.report["tuned"]["criterion"]
+    else:
+        assert frame.loc["criterion", "tuned"] == c.report["tuned"]["criterion"]
+    # a dict of gains gives the same comparison
+    c2 = ho.compare(t.problem, t.tuned)
+    assert c2.report["tuned"]["criterion"] == pytest.approx(c.report["tuned"]["criterion"], rel=1e-12)
+    plt.close("all")
