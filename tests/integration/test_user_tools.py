@@ -188,7 +188,9 @@ def test_show_origins_standing(capsys):
     assert info["case"] == "reaction_wheel" and info["model"] == "monopod"
     assert v["parameters.rho_0"]["origin"] == "reconstructed"
     assert v["parameters.rho_0"]["value"] == pytest.approx(0.2236068) and v["parameters.rho_0"]["unit"] == "m"
-    assert v["parameters.k"] == {**v["parameters.k"], "origin": "thesis", "unit": "N/m", "value": 15000.0}
+    # k and d share one garbled cell of Table 4.4: the file marks them reconstructed
+    assert v["parameters.k"] == {**v["parameters.k"], "origin": "reconstructed", "unit": "N/m", "value": 15000.0}
+    assert v["parameters.m_b"] == {**v["parameters.m_b"], "origin": "thesis", "unit": "kg", "value": 3.0}
     assert v["simulation.reltol"]["origin"] == "default" and v["simulation.reltol"]["value"] == 1e-10
     assert v["simulation.dt"]["origin"] == "thesis" and v["simulation.dt"]["value"] == 1e-3
     assert v["initial_state.int_alpha"]["origin"] == "default"
