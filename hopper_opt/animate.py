@@ -31,14 +31,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ProblemFileError
+from .results import atomic_path
 
 MONOPOD_NEEDED = ("t", "phase", "y_b", "z_b", "y_t", "z_t", "beta", "alpha")
 PENDULUM_NEEDED = ("t", "theta", "beta")
@@ -309,31 +308,16 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
         ax.set_title(f"{folder.parent.name}/{folder.name}  ({speed:g} x real time)", fontsize=8)
         fig.subplots_adjust(left=0.12, right=0.98, bottom=0.14 if model == "pendulum" else 0.04, top=0.92)
         out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".gif")
-        os.close(fd)
-        try:
+        with atomic_path(out, ".gif") as tmp:
             writer = PillowWriter(fps=fps)
             with writer.saving(fig, tmp, DPI):
                 for k in range(times.size):
                     draw(k)
                     writer.grab_frame()
-            os.chmod(tmp, 0o666 & ~_umask())
-            os.replace(tmp, out)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
     finally:
         plt.close(fig)
     return {"frames": int(times.size), "bytes": out.stat().st_size, "model": model,
             "seconds_simulated": float(t[-1] - t[0]), "wall_time_s": time.perf_counter() - t_start}  # fmt: skip
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def run_animate(args) -> int:

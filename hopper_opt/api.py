@@ -314,21 +314,10 @@ class Tuning:
 
     def plot(self, axes=None):
         """IPOPT's objective and infeasibility per iteration; (fig, (ax1, ax2))."""
-        import matplotlib.pyplot as plt
 
-        h = self.outcome.solution.history
-        if axes is None:
-            fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
-        a1, a2 = axes
-        a1.semilogy(np.abs(h["objective"]) + 1e-300, ".-")
-        a1.set_ylabel("objective")
-        a2.semilogy(np.asarray(h["infeasibility"]) + 1e-300, ".-")
-        a2.set_ylabel("infeasibility")
-        a2.set_xlabel("IPOPT iteration")
-        for a in (a1, a2):
-            a.grid(alpha=0.3)
-        a1.set_title(f"IPOPT convergence: {self.status}", fontsize=10)
-        return a1.figure, (a1, a2)
+        from .figures import plot_convergence
+
+        return plot_convergence(self.outcome.solution.history, self.status, axes)
 
 
 def _tune_sets(case, strides, time, criterion, ipopt) -> list[str]:

@@ -232,6 +232,22 @@ def plot_apex(results: dict[str, CaseResult]):
     return fig, (a1, a2)
 
 
+def plot_convergence(history: dict[str, list[float]], status: str, axes=None):
+    """IPOPT's objective and infeasibility per iteration; returns (fig, (ax1, ax2))."""
+    if axes is None:
+        fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
+    a1, a2 = axes
+    a1.semilogy(np.abs(history["objective"]) + 1e-300, ".-")
+    a1.set_ylabel("objective")
+    a2.semilogy(np.asarray(history["infeasibility"]) + 1e-300, ".-")
+    a2.set_ylabel("infeasibility")
+    a2.set_xlabel("IPOPT iteration")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    a1.set_title(f"IPOPT convergence: {status}", fontsize=10)
+    return a1.figure, (a1, a2)
+
+
 def draw(spec: FigureSpec, results: dict[str, CaseResult]):
     """Draw one FigureSpec from the results of its cases."""
     if spec.kind == "time":

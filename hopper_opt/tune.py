@@ -550,18 +550,9 @@ def _progress(args):
 def _figures(out: TuneOutcome, outdir: Path) -> None:
     import matplotlib.pyplot as plt
 
-    from .figures import series  # noqa: F401  (figures imports results, never the solver)
+    from .figures import plot_convergence
 
-    h = out.solution.history
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
-    a1.semilogy(np.abs(h["objective"]) + 1e-300, ".-")
-    a1.set_ylabel("objective")
-    a2.semilogy(np.asarray(h["infeasibility"]) + 1e-300, ".-")
-    a2.set_ylabel("infeasibility")
-    a2.set_xlabel("IPOPT iteration")
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-    fig.suptitle(f"IPOPT convergence: {out.solution.status}", fontsize=10)
+    fig, _ = plot_convergence(out.solution.history, out.solution.status)
     fig.tight_layout()
     atomic_savefig(fig, outdir / "convergence.png")
     plt.close(fig)
