@@ -1,8 +1,24 @@
 """hopper-opt command line: simulate, reproduce, tune, compare.
 
-Exit codes: 0 success; 2 bad problem file or arguments; 3 a simulation that
-did not reach its horizon (fall, chattering, integrator failure); 4 a tuning
-that failed; 130 interrupted.
+Exit codes (hopper_opt.errors):
+
+* 0 success;
+* 2 a bad problem file or bad arguments (one line on stderr, nothing written);
+* 3 a simulation that did not reach its horizon because the hopper fell (or
+  an event handler stopped it);
+* 4 a tuning that failed (IPOPT not converged, a limit violated, or the
+  re-simulation disagreeing: ``tune.json`` says why, no ``tuned.yaml``);
+* 5 a simulation stopped by the chattering detector;
+* 6 a simulation stopped by an integrator failure;
+* 130 interrupted (Ctrl-C).
+
+A simulation that stopped (3, 5, 6, 130) keeps what it computed: the case's
+``trajectory.csv`` and ``events.csv`` up to the stop and ``metrics.json`` with
+``"ok": false`` and the ``stop_reason``; one line on stderr names the case and
+the reason.  The thesis figures of the problem are not drawn from a stopped
+case (older ones involving it are removed), and Ctrl-C ends the command after
+the interrupted case is written.  When several cases stop, the first stop
+gives the exit code.
 """
 
 from __future__ import annotations
@@ -11,7 +27,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import HopperOptError, ProblemFileError
+from .errors import EXIT_INTERRUPTED, HopperOptError, ProblemFileError, exit_code_for_stop
 
 PROBLEMS_DIR = Path("problems")
 SHIPPED = ("pendulum", "standing", "constant_angle", "locomotion")
@@ -59,9 +75,23 @@ def simulate_file(
                    f"alpha_final {m['alpha_final']:.3g} rad, dbeta_final {m['dbeta_final']:.4g} rad/s "
                    f"-> {root / prob.case}")  # fmt: skip
         if not res.ok:
-            code = 3
-    if all(r.problem.outputs.get("figures", True) for r in results.values()):
+            print(f"error: {pf.name}/{prob.case}: stopped, {m['stop_reason']} (partial results, "
+                  f"metrics.json has \"ok\": false) -> {root / prob.case}", file=sys.stderr)  # fmt: skip
+            code = code or exit_code_for_stop(m["stop_reason"])
+            if code == EXIT_INTERRUPTED:
+                break
+    stopped = {c for c, r in results.items() if not r.ok}
+    if stopped:
+        # a thesis figure drawn from a run that stopped could pass for a good one
+        from .figures import THESIS_FIGURES
+
+        for spec in THESIS_FIGURES.get(pf.name, ()):
+            if stopped & set(spec.cases):
+                (root / spec.file).unlink(missing_ok=True)
+    elif all(r.problem.outputs.get("figures", True) for r in results.values()):
         problem_figures(pf.name, results, root)
+    if code == EXIT_INTERRUPTED:
+        raise KeyboardInterrupt  # the interrupted case is written; end the command (main: 130)
     return code
 
 
@@ -190,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         return e.exit_code
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

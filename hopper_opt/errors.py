@@ -35,3 +35,30 @@ class TuningError(HopperOptError):
     """A tuning problem cannot be solved or its solution does not hold up."""
 
     exit_code = 4
+
+
+# Exit codes of the command line (documented in hopper_opt/cli.py and the README).
+EXIT_OK = 0
+EXIT_PROBLEM = 2  # bad problem file or arguments: nothing is written
+EXIT_STOPPED = 3  # a run that did not reach its horizon: a fall (or a handler's StopRun)
+EXIT_TUNING = 4  # a tuning that failed
+EXIT_CHATTERING = 5  # a run stopped by the chattering detector
+EXIT_INTEGRATOR = 6  # a run stopped by an integrator failure
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+
+# stop_reason prefix (simulate.Simulator.run) -> exit code
+STOP_EXIT_CODES = (
+    ("horizon", EXIT_OK),
+    ("fall", EXIT_STOPPED),
+    ("chattering", EXIT_CHATTERING),
+    ("integrator failure", EXIT_INTEGRATOR),
+    ("interrupted", EXIT_INTERRUPTED),
+)
+
+
+def exit_code_for_stop(stop_reason: str) -> int:
+    """The exit code of a run that ended with ``stop_reason``; any other reason is 3."""
+    for prefix, code in STOP_EXIT_CODES:
+        if stop_reason.startswith(prefix):
+            return code
+    return EXIT_STOPPED

@@ -192,7 +192,7 @@ def plot_snapshots(res: CaseResult, n: int = 6):
     run = res.run
     # the first second holds the touchdowns and the transient
     last = int(np.searchsorted(run.t, min(run.t[-1], 1.0)))
-    rows = np.linspace(0, max(last, n) - 1, n).astype(int)
+    rows = np.linspace(0, min(max(last, n), len(run.t)) - 1, n).astype(int)  # short runs too
     fig, axes = plt.subplots(1, n, figsize=(2.1 * n, 2.6), sharey=True)
     zmax = max(0.35, float(np.max(run.column("z_b"))) + 0.08)
     for ax, row in zip(np.atleast_1d(axes), rows):

@@ -111,9 +111,13 @@ SIMULATION = {
 }
 OUTPUTS = {"figures": (bool, True, "any"), "trajectory": (bool, True, "any")}
 MAX_HORIZON = 600.0  # s: longer runs are almost surely a typo (600 s = 600 000 rows)
+MAX_ROWS = 10_000_000  # output rows horizon/dt (600 s at 0.1 ms is 6e6)
+MAX_WINDOW = 100_000  # output intervals per integrator call
+MAX_BYTES = 1_000_000  # a problem file is a few kB
+MAX_NODES = 100_000  # values of the document with every YAML alias expanded
 CASE_SECTIONS = ("description", "parameters", "initial_state", "controllers", "disturbance",
                  "simulation", "outputs")  # fmt: skip
-TOP = ("version", "name", "description", "model", "cases", "tune") + CASE_SECTIONS
+TOP = ("version", "name", "model", "cases", "tune") + CASE_SECTIONS
 
 
 @dataclass(frozen=True)
@@ -240,8 +244,8 @@ def parse_set(assignments: list[str] | None, src: str = "--set") -> list[tuple[l
             raise _err(src, a, "expected key.path=value, e.g. controllers.wheel.k_p=50")
         try:
             value = yaml.safe_load(val)
-        except yaml.YAMLError:
-            value = val
+        except (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError):
+            value = val  # not YAML (PyYAML's scalar constructors raise ValueError too)
         out.append((key.strip().split("."), value))
     return out
 
@@ -308,12 +312,15 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
     if sim["dt"] > sim["horizon"]:
         raise _err(src, pfx + "simulation.dt", "must not exceed the horizon")
     n = sim["horizon"] / sim["dt"]
+    if not n <= MAX_ROWS:  # also inf, for a dt that underflows the division
+        raise _err(src, pfx + "simulation.dt", f"{sim['dt']} s gives {n:.3g} output rows over "
+                   f"the horizon; at most {MAX_ROWS:.0e} are allowed")  # fmt: skip
     if abs(n - round(n)) > 1e-6 * n:
         raise _err(
             src, pfx + "simulation.horizon", f"must be a whole multiple of dt = {sim['dt']} s"
         )
-    if sim["window"] < 2:
-        raise _err(src, pfx + "simulation.window", "must be at least 2")
+    if sim["window"] < 2 or sim["window"] > MAX_WINDOW:
+        raise _err(src, pfx + "simulation.window", f"must be from 2 to {MAX_WINDOW}")
     outputs = _section(src, pfx + "outputs", top.get("outputs"), OUTPUTS)
     phase = "free"
     if model == "monopod":
@@ -371,19 +378,59 @@ def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile
         raise _err(src, "", "no such file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise _err(src, "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    if len(text) > MAX_BYTES:
+        raise _err(src, "", f"is {len(text)} characters long; a problem file may have "
+                   f"{MAX_BYTES:.0e}")  # fmt: skip
+    if not text.strip():
+        raise _err(src, "", "is empty (expected a mapping with the keys version, name, model, ...)")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise _err(src, where, f"is not valid YAML ({getattr(e, 'problem', e)})") from None
+        why = " ".join(str(getattr(e, "problem", None) or e).split())  # one line
+        raise _err(src, where, f"is not valid YAML ({why})") from None
+    except (ValueError, TypeError, OverflowError) as e:
+        # PyYAML's scalar constructors: a date like 2001-13-01, !!int abc, !!float x
+        raise _err(src, "", f"is not valid YAML ({' '.join(str(e).split())})") from None
     except RecursionError:
         raise _err(src, "", "is nested too deeply") from None
     return resolve(data, src, parse_set(sets))
 
 
+def _expanded_size(data: Any, limit: int) -> int:
+    """Number of values of ``data`` with shared (aliased) nodes counted at every use,
+    capped at ``limit + 1``; a node that contains itself counts as ``limit + 1``.
+    Linear in the distinct nodes: a billion-laughs document is measured, not expanded."""
+    memo: dict[int, int] = {}
+    open_: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(data, False)]
+    while stack:
+        node, done = stack.pop()
+        if not isinstance(node, (dict, list)):
+            continue
+        kids = [k for k in (node.values() if isinstance(node, dict) else node)
+                if isinstance(k, (dict, list))]  # fmt: skip
+        if done:
+            open_.discard(id(node))
+            n_leaves = len(node) - len(kids)
+            memo[id(node)] = min(1 + n_leaves + sum(memo[id(k)] for k in kids), limit + 1)
+            continue
+        if id(node) in memo:
+            continue
+        if id(node) in open_:  # a recursive alias (&a [*a])
+            return limit + 1
+        open_.add(id(node))
+        stack.append((node, True))
+        stack.extend((k, False) for k in kids)
+    return memo.get(id(data), 1)
+
+
 def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None) -> ProblemFile:
     """Validate a parsed problem document (see load_problem)."""
+    if _expanded_size(data, MAX_NODES) > MAX_NODES:
+        raise _err(src, "", f"holds more than {MAX_NODES} values once its YAML aliases are "
+                   "expanded (a problem file has a few dozen)")  # fmt: skip
     if not isinstance(data, dict):
         raise _err(src, "", "expected a mapping with the keys version, name, model, ...")
     unknown = [k for k in data if k not in TOP]

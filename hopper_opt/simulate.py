@@ -15,6 +15,8 @@ point, the others are one grid step each.
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +28,34 @@ from .closed_loop import HybridSystem
 from .errors import SimulationError
 
 SX = ca.SX
+
+MAX_NUM_STEPS = 100000  # integrator steps per integrator call (one window)
+
+
+class _SigintFlag:
+    """While a run lasts, Ctrl-C sets a flag that the loop checks between integrator calls.
+
+    A KeyboardInterrupt raised inside CasADi's Python wrapper is sometimes lost, or
+    turned into a wrong-argument RuntimeError (measured: about 1 SIGINT in 4 was
+    ignored or reported as an integrator failure); the flag is never lost.  A second
+    Ctrl-C raises KeyboardInterrupt as usual.  Outside the main thread: no change.
+    """
+
+    def __init__(self) -> None:
+        self.raised = False
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handler)
+
+    def _handler(self, signum, frame) -> None:
+        if self.raised:
+            raise KeyboardInterrupt
+        self.raised = True
+
+    def restore(self) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            self.previous = None
 
 
 @dataclass(frozen=True)
@@ -146,7 +176,7 @@ class Simulator:
                 "abstol": opt.abstol,
                 "reltol": opt.reltol,
                 "control_group_size": [1, opt.window - 1],
-                "max_num_steps": 100000,
+                "max_num_steps": MAX_NUM_STEPS,
             }
             if opt.max_step > 0:
                 iopts["max_step_size"] = opt.max_step
@@ -190,8 +220,10 @@ class Simulator:
 
         ``handlers`` map a guard name to a function called after that event;
         it may return parameter overrides (new stride commands) or raise
-        StopRun.  The result's stop_reason is 'horizon', 'fall: ...',
-        'chattering: ...' or 'integrator failure: ...'.
+        StopRun.  The result's stop_reason is 'horizon', 'fall (<guard>) at
+        t = ...', 'chattering: ...', 'integrator failure at t = ...: <why>',
+        'interrupted at t = ...' (Ctrl-C: the rows so far are returned) or
+        the message of a StopRun.
         """
         sys, opt = self.system, self.options
         handlers = handlers or {}
@@ -215,15 +247,20 @@ class Simulator:
         N = self.n_window
         nX = self.nX
         wall0 = time.perf_counter()
+        sigint = _SigintFlag()
         try:
             while k_next <= n_grid:
+                if sigint.raised:
+                    raise KeyboardInterrupt
                 delta = k_next * dt - t
                 z0 = np.concatenate([x, [mode, 1.0, -1.0, 0.0], x])
                 pa = np.concatenate([pvec, [delta, dt]])
                 try:
                     res = self.F[mode](x0=z0, p=pa, u=np.array([[delta, dt]]))
                 except RuntimeError as err:
-                    stop = f"integrator failure at t = {t:.6g} s: {str(err).splitlines()[-1]}"
+                    if sigint.raised or "KeyboardInterrupt" in str(err):  # Ctrl-C inside CasADi
+                        raise KeyboardInterrupt from None
+                    stop = f"integrator failure at t = {t:.6g} s: {self._failure_reason(mode, err)}"
                     break
                 Zf = np.asarray(res["xf"])
                 if not np.all(np.isfinite(Zf[:nX])):
@@ -294,6 +331,10 @@ class Simulator:
                     progress(t, builder.stride)
         except KeyboardInterrupt:
             stop = f"interrupted at t = {t:.6g} s"
+        finally:
+            sigint.restore()
+        if sigint.raised and stop == "horizon":  # Ctrl-C during the last integrator call
+            stop = f"interrupted at t = {t:.6g} s"
         wall = time.perf_counter() - wall0
         order = np.argsort(np.asarray(rows_t), kind="stable")
         return SimulationResult(
@@ -308,6 +349,20 @@ class Simulator:
             wall_time_s=wall,
             extra={"params": builder.params},
         )
+
+    def _failure_reason(self, mode: int, err: RuntimeError) -> str:
+        """Why an integrator call failed: CasADi's message says only 'Evaluation failed'."""
+        try:
+            steps = int(self.F[mode].stats().get("n_steps", 0))
+        except Exception:  # the statistics are a courtesy
+            steps = 0
+        if steps >= MAX_NUM_STEPS:
+            return (
+                f"{MAX_NUM_STEPS} steps within one integrator call of {self.n_window} output "
+                "intervals (the closed loop is too stiff for the explicit erk, or the tolerances "
+                "are too tight)"
+            )
+        return str(err).splitlines()[-1]
 
     @staticmethod
     def _append_event(rows_t, rows_x, rows_m, rows_p, rows_e, evt, mode, pvec) -> None:

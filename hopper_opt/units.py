@@ -61,6 +61,8 @@ def parse_unit(text: str) -> tuple[float, tuple[int, int, int]]:
             except ValueError as err:
                 raise UnitError(f"exponent {exp!r} in {text!r} is not an integer") from err
             s, d = _UNITS[sym]
+            if abs(e) > 12:
+                raise UnitError(f"exponent {exp!r} in {text!r} is out of range")
             scale *= s ** (sign * e)
             for i in range(3):
                 dims[i] += sign * e * d[i]

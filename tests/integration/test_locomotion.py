@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +14,7 @@ from hopper_opt.runner import simulate_problem
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(case: str, horizon: float = 8.0):
     pf = load_problem(ROOT / "problems/locomotion.yaml", [f"simulation.horizon={horizon}"])
     return simulate_problem(pf.case(case))

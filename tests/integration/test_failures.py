@@ -1,0 +1,254 @@
+"""Failures at run time: each with a stated reason, its own exit code, the partial logs
+kept, and no result file that could pass for a good one.
+
+| failure | how it is provoked here | exit |
+|---|---|---|
+| fall | standing, a spring of 50 N/m under 4 kg | 3 |
+| chattering | standing, k = 1e13 N/m: the leg rings at ~1 MHz in flight, apex after apex | 5 |
+| integrator failure | reltol = abstol = 1e-30: erk's 100000 steps do not reach 1 ms | 6 |
+| tuning not converged | IPOPT's max_iter 2 on the one-stride locomotion tuning | 4 |
+| Ctrl-C | KeyboardInterrupt inside the simulation (in-process), SIGINT (child process) | 130 |
+
+A stopped simulation keeps trajectory.csv and events.csv up to the stop, writes
+metrics.json with "ok": false and the stop_reason, prints one line on stderr naming
+the case and the reason, and draws no thesis figure from the stopped case (an older
+one is removed).  A failed tuning keeps ipopt.log and tune.json ("ok": false, the
+reason) and leaves no tuned.yaml (an older one is removed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+import hopper_opt.cli as cli
+from hopper_opt.cli import main
+from hopper_opt.errors import (
+    EXIT_CHATTERING,
+    EXIT_INTEGRATOR,
+    EXIT_INTERRUPTED,
+    EXIT_STOPPED,
+    EXIT_TUNING,
+)
+from hopper_opt.figures import THESIS_FIGURES
+
+ROOT = Path(__file__).resolve().parents[2]
+STANDING = ROOT / "problems" / "standing.yaml"
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _stale_thesis_figures(out: Path, problem: str, case: str) -> list[Path]:
+    """Fake figures of an earlier good run that involve ``case``."""
+    paths = [out / s.file for s in THESIS_FIGURES.get(problem, ()) if case in s.cases]
+    assert paths, f"{problem} has no thesis figure with {case}"
+    out.mkdir(parents=True, exist_ok=True)
+    for p in paths:
+        p.write_bytes(b"stale")
+    return paths
+
+
+def _stopped_case(out: Path, case: str, horizon: float, prefix: str, figures=True) -> dict:
+    """The common checks of a stopped simulation's folder; returns metrics.json."""
+    folder = out / case
+    m = json.loads((folder / "metrics.json").read_text())
+    assert m["ok"] is False
+    assert m["stop_reason"].startswith(prefix), m["stop_reason"]
+    assert m["t_final"] < horizon
+    rows = _rows(folder / "trajectory.csv")  # the partial log
+    assert float(rows[0]["t"]) == 0.0 and float(rows[-1]["t"]) == pytest.approx(m["t_final"])
+    assert len(rows) >= 2
+    assert (folder / "events.csv").exists()
+    assert (folder / "overview.png").exists() == figures  # its title holds the stop reason
+    assert not list(out.rglob("*.tmp")) and not list(out.rglob(".*.png"))
+    return m
+
+
+def _one_error_line(err: str, case: str, reason: str) -> None:
+    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, err
+    assert case in lines[0] and reason in lines[0] and '"ok": false' in lines[0], lines[0]
+    assert "Traceback" not in err
+
+
+def _simulate(out: Path, *sets: str, case: str = "reaction_wheel") -> int:
+    args = ["simulate", str(STANDING), "--case", case, "--out", str(out), "--quiet"]
+    for s in sets:
+        args += ["--set", s]
+    return main(args)
+
+
+def test_fall(tmp_path, capfd):
+    out = tmp_path / "out"
+    stale = _stale_thesis_figures(out, "standing", "reaction_wheel")
+    code = _simulate(out, "parameters.k=50")
+    assert code == EXIT_STOPPED == 3
+    m = _stopped_case(out, "reaction_wheel", 5.0, "fall")
+    events = _rows(out / "reaction_wheel" / "events.csv")
+    assert events[-1]["event"].startswith("fall_")
+    assert float(events[-1]["t"]) == pytest.approx(m["t_final"])
+    _one_error_line(capfd.readouterr().err, "standing/reaction_wheel", "fall")
+    assert not any(p.exists() for p in stale)  # no thesis figure of a fallen robot
+
+
+def test_chattering(tmp_path, capfd):
+    # a leg spring this stiff rings at ~1 MHz against the toe mass in flight: the body's
+    # vertical velocity falls through zero (an apex) every half period
+    out = tmp_path / "out"
+    code = _simulate(out, "parameters.k=1e13", "simulation.horizon=0.5")
+    assert code == EXIT_CHATTERING == 5
+    m = _stopped_case(out, "reaction_wheel", 0.5, "chattering")
+    events = _rows(out / "reaction_wheel" / "events.csv")
+    assert len(events) == 20  # chatter_events
+    assert float(events[-1]["t"]) - float(events[0]["t"]) < 0.02  # within chatter_window
+    assert m["t_final"] == pytest.approx(float(events[-1]["t"]))
+    _one_error_line(capfd.readouterr().err, "standing/reaction_wheel", "chattering")
+
+
+def test_integrator_failure(tmp_path, capfd):
+    out = tmp_path / "out"
+    stale = _stale_thesis_figures(out, "standing", "reaction_wheel")
+    code = _simulate(out, "simulation.reltol=1e-30", "simulation.abstol=1e-30",
+                     "simulation.horizon=0.5")  # fmt: skip
+    assert code == EXIT_INTEGRATOR == 6
+    folder = out / "reaction_wheel"
+    m = json.loads((folder / "metrics.json").read_text())
+    assert m["ok"] is False and m["stop_reason"].startswith("integrator failure at t = 0 s")
+    # the reason says why, not only CasADi's "Evaluation failed"
+    assert "100000 steps" in m["stop_reason"], m["stop_reason"]
+    assert len(_rows(folder / "trajectory.csv")) == 1  # only the initial state was reached
+    _one_error_line(capfd.readouterr().err, "standing/reaction_wheel", "integrator failure")
+    assert not any(p.exists() for p in stale)
+
+
+def test_first_stop_gives_the_exit_code_and_every_case_is_written(tmp_path, capfd):
+    out = tmp_path / "out"
+    # both cases fall; the command goes on to the second case
+    code = main(["simulate", str(STANDING), "--out", str(out), "--quiet",
+                 "--set", "parameters.k=50"])  # fmt: skip
+    assert code == EXIT_STOPPED
+    for case in ("reaction_wheel", "no_wheel_control"):
+        _stopped_case(out, case, 5.0, "fall")
+    assert not list(out.glob("*.png"))  # no thesis figure at all
+    assert len([ln for ln in capfd.readouterr().err.splitlines() if ln.startswith("error:")]) == 2
+
+
+def _short_tuning(tmp_path: Path, **ipopt) -> Path:
+    data = yaml.safe_load((ROOT / "problems" / "locomotion.yaml").read_text())
+    data["simulation"]["horizon"] = "1 s"
+    data["tune"]["horizon"] = {"strides": 1}
+    data["tune"]["ipopt"].update(ipopt)
+    path = tmp_path / "locomotion_max_iter.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_tuning_at_its_iteration_limit(tmp_path, capfd):
+    prob = _short_tuning(tmp_path, max_iter=2)
+    out = tmp_path / "tune"
+    out.mkdir()
+    (out / "tuned.yaml").write_text("# an older, good tuning\n")
+    code = main(["tune", str(prob), "--out", str(out), "--quiet"])
+    assert code == EXIT_TUNING == 4
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("CasADi - ")]
+    assert len(lines) == 1 and lines[0].startswith("error: tuning failed"), err
+    assert "Maximum_Iterations_Exceeded" in lines[0] and "Traceback" not in err
+    rep = json.loads((out / "tune.json").read_text())
+    assert rep["ok"] is False and rep["status"] == "Maximum_Iterations_Exceeded"
+    assert rep["iterations"] == 2 and "Maximum_Iterations_Exceeded" in rep["message"]
+    log = (out / "ipopt.log").read_text()  # the solver's log is kept
+    assert "Maximum Number of Iterations Exceeded" in log
+    assert not (out / "tuned.yaml").exists()  # nothing that could be taken for a result
+
+
+def test_ctrl_c_inside_the_simulation(tmp_path, capfd, monkeypatch):
+    """KeyboardInterrupt at the first event of the first case (as Ctrl-C would raise it):
+    the simulator returns what it has, the CLI writes it and ends the command with 130
+    (the second case is not started)."""
+
+    def interrupting(args, label, horizon):
+        def show(t, strides):
+            raise KeyboardInterrupt
+
+        return show
+
+    monkeypatch.setattr(cli, "_progress_printer", interrupting)
+    out = tmp_path / "out"
+    code = main(["simulate", str(STANDING), "--out", str(out), "--quiet"])
+    assert code == EXIT_INTERRUPTED == 130
+    m = _stopped_case(out, "reaction_wheel", 5.0, "interrupted at t = ")
+    assert m["events"] == 1  # stopped right after the first event
+    assert not (out / "no_wheel_control").exists()
+    err = capfd.readouterr().err
+    _one_error_line(err, "standing/reaction_wheel", "interrupted")
+    assert err.strip().endswith("interrupted")
+
+
+def test_sigint_handler_restored_after_a_run():
+    """The simulator takes SIGINT over only while it runs (simulate._SigintFlag)."""
+    before = signal.getsignal(signal.SIGINT)
+    assert _simulate_quietly() == 0
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def _simulate_quietly() -> int:
+    from hopper_opt.problem import load_problem
+    from hopper_opt.runner import simulate_problem
+
+    prob = load_problem(STANDING, ["simulation.horizon=0.05"]).case("reaction_wheel")
+    return 0 if simulate_problem(prob).ok else 1
+
+
+@pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGINT")
+def test_sigint_to_the_command(tmp_path):
+    """A real SIGINT to ``hopper-opt simulate`` once it reports progress (on a pty).
+
+    Regression: before simulate._SigintFlag, about 1 run in 4 ignored the SIGINT (it
+    was raised inside CasADi's wrapper and lost: exit 0 after the whole horizon) or
+    reported it as "integrator failure ... You have: '(Function,str:np.array(float))'"
+    (exit 6).
+    """
+    import pty
+
+    out = tmp_path / "out"
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-m", "hopper_opt.cli", "simulate", str(ROOT / "problems/locomotion.yaml"),
+           "--case", "drag_pid", "--out", str(out), "--set", "simulation.horizon=600",
+           "--set", "outputs.figures=false"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, text=True)
+    os.close(slave)
+    seen, t0 = b"", time.monotonic()
+    try:
+        while b"t = " not in seen and time.monotonic() - t0 < 60:
+            seen += os.read(master, 1024)  # the progress line: the simulation runs
+        assert b"t = " in seen, seen
+        proc.send_signal(signal.SIGINT)
+        while proc.poll() is None and time.monotonic() - t0 < 120:  # keep the pty drained
+            if select.select([master], [], [], 0.1)[0]:
+                try:
+                    os.read(master, 4096)
+                except OSError:  # the child closed its end
+                    break
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(master)
+    assert proc.returncode == EXIT_INTERRUPTED, err
+    assert "Traceback" not in err and err.strip().endswith("interrupted")
+    m = _stopped_case(out, "drag_pid", 600.0, "interrupted at t = ", figures=False)
+    assert m["t_final"] > 0
