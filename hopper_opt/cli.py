@@ -24,6 +24,7 @@ gives the exit code.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -39,7 +40,9 @@ def _say(args, msg: str) -> None:
 
 
 def _progress_printer(args, label: str, horizon: float):
-    if getattr(args, "quiet", False) or not sys.stdout.isatty():
+    if getattr(args, "quiet", False) or getattr(args, "json", False):
+        return None
+    if not (sys.stdout.isatty() or getattr(args, "progress", False)):
         return None
 
     def show(t: float, strides: int) -> None:
@@ -59,7 +62,9 @@ def simulate_file(
 
     pf = load_problem(path, sets)
     cases = [pf.case(case)] if case else list(pf.cases.values())
-    root = Path(out) if out else Path("results") / pf.name
+    # tuned gains go beside, not over, the empirical results
+    default = Path("results") / pf.name / ("tuned" if getattr(args, "gains", None) else "")
+    root = Path(out) if out else default
     results, code = {}, 0
     for prob in cases:
         prog = _progress_printer(args, prob.case, prob.simulation.horizon)
@@ -70,10 +75,16 @@ def simulate_file(
         results[prob.case] = res
         m = res.metrics
         status = "ok" if res.ok else "STOPPED"
-        _say(args, f"{pf.name}/{prob.case}: {status} ({m['stop_reason']}), "
-                   f"{m['t_final']:.3f} s simulated in {m['wall_time_s']:.3f} s, "
-                   f"alpha_final {m['alpha_final']:.3g} rad, dbeta_final {m['dbeta_final']:.4g} rad/s "
-                   f"-> {root / prob.case}")  # fmt: skip
+        if getattr(args, "json", False):
+            from .results import json_text
+
+            line = json_text({"case": prob.case, "out": str(root / prob.case), **m})
+            print(json.dumps(json.loads(line)), flush=True)  # one line per case
+        elif not getattr(args, "quiet", False):
+            _say(args, f"{pf.name}/{prob.case}: {status} ({m['stop_reason']}), "
+                       f"{m['t_final']:.3f} s simulated in {m['wall_time_s']:.3f} s, "
+                       f"alpha_final {m['alpha_final']:.3g} rad, dbeta_final {m['dbeta_final']:.4g} rad/s "
+                       f"-> {root / prob.case}")  # fmt: skip
         if not res.ok:
             print(f"error: {pf.name}/{prob.case}: stopped, {m['stop_reason']} (partial results, "
                   f"metrics.json has \"ok\": false) -> {root / prob.case}", file=sys.stderr)  # fmt: skip
@@ -110,40 +121,23 @@ def cmd_reproduce(args) -> int:
     return code
 
 
-def cmd_tune(args) -> int:
-    from .tune import run_tune
+def _lazy(module: str, function: str):
+    """A subcommand implemented in hopper_opt.<module>, imported only when run."""
 
-    return run_tune(args)
+    def run(args) -> int:
+        from importlib import import_module
 
+        return getattr(import_module(f".{module}", __package__), function)(args)
 
-def cmd_compare(args) -> int:
-    from .tune import run_compare
-
-    return run_compare(args)
-
-
-def cmd_animate(args) -> int:
-    from .animate import run_animate
-
-    return run_animate(args)
+    return run
 
 
-def cmd_fit_drag(args) -> int:
-    from .fit_drag import run_fit_drag
-
-    return run_fit_drag(args)
-
-
-def cmd_show(args) -> int:
-    from .show import run_show
-
-    return run_show(args)
-
-
-def cmd_bench(args) -> int:
-    from .bench import run_bench
-
-    return run_bench(args)
+cmd_tune = _lazy("tune", "run_tune")
+cmd_compare = _lazy("tune", "run_compare")
+cmd_animate = _lazy("animate", "run_animate")
+cmd_fit_drag = _lazy("fit_drag", "run_fit_drag")
+cmd_show = _lazy("show", "run_show")
+cmd_bench = _lazy("bench", "run_bench")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -155,12 +149,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--case", help="simulate only this case")
     s.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
                    help="override a value, e.g. controllers.wheel.k_p=50 (repeatable)")  # fmt: skip
-    s.add_argument("--gains", type=Path, help="a tuned.yaml fragment to apply")
+    s.add_argument("--gains", type=Path,
+                   help="a tuned.yaml fragment to apply (default output results/<problem>/tuned/)")  # fmt: skip
     s.add_argument("--quiet", action="store_true")
+    s.add_argument(
+        "--json", action="store_true", help="one line of metrics JSON per case on stdout"
+    )
+    s.add_argument(
+        "--progress", action="store_true", help="show progress even when stdout is not a terminal"
+    )
     s.set_defaults(func=cmd_simulate)
     r = sub.add_parser("reproduce", help="simulate every shipped problem")
     r.add_argument("--out", type=Path)
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--json", action="store_true")
+    r.add_argument("--progress", action="store_true")
     r.set_defaults(func=cmd_reproduce)
     t = sub.add_parser("tune", help="tune wheel gains and K_drag with IPOPT")
     t.add_argument("problem")
@@ -185,7 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_animate)
     f = sub.add_parser("fit-drag", help="K_drag from motor current against speed (Sec. 5.5)")
     f.add_argument("data", type=Path)
-    f.add_argument("--torque-constant", type=float, help="the motor's torque constant [N m/A] (else from the file)")
+    f.add_argument(
+        "--torque-constant",
+        type=float,
+        help="the motor's torque constant [N m/A] (else from the file)",
+    )
     f.add_argument("--out", type=Path)
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(func=cmd_fit_drag)
@@ -195,7 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--set", action="append", metavar="KEY.PATH=VALUE")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_show)
-    b = sub.add_parser("bench", help="benchmarks: simulator vs SciPy, tuner vs black-box search, scaling")
+    b = sub.add_parser(
+        "bench", help="benchmarks: simulator vs SciPy, tuner vs black-box search, scaling"
+    )
     b.add_argument("--quick", action="store_true", help="a short run (for CI)")
     b.add_argument("--out", type=Path, help="output folder (default results/bench/)")
     b.add_argument("--quiet", action="store_true")

@@ -83,3 +83,13 @@ def test_bad_arguments_exit_2(args):
     with pytest.raises(SystemExit) as e:
         main(args)
     assert e.value.code == 2
+
+
+def test_simulate_json_lines(tmp_path, capsys):
+    code = main(["simulate", str(ROOT / "problems/pendulum.yaml"), "--out", str(tmp_path),
+                 "--set", "simulation.horizon=0.1", "--json"])  # fmt: skip
+    assert code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    rows = [json.loads(line) for line in lines]  # one JSON object per case, nothing else
+    assert [r["case"] for r in rows] == ["pd", "pd_disturbed", "pd_wheel_speed", "pd_wheel_speed_disturbed"]
+    assert all(r["ok"] and r["stop_reason"] == "horizon" for r in rows)
