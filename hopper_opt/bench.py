@@ -1,0 +1,1306 @@
+"""`hopper-opt bench`: the simulator against SciPy, the tuner against black-box
+search, and the tuner's scaling with the number of strides.
+
+Writes ``bench.json`` and ``bench.md`` to ``--out`` (default ``results/bench/``),
+each whole, plus ``bench_tuning.png`` (criterion against wall time).
+
+1. Simulation.  For standing/reaction_wheel, constant_angle/drag_wheel and
+   locomotion/drag_pid, the event simulator (``runner.simulate_problem``; its
+   time is ``metrics['wall_time_s']``, the simulation alone) at several
+   tolerances (reltol = abstol) against ``scipy.integrate.solve_ivp`` running
+   the same closed loop (``hopper_opt.scipy_peer``: its own numpy right-hand
+   side, events and resets; the gait planner is shared) with RK45, DOP853,
+   LSODA, Radau and BDF.  The error of a run is the largest state error at
+   the final time, |x - x_ref|/max(1, |x_ref|) over the 14 states of the
+   peer, against the event simulator at 1e-12; that reference is checked
+   against solve_ivp DOP853 at 1e-12 (events, final state, the whole output
+   grid), and their difference is the error floor: errors below it cannot be
+   told apart, so a peer configuration matches a hopper-opt configuration
+   when its error is <= max(hopper-opt's error, floor).  Wall times are
+   medians of ``repeats`` runs.  A method's tolerance sweep stops after a
+   configuration slower than ``peer_cap_s`` (tighter ones are slower still);
+   where no measured configuration matches, the peer's time is reported as
+   a lower bound (> the cap).
+2. Tuning.  The tuning criterion (``tune.criterion_of_run`` over the tuning
+   horizon, the motor limits as a penalty 100*relative violation) minimised
+   over the same variables and bounds (scaled to [0, 1], as the tuner does)
+   by Nelder-Mead (bounded) and differential evolution (seeded, started from
+   the same start values), each evaluation an event simulation, against
+   ``tune.tune``.  Black-box evaluations simulate at ``blackbox_tol`` (1e-6:
+   1.6x cheaper than the problem's 1e-10 and the criterion differs by ~1e-7
+   relative, measured and reported); their best point is re-simulated at the
+   problem's tolerance.  hopper-opt's time to reach a black-box value is the
+   set-up time (the initial simulation, phase plan, NLP construction) plus
+   the IPOPT iterations mapped linearly over its wall time, counting only
+   iterates with infeasibility <= 1e-6; if no iterate reaches it but the
+   re-simulated optimum does, it is the total time.
+3. Scaling.  ``tune.tune`` with 1, 2, 4, 8, 16 strides: IPOPT wall time,
+   iterations, time per iteration, NLP size and Jacobian non-zeros, and
+   IPOPT's own timing split (function evaluations, Hessian, linear solver).
+
+Configurations: ``full`` (the default), ``quick`` (``--quick``: 1 s
+simulations, fewer tolerances, a 1-stride tuning, small budgets, 1/2/4-stride
+scaling) and ``tiny`` (even smaller, for the test suite).  The environment
+variable ``HOPPER_OPT_BENCH_CONFIG=full|quick|tiny`` overrides the choice,
+and ``run_bench(args, config=BenchConfig(...))`` takes any configuration.
+"""
+
+from __future__ import annotations
+
+import cProfile
+import dataclasses
+import datetime as _dt
+import math
+import os
+import platform
+import pstats
+import re
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .results import atomic_write_text, json_text
+
+CASES = (
+    ("standing", "reaction_wheel"),
+    ("constant_angle", "drag_wheel"),
+    ("locomotion", "drag_pid"),
+)
+PEER_METHODS = ("RK45", "DOP853", "LSODA", "Radau", "BDF")
+TARGET_SIM_SPEEDUP = 50.0
+TARGET_REALTIME = 1000.0
+TARGET_TUNE_SPEEDUP = 10.0
+FEASIBLE = 1e-6  # IPOPT iterates with infeasibility <= this count
+PENALTY = 100.0  # black-box objective: criterion + PENALTY * relative limit violation
+FAILED = 1e3  # black-box objective of a simulation that did not complete
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    name: str
+    sim_horizon: float | None  # None: each case's own horizon
+    hopper_tols: tuple[float, ...]
+    peer_tols: tuple[float, ...]
+    peer_methods: tuple[str, ...] = PEER_METHODS
+    ref_tol: float = 1e-12
+    repeats: int = 5
+    slow_s: float = 1e9  # a configuration slower than this is run slow_repeats times
+    slow_repeats: int = 5
+    peer_cap_s: float = 30.0
+    tune_strides: int | None = None  # None: the problem's tune.horizon
+    tune_horizon: float | None = None  # shorten the tuned case's simulation.horizon
+    nm_maxfev: int = 400
+    de_popsize: int = 10
+    de_maxiter: int = 25
+    de_polish: bool = True
+    blackbox_tol: float = 1e-6
+    scaling_strides: tuple[int, ...] = (1, 2, 4, 8, 16)
+    cases: tuple[tuple[str, str], ...] = CASES
+
+
+CONFIGS = {
+    "full": BenchConfig(
+        name="full", sim_horizon=None,
+        hopper_tols=tuple(float(f"{10 ** (-k / 2):.3g}") for k in range(8, 21)),  # 1e-4 .. 1e-10
+        peer_tols=tuple(float(f"{10 ** (-k / 2):.3g}") for k in range(8, 25)),  # 1e-4 .. 1e-12
+        peer_cap_s=5.0, nm_maxfev=800, de_popsize=15, de_maxiter=60,
+    ),
+    "quick": BenchConfig(
+        name="quick", sim_horizon=1.0, hopper_tols=(1e-6, 1e-8, 1e-10),
+        peer_tols=(1e-6, 1e-8, 1e-10), peer_methods=("RK45", "DOP853", "LSODA", "Radau"),
+        slow_s=0.5, slow_repeats=2, peer_cap_s=3.0,
+        tune_strides=1, tune_horizon=2.0, nm_maxfev=24, de_popsize=3, de_maxiter=1,
+        de_polish=False, scaling_strides=(1, 2, 4),
+    ),
+    "tiny": BenchConfig(
+        name="tiny", sim_horizon=0.5, hopper_tols=(1e-6, 1e-10), peer_tols=(1e-6, 1e-10),
+        peer_methods=("RK45", "DOP853", "LSODA"), repeats=3, slow_s=0.3, slow_repeats=1,
+        peer_cap_s=2.0, tune_strides=1, tune_horizon=1.0, nm_maxfev=10, de_popsize=2,
+        de_maxiter=1, de_polish=False, scaling_strides=(1, 2),
+    ),
+}  # fmt: skip
+
+
+def _root() -> Path:
+    here = Path(__file__).resolve().parents[1]
+    return here if (here / "problems").is_dir() else Path.cwd()
+
+
+def _problem_path(name: str) -> Path:
+    return _root() / "problems" / f"{name}.yaml"
+
+
+def _with_sim(prob, **changes):
+    return dataclasses.replace(prob, simulation=dataclasses.replace(prob.simulation, **changes))
+
+
+def _with_tol(prob, tol: float):
+    return _with_sim(prob, reltol=tol, abstol=tol)
+
+
+def _median(xs) -> float:
+    return float(np.median(np.asarray(xs, float)))
+
+
+def _fmt(v, spec: str = ".3g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "inf" if v > 0 else "-"
+    return format(v, spec)
+
+
+# ---------------------------------------------------------------------------- machine
+
+
+def machine_info() -> dict[str, Any]:
+    import casadi
+    import scipy
+
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    git = {}
+    try:
+        import subprocess
+
+        root = str(_root())
+        git["commit"] = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True,
+                                       text=True, timeout=10).stdout.strip() or None
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "hopper_opt", "problems"],
+                               capture_output=True, text=True, timeout=10).stdout.split("\n")
+        git["modified"] = sorted(x[3:] for x in dirty if x.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {
+        "git": git,
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "load_average_at_start": list(load) if load else None,
+    }
+
+
+# ------------------------------------------------------------------------- simulation
+
+
+def final_error(x: np.ndarray, x_ref: np.ndarray) -> float:
+    """max_i |x_i - x_ref_i| / max(1, |x_ref_i|)."""
+    return float(np.max(np.abs(x - x_ref) / np.maximum(1.0, np.abs(x_ref))))
+
+
+def _hopper_final(res) -> np.ndarray:
+    from .scipy_peer import PEER_STATES
+
+    names = res.run.system.state_names
+    return res.run.X[-1, [names.index(n) for n in PEER_STATES]]
+
+
+def _hopper_events(res) -> list[tuple[float, str]]:
+    return [(e.t, e.name) for e in res.run.events]
+
+
+def _events_match(a, b) -> tuple[bool, float | None]:
+    if [n for _, n in a] != [n for _, n in b]:
+        return False, None
+    return True, max([abs(x[0] - y[0]) for x, y in zip(a, b)], default=0.0)
+
+
+def _grid_deviation(res, peer) -> float:
+    """Largest scaled state difference over the common output grid."""
+    from .scipy_peer import PEER_STATES
+
+    run = res.run
+    names = run.system.state_names
+    cols = [names.index(n) for n in PEER_STATES]
+    grid = ~run.is_event
+    th, Xh = run.t[grid], run.X[grid][:, cols]
+    # the peer's rows: grid rows and event rows; keep the grid rows
+    ev_t = {t for t, _ in peer.events}
+    keep = np.array([t not in ev_t for t in peer.t])
+    tp, Xp = peer.t[keep], peer.X[keep]
+    n = min(len(th), len(tp))
+    if n == 0 or np.max(np.abs(th[:n] - tp[:n])) > 1e-9:
+        return math.inf
+    return float(np.max(np.abs(Xh[:n] - Xp[:n]) / np.maximum(1.0, np.abs(Xh[:n]))))
+
+
+def _run_peer(prob, method: str, tol: float):
+    from .scipy_peer import simulate_peer
+
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = simulate_peer(prob, method, tol)
+    return res, len(w)
+
+
+def validate_peer(prob, ref, tol: float) -> dict[str, Any]:
+    """The peer (DOP853 at tol) against the event simulator's reference run."""
+    peer, nwarn = _run_peer(prob, "DOP853", tol)
+    rk45, _ = _run_peer(prob, "RK45", tol)
+    eh, ep = _hopper_events(ref), peer.events
+    same, dt_max = _events_match(eh, ep)
+    return {
+        "tolerance": tol,
+        "peer": f"DOP853 rtol=atol={tol:g}",
+        "hopper_ok": ref.ok,
+        "peer_ok": peer.ok,
+        "events_hopper": len(eh),
+        "events_peer": len(ep),
+        "event_sequence_same": same,
+        "max_event_time_diff_s": dt_max,
+        "final_state_agreement": final_error(peer.x_final, _hopper_final(ref)),
+        "grid_max_deviation": _grid_deviation(ref, peer),
+        # DOP853's 7th-order interpolant over its long steps is the larger part of the above
+        "grid_max_deviation_rk45": _grid_deviation(ref, rk45),
+        "final_state_agreement_rk45": final_error(rk45.x_final, _hopper_final(ref)),
+        "peer_wall_s": peer.wall_time_s,
+        "peer_warnings": nwarn,
+    }
+
+
+def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
+    from .problem import load_problem
+    from .runner import simulate_problem
+
+    rows, runs, validation = [], [], []
+    # warm-up: SciPy's and CasADi's first calls load code
+    _warm = _with_sim(load_problem(_problem_path("standing")).cases["reaction_wheel"], horizon=0.01)
+    simulate_problem(_warm)
+    _run_peer(_warm, "RK45", 1e-6)
+    for fname, case in cfg.cases:
+        prob = load_problem(_problem_path(fname)).cases[case]
+        if cfg.sim_horizon is not None:
+            prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
+        T = prob.simulation.horizon
+        label = f"{fname}/{case}"
+        say(f"simulation {label}: reference (event simulator at {cfg.ref_tol:g}) and its check")
+        ref = simulate_problem(_with_tol(prob, cfg.ref_tol))
+        x_ref = _hopper_final(ref)
+        val = validate_peer(prob, ref, cfg.ref_tol)
+        val["case"] = label
+        validation.append(val)
+        floor = val["final_state_agreement"]
+        hop = []
+        for tol in cfg.hopper_tols:
+            q = _with_tol(prob, tol)
+            res = [simulate_problem(q) for _ in range(cfg.repeats)]
+            r0 = res[0]
+            same, dt_max = _events_match(_hopper_events(ref), _hopper_events(r0))
+            rec = {
+                "case": label, "impl": "hopper-opt", "method": "erk", "tolerance": tol,
+                "wall_s": _median([r.metrics["wall_time_s"] for r in res]),
+                "wall_all_s": [r.metrics["wall_time_s"] for r in res],
+                "err": final_error(_hopper_final(r0), x_ref) if r0.ok else math.inf,
+                "ok": r0.ok, "events": len(r0.run.events), "events_same": same,
+                "max_event_time_err_s": dt_max, "repeats": len(res),
+            }  # fmt: skip
+            hop.append(rec)
+            runs.append(rec)
+            say(f"  hopper-opt erk {tol:g}: {rec['wall_s']:.4f} s, error {rec['err']:.2e}")
+        peers = []
+        for meth in cfg.peer_methods:
+            for tol in cfg.peer_tols:
+                first, nwarn = _run_peer(prob, meth, tol)
+                n = cfg.repeats if first.wall_time_s < cfg.slow_s else cfg.slow_repeats
+                walls = [first.wall_time_s] + [_run_peer(prob, meth, tol)[0].wall_time_s for _ in range(n - 1)]
+                same, dt_max = _events_match(_hopper_events(ref), first.events)
+                rec = {
+                    "case": label, "impl": "solve_ivp", "method": meth, "tolerance": tol,
+                    "wall_s": _median(walls), "wall_all_s": walls,
+                    "err": final_error(first.x_final, x_ref) if first.ok else math.inf,
+                    "ok": first.ok, "stop_reason": first.stop_reason,
+                    "events": len(first.events), "events_same": same,
+                    "max_event_time_err_s": dt_max, "nfev": first.nfev,
+                    "restarts": first.restarts, "repeats": len(walls), "warnings": nwarn,
+                }  # fmt: skip
+                peers.append(rec)
+                runs.append(rec)
+                say(f"  solve_ivp {meth} {tol:g}: {rec['wall_s']:.4f} s, error {rec['err']:.2e}"
+                    + ("" if first.ok else f" ({first.stop_reason})"))  # fmt: skip
+                if rec["wall_s"] > cfg.peer_cap_s:
+                    break
+        for h in hop:
+            bound = max(h["err"], floor)
+            ok_peers = [p for p in peers if p["ok"] and p["err"] <= bound]
+            row = {
+                "case": label, "tolerance": h["tolerance"], "hopper_s": h["wall_s"],
+                "hopper_err": h["err"], "error_floor": floor,
+                "realtime_factor": T / h["wall_s"] if h["wall_s"] > 0 else None,
+                "simulated_s": T,
+            }  # fmt: skip
+            if ok_peers:
+                best = min(ok_peers, key=lambda p: p["wall_s"])
+                row.update(
+                    peer=f"{best['method']} rtol=atol={best['tolerance']:g}",
+                    peer_method=best["method"], peer_tolerance=best["tolerance"],
+                    peer_s=best["wall_s"], peer_err=best["err"],
+                    speedup=best["wall_s"] / h["wall_s"], matched=True, peer_s_lower_bound=False,
+                )  # fmt: skip
+            else:
+                # no configuration of the sweep reached this error: each method would need a
+                # tighter tolerance than its last run, hence more time than that run (or than
+                # the cap, where the sweep stopped there); the least of these bounds the peer
+                last = {}
+                for p in peers:
+                    last[p["method"]] = p
+                bound_s = min((p["wall_s"] for p in last.values()), default=None)
+                best = min((p for p in peers if p["ok"]), key=lambda p: p["err"], default=None)
+                row.update(
+                    peer=None if best is None else f"none reached it (most accurate: {best['method']} "
+                    f"rtol=atol={best['tolerance']:g}, error {best['err']:.1e})",
+                    peer_method=None, peer_tolerance=None, peer_s=bound_s,
+                    peer_err=None if best is None else best["err"],
+                    speedup=None if bound_s is None else bound_s / h["wall_s"],
+                    matched=False, peer_s_lower_bound=True,
+                )  # fmt: skip
+            rows.append(row)
+    say("simulation: where the time goes")
+    profile = simulation_profile(cfg)
+    return {"rows": rows, "runs": runs, "validation": validation, "profile": profile}
+
+
+class _TimedIntegrator:
+    """Wraps a CasADi integrator Function: wall time per call and its own stats."""
+
+    def __init__(self, f):
+        self.f = f
+        self.acc = {"calls": 0, "wall_s": 0.0, "rhs_s": 0.0, "events_s": 0.0, "steps": 0, "rhs_evals": 0}
+
+    def __call__(self, **kw):
+        t = time.perf_counter()
+        try:
+            return self.f(**kw)
+        finally:
+            self.acc["wall_s"] += time.perf_counter() - t
+            self.acc["calls"] += 1
+            st = self.f.stats()
+            self.acc["rhs_s"] += st.get("t_wall_rhsF", 0.0)
+            self.acc["events_s"] += sum(st.get(k, 0.0) for k in ("t_wall_zeroF", "t_wall_fwd1_zeroF", "t_wall_transition"))
+            self.acc["steps"] += int(st.get("n_steps", 0))
+            self.acc["rhs_evals"] += int(st.get("n_rhs", 0))
+
+
+def _time_split(prob) -> dict[str, Any]:
+    """One run of the event simulator, its wall time split by where it goes."""
+    from . import gait_loop, runner
+
+    sim = runner._simulator(prob.model, runner.laws_of(prob), prob.simulation)
+    orig_F = sim.F
+    timed = {k: _TimedIntegrator(f) for k, f in orig_F.items()}
+    orig_apex = gait_loop.GaitLoop.on_apex
+    planner = [0.0, 0]
+
+    def on_apex(self, evt, builder):
+        t = time.perf_counter()
+        try:
+            return orig_apex(self, evt, builder)
+        finally:
+            planner[0] += time.perf_counter() - t
+            planner[1] += 1
+
+    sim.F = timed
+    gait_loop.GaitLoop.on_apex = on_apex
+    try:
+        t = time.perf_counter()
+        res = runner.simulate_problem(prob)
+        total = time.perf_counter() - t
+    finally:
+        sim.F = orig_F
+        gait_loop.GaitLoop.on_apex = orig_apex
+    t = time.perf_counter()
+    res.run.outputs()
+    t_out = time.perf_counter() - t
+    acc = {k: sum(ti.acc[k] for ti in timed.values()) for k in timed[next(iter(timed))].acc}
+    wall = res.metrics["wall_time_s"]
+    return {
+        "wall_s": wall,
+        "integrator_calls": acc["calls"],
+        "integrator_s": acc["wall_s"],
+        "integrator_rhs_s": acc["rhs_s"],
+        "integrator_events_s": acc["events_s"],
+        "integrator_other_s": acc["wall_s"] - acc["rhs_s"] - acc["events_s"],
+        "steps": acc["steps"],
+        "rhs_evals": acc["rhs_evals"],
+        "gait_planner_s": planner[0],
+        "gait_planner_calls": planner[1],
+        "python_loop_s": wall - acc["wall_s"] - planner[0],
+        "events": len(res.run.events),
+        "outputs_eval_s": t_out,
+        "after_simulation_s": total - wall,  # metrics, outputs, strides (not in wall_time_s)
+    }
+
+
+def _peer_split(prob) -> dict[str, Any]:
+    """One peer run (RK45 at the problem's tolerance), profiled."""
+    from .scipy_peer import simulate_peer
+
+    res = simulate_peer(prob, "RK45", prob.simulation.reltol)  # timed without the profiler
+    pr = cProfile.Profile()
+    pr.enable()
+    simulate_peer(prob, "RK45", prob.simulation.reltol)
+    pr.disable()
+    st = pstats.Stats(pr)
+    rhs_s = sum(v[2] for k, v in st.stats.items() if k[0].endswith("scipy_peer.py") and k[2] == "f")
+    rhs_n = sum(v[1] for k, v in st.stats.items() if k[0].endswith("scipy_peer.py") and k[2] == "f")
+    prof_total = sum(v[2] for v in st.stats.values())
+    return {"method": "RK45", "tolerance": prob.simulation.reltol, "wall_s": res.wall_time_s,
+            "nfev": res.nfev, "rhs_calls_profiled": rhs_n,
+            "rhs_share_of_profile": rhs_s / prof_total if prof_total else None,
+            "gait_planner_s": res.timing.get("gait_planner_s", 0.0)}  # fmt: skip
+
+
+def _lambda_max(res, samples: int = 200) -> float:
+    """Largest eigenvalue modulus of the closed loop's Jacobian along a run [1/s]
+    (the energy accounts and the criterion state do not act back and are left out)."""
+    import casadi as ca
+
+    from .scipy_peer import PEER_STATES
+
+    sysm = res.run.system
+    idx = [sysm.state_names.index(n) for n in PEER_STATES]
+    J = {m: ca.Function("J", [sysm.X, sysm.P], [ca.jacobian(sysm.rhs[m], sysm.X)]) for m in sysm.modes}
+    lam = 0.0
+    for r in np.linspace(0, len(res.run.t) - 1, samples).astype(int):
+        A = np.asarray(J[sysm.modes[int(res.run.mode[r])]](res.run.X[r], res.run.P[r]))[np.ix_(idx, idx)]
+        lam = max(lam, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    return lam
+
+
+def _cprofile_top(fn, n: int = 10) -> list[dict[str, Any]]:
+    pr = cProfile.Profile()
+    pr.enable()
+    fn()
+    pr.disable()
+    st = pstats.Stats(pr)
+    items = sorted(st.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:n]
+    out = []
+    for (file, line, func), (_cc, nc, tt, ct, _) in items:
+        short = file if file.startswith("{") or file == "~" else f"{Path(file).name}:{line}"
+        out.append({"function": f"{short}({func})", "calls": nc, "tottime_s": tt, "cumtime_s": ct})
+    return out
+
+
+def simulation_profile(cfg: BenchConfig) -> dict[str, Any]:
+    """Where the event simulator's time goes, per case, at the problem's own tolerance."""
+    from .problem import load_problem
+    from .runner import simulate_problem
+
+    out = {}
+    for fname, case in cfg.cases:
+        prob = load_problem(_problem_path(fname)).cases[case]
+        if cfg.sim_horizon is not None:
+            prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
+        res = simulate_problem(prob)  # (also builds the simulator)
+        split = _time_split(prob)
+        split["tolerance"] = prob.simulation.reltol
+        # steps at the loosest and tightest tolerance: a step count that hardly moves with
+        # the tolerance is set by stability (stiffness), not accuracy
+        for key, tol in (("steps_at_loosest_tol", cfg.hopper_tols[0]), ("steps_at_tightest_tol", cfg.hopper_tols[-1])):
+            q = _with_tol(prob, tol)
+            simulate_problem(q)
+            split[key] = [tol, _time_split(q)["steps"]]
+        lam = _lambda_max(res)
+        split["lambda_max_per_s"] = lam
+        split["tolerance_horizon_s"] = prob.simulation.horizon
+        split["rk45_stable_step_s"] = 3.3 / lam if lam > 0 else None
+        split["peer"] = _peer_split(prob)
+        out[f"{fname}/{case}"] = split
+    fname, case = cfg.cases[-1]
+    prob = load_problem(_problem_path(fname)).cases[case]
+    if cfg.sim_horizon is not None:
+        prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
+    out["cprofile_case"] = f"{fname}/{case}"
+    out["cprofile_top_by_tottime"] = _cprofile_top(lambda: simulate_problem(prob))
+    return out
+
+
+# ----------------------------------------------------------------------------- tuning
+
+
+def _tune_setup(cfg: BenchConfig, log_dir: Path):
+    from .problem import load_problem
+    from .tune import parse_tune
+
+    path = _problem_path("locomotion")
+    pf = load_problem(path)
+    spec = parse_tune(pf, str(path))
+    if cfg.tune_strides is not None:
+        spec = dataclasses.replace(spec, strides=cfg.tune_strides)
+    if cfg.tune_horizon is not None:
+        cases = {k: _with_sim(v, horizon=min(cfg.tune_horizon, v.simulation.horizon)) for k, v in pf.cases.items()}
+        pf = dataclasses.replace(pf, cases=cases)
+    return pf, spec
+
+
+def _ipopt_opts(spec, log: Path) -> dict:
+    return {**spec.ipopt, "print_level": 0, "sb": "yes", "output_file": str(log),
+            "file_print_level": 5, "print_timing_statistics": "yes"}  # fmt: skip
+
+
+def parse_ipopt_timing(text: str) -> dict[str, float]:
+    """Wall seconds of IPOPT's timing statistics (print_timing_statistics)."""
+    out = {}
+    m = re.search(r"Total seconds in IPOPT \(w/o function evaluations\)\s*=\s*([0-9.eE+-]+)", text)
+    if m:
+        out["ipopt_internal_s"] = float(m.group(1))
+    m = re.search(r"Total seconds in NLP function evaluations\s*=\s*([0-9.eE+-]+)", text)
+    if m:
+        out["function_evaluations_s"] = float(m.group(1))
+    keys = {
+        "Lagrangian Hessian": "hessian_s", "Inequality constraint Jacobian": "jac_ineq_s",
+        "Equality constraint Jacobian": "jac_eq_s", "Equality constraints": "g_eq_s",
+        "PDSystemSolverTotal": "linear_solver_s", "LinearSystemFactorization": "factorization_s",
+        "LinearSystemBackSolve": "back_solve_s", "OverallAlgorithm": "overall_s",
+    }  # fmt: skip
+    for name, key in keys.items():
+        m = re.search(re.escape(name) + r"\.*:\s*[0-9.]+ \(sys:\s*[0-9.]+ wall:\s*([0-9.]+)\)", text)
+        if m:
+            out[key] = float(m.group(1))
+    return out
+
+
+def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
+    """hopper-opt tune, timed: set-up, IPOPT, total; iterate trace."""
+    from .tune import tune
+
+    spec = dataclasses.replace(spec, ipopt=_ipopt_opts(spec, log))
+    stamps: list[float] = []
+    t_start = time.perf_counter()
+
+    def progress(it, f, inf, p):
+        stamps.append(time.perf_counter() - t_start)
+
+    out = tune(pf, spec, progress=progress)
+    total = time.perf_counter() - t_start
+    sol = out.solution
+    hist = sol.history
+    n = len(hist["objective"])
+    t_end = stamps[-1] if stamps else total
+    setup = max(0.0, t_end - sol.wall_time_s)
+    iter_t = [setup + sol.wall_time_s * (i + 1) / n for i in range(n)]
+    try:
+        timing = parse_ipopt_timing(log.read_text())
+    except OSError:
+        timing = {}
+    return {
+        "outcome": out,
+        "ok": out.ok,
+        "status": sol.status,
+        "iterations": sol.iterations,
+        "ipopt_s": sol.wall_time_s,
+        "setup_s": setup,
+        "total_s": total,
+        "after_ipopt_s": total - t_end,
+        "objective_ocp": sol.objective,
+        "criterion_sim": out.resim["criterion_sim"],
+        "criterion_start": out.empirical["criterion"],
+        "params": sol.params,
+        "variables": sol.n_variables,
+        "constraints": sol.n_constraints,
+        "jac_nnz": sol.jac_nnz,
+        "iter_time_s": iter_t,
+        "iter_callback_time_s": stamps,
+        "objective": list(hist["objective"]),
+        "infeasibility": list(hist["infeasibility"]),
+        "ipopt_timing": timing,
+    }
+
+
+def hopper_time_to(h: dict[str, Any], value: float) -> float | None:
+    """When hopper-opt's tuning first reaches ``value``: the first feasible iterate
+    at or below it (iterations mapped linearly over IPOPT's wall time, after the
+    set-up), else its total time if the re-simulated optimum is at or below it."""
+    for t, f, inf in zip(h["iter_time_s"], h["objective"], h["infeasibility"]):
+        if inf <= FEASIBLE and f <= value:
+            return t
+    if h["criterion_sim"] <= value:
+        return h["total_s"]
+    return None
+
+
+class _BlackBox:
+    """The criterion of scaled gains u in [0, 1]^n, by the event simulator."""
+
+    def __init__(self, prob, spec, t0: float, t1: float, margin: float = 0.0):
+        from .tune import criterion_values
+
+        self.prob, self.spec, self.t0, self.t1 = prob, spec, t0, t1
+        self.omega_max = spec.omega_max * (1 - margin)
+        self.tau_max = spec.tau_max * (1 - margin)
+        self.names = list(spec.variables)
+        self.lo = np.array([spec.variables[n][0] for n in self.names])
+        self.hi = np.array([spec.variables[n][1] for n in self.names])
+        self.crit = criterion_values(spec)
+        self.trace: list[tuple[float, float, float, bool]] = []  # t, f, criterion, feasible
+        self.t_start = time.perf_counter()
+        self.best = (math.inf, None, None)  # criterion, u, t
+
+    def gains(self, u) -> dict[str, float]:
+        v = self.lo + (self.hi - self.lo) * np.clip(np.asarray(u, float), 0.0, 1.0)
+        return dict(zip(self.names, (float(x) for x in v)))
+
+    def evaluate(self, u, prob=None) -> tuple[float, float, bool]:
+        from .tune import _resimulate, criterion_of_run
+
+        res = _resimulate(prob or self.prob, self.gains(u) | self.crit, self.t1)
+        if not res.ok:
+            return FAILED, math.nan, False
+        c = criterion_of_run(res, self.t0, self.t1)
+        viol = max(0.0, c["dbeta_peak"] / self.omega_max - 1) + max(0.0, c["tau_rw_peak"] / self.tau_max - 1)
+        return c["criterion"] + PENALTY * viol, c["criterion"], viol == 0.0
+
+    def __call__(self, u) -> float:
+        f, c, feas = self.evaluate(u)
+        t = time.perf_counter() - self.t_start
+        self.trace.append((t, f, c, feas))
+        if feas and c < self.best[0]:
+            self.best = (c, np.array(u, float), t)
+        return f
+
+
+def run_blackbox(method: str, cfg: BenchConfig, prob_bb, prob, spec, t0, t1, u0,
+                 margin: float = 0.0) -> dict[str, Any]:  # fmt: skip
+    from scipy.optimize import differential_evolution, minimize
+
+    bb = _BlackBox(prob_bb, spec, t0, t1, margin)
+    n = len(u0)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        if method == "Nelder-Mead":
+            r = minimize(bb, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * n,
+                         options={"maxfev": cfg.nm_maxfev})  # fmt: skip
+        else:
+            r = differential_evolution(bb, [(0.0, 1.0)] * n, seed=0, popsize=cfg.de_popsize,
+                                       maxiter=cfg.de_maxiter, polish=cfg.de_polish, x0=u0)  # fmt: skip
+    total = time.perf_counter() - bb.t_start
+    best_c, best_u, best_t = bb.best
+    check = None
+    if best_u is not None:  # the best point at the problem's own tolerance
+        _, check, _ = bb.evaluate(best_u, prob)
+    improvements = []
+    cur = math.inf
+    for t, _f, c, feas in bb.trace:
+        if feas and c < cur:
+            cur = c
+            improvements.append([t, c])
+    label = "differential_evolution" if method != "Nelder-Mead" else "Nelder-Mead"
+    if margin:
+        label += f" (limits -{100 * margin:g} %, as the NLP)"
+    return {
+        "method": label,
+        "limit_margin": margin,
+        "options": ({"maxfev": cfg.nm_maxfev, "bounds": "[0, 1] scaled"} if method == "Nelder-Mead"
+                    else {"seed": 0, "popsize": cfg.de_popsize, "maxiter": cfg.de_maxiter,
+                          "polish": cfg.de_polish, "x0": "start values"}),
+        "best_criterion": best_c if best_u is not None else None,
+        "best_criterion_at_problem_tol": check,
+        "best_gains": bb.gains(best_u) if best_u is not None else None,
+        "time_s": best_t,
+        "total_s": total,
+        "evaluations": len(bb.trace),
+        "per_evaluation_s": total / max(1, len(bb.trace)),
+        "feasible_evaluations": sum(1 for x in bb.trace if x[3]),
+        "message": str(getattr(r, "message", "")),
+        "warnings": len(w),
+        "trace": improvements,
+    }  # fmt: skip
+
+
+def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
+    from .ocp import OcpOptions
+    from .runner import simulate_problem
+    from .tune import _start_state, criterion_of_run, criterion_values, phase_plan
+
+    pf, spec = _tune_setup(cfg, tmp)
+    say(f"tuning: hopper-opt tune ({spec.strides} strides)")
+    h = run_hopper_tune(pf, spec, tmp / "ipopt_tune.log")
+    say(f"  IPOPT {h['ipopt_s']:.2f} s, total {h['total_s']:.2f} s, {h['iterations']} iterations, "
+        f"criterion {h['criterion_start']:.5g} -> {h['criterion_sim']:.5g}")  # fmt: skip
+    prob = pf.cases[spec.case]
+    start = {n: v[2] for n, v in spec.variables.items()}
+    crit = criterion_values(spec)
+    base = simulate_problem(prob, overrides=start | crit)
+    t0, _, _ = _start_state(prob, base, spec)
+    _, t1 = phase_plan(base, spec, t0)
+    prob_bb = _with_tol(prob, cfg.blackbox_tol)
+    # what the black box's looser tolerance costs and changes, at the start point
+    probe = _BlackBox(prob, spec, t0, t1)
+    u0 = (np.array([start[n] for n in probe.names]) - probe.lo) / (probe.hi - probe.lo)
+    tt = {}
+    for name, pr in (("problem", prob), ("blackbox", prob_bb)):
+        ts, cs = [], []
+        for _ in range(3):
+            t = time.perf_counter()
+            _, c, _ = probe.evaluate(u0, pr)
+            ts.append(time.perf_counter() - t)
+            cs.append(c)
+        tt[name] = (_median(ts), cs[0])
+    bb_tol = {
+        "blackbox_tol": cfg.blackbox_tol, "problem_tol": prob.simulation.reltol,
+        "evaluation_s_at_problem_tol": tt["problem"][0], "evaluation_s_at_blackbox_tol": tt["blackbox"][0],
+        "criterion_at_start_problem_tol": tt["problem"][1], "criterion_at_start_blackbox_tol": tt["blackbox"][1],
+        "criterion_rel_diff": abs(tt["problem"][1] / tt["blackbox"][1] - 1),
+    }  # fmt: skip
+    rows = []
+    margin = OcpOptions().limit_margin
+    for method, marg in [(m, x) for x in (0.0, margin) for m in ("Nelder-Mead", "differential_evolution")]:
+        say(f"tuning: {method}" + (f", limits backed off {100 * marg:g} %" if marg else ""))
+        r = run_blackbox(method, cfg, prob_bb, prob, spec, t0, t1, u0, marg)
+        if r["best_criterion"] is not None:
+            r["hopper_time_to_match_s"] = hopper_time_to(h, r["best_criterion"])
+        else:
+            r["hopper_time_to_match_s"] = None
+        tm = r["hopper_time_to_match_s"]
+        r["speedup"] = (r["time_s"] / tm) if (tm and r["time_s"] is not None) else None
+        say(f"  best {r['best_criterion']} after {_fmt(r['time_s'])} s ({r['evaluations']} evaluations, "
+            f"{r['total_s']:.1f} s); hopper-opt reaches it after {_fmt(tm)} s")  # fmt: skip
+        rows.append(r)
+    say("tuning: diagnostic, hopper-opt tune with the NLP's limit back-off set to 0")
+    diag = _tune_without_margin(pf, spec, tmp / "ipopt_nomargin.log")
+    if diag.get("criterion_sim") is not None:
+        for r in rows:
+            if r["best_criterion"] is not None and not r["limit_margin"]:
+                tm = hopper_time_to(diag["_h"], r["best_criterion"])
+                diag.setdefault("time_to_match_s", {})[r["method"]] = tm
+                diag.setdefault("speedup", {})[r["method"]] = (r["time_s"] / tm) if tm else None
+    diag.pop("_h", None)
+    hopper_trace = [[t, f, inf] for t, f, inf in zip(h["iter_time_s"], h["objective"], h["infeasibility"])]
+    empirical = criterion_of_run(base, t0, t1)["criterion"]
+    return {
+        "problem": "problems/locomotion.yaml",
+        "case": spec.case,
+        "strides": spec.strides,
+        "horizon_s": [t0, t1],
+        "variables": {n: list(v) for n, v in spec.variables.items()},
+        "criterion_start": empirical,
+        "hopper_s": h["total_s"],
+        "hopper_ipopt_s": h["ipopt_s"],
+        "hopper_setup_s": h["setup_s"],
+        "hopper_after_ipopt_s": h["after_ipopt_s"],
+        "hopper_iterations": h["iterations"],
+        "hopper_status": h["status"],
+        "hopper_ok": h["ok"],
+        "hopper_criterion": h["criterion_sim"],
+        "hopper_objective_ocp": h["objective_ocp"],
+        "hopper_params": h["params"],
+        "hopper_ipopt_timing": h["ipopt_timing"],
+        "hopper_trace": hopper_trace,
+        "blackbox_tolerance": bb_tol,
+        "penalty": f"criterion + {PENALTY:g} * (max(0, |dbeta|_max/omega_max - 1) + max(0, |tau_rw|_max/tau_max - 1)); {FAILED:g} for a run that does not complete",
+        "blackbox": rows,
+        "diagnostic_no_limit_margin": diag,
+    }
+
+
+def _tune_without_margin(pf, spec, log: Path) -> dict[str, Any]:
+    """hopper-opt tune with OcpOptions.limit_margin = 0 (patched in this process only, for
+    the duration of the call): does IPOPT reach the black box's optimum when it may use
+    the whole limit?  Not a configuration hopper-opt offers; a diagnostic."""
+    import functools
+
+    from . import ocp
+    from . import tune as tune_mod
+
+    orig = tune_mod.OcpOptions
+    try:
+        tune_mod.OcpOptions = functools.partial(ocp.OcpOptions, limit_margin=0.0)
+        h = run_hopper_tune(pf, spec, log)
+    except Exception as e:  # a diagnostic only: report, never fail the bench
+        return {"error": f"{type(e).__name__}: {e}"}
+    finally:
+        tune_mod.OcpOptions = orig
+    out = h["outcome"]
+    return {
+        "_h": h, "ok": h["ok"], "message": out.message, "status": h["status"],
+        "iterations": h["iterations"], "ipopt_s": h["ipopt_s"], "total_s": h["total_s"],
+        "criterion_sim": h["criterion_sim"], "objective_ocp": h["objective_ocp"], "params": h["params"],
+        "tau_rw_peak_resimulated": out.resim.get("tau_rw_peak"),
+        "dbeta_peak_resimulated": out.resim.get("dbeta_peak"),
+    }  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- scaling
+
+
+def bench_scaling(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
+    pf, spec = _tune_setup(cfg, tmp)
+    rows = []
+    for n in cfg.scaling_strides:
+        say(f"scaling: {n} strides")
+        h = run_hopper_tune(pf, dataclasses.replace(spec, strides=n), tmp / f"ipopt_{n}.log")
+        it = max(1, h["iterations"])
+        rows.append({
+            "strides": n, "wall_s": h["ipopt_s"], "total_s": h["total_s"],
+            "iterations": h["iterations"], "per_iteration_s": h["ipopt_s"] / it,
+            "per_iteration_per_stride_s": h["ipopt_s"] / it / n,
+            "variables": h["variables"], "constraints": h["constraints"], "jac_nnz": h["jac_nnz"],
+            "status": h["status"], "ok": h["ok"], "criterion_sim": h["criterion_sim"],
+            "ipopt_timing": h["ipopt_timing"],
+        })  # fmt: skip
+        say(f"  {h['iterations']} iterations, {h['ipopt_s']:.2f} s, {rows[-1]['per_iteration_s']:.4f} s/iteration")
+    s = np.array([r["strides"] for r in rows], float)
+    p = np.array([r["per_iteration_s"] for r in rows], float)
+    slope = float(np.polyfit(np.log(s), np.log(p), 1)[0]) if len(rows) >= 2 else None
+    ratio = float((p[-1] / p[0]) / (s[-1] / s[0])) if len(rows) >= 2 else None
+    return {"rows": rows, "loglog_slope": slope, "per_stride_ratio_last_first": ratio}
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def assess(sim, tun, sca) -> list[dict[str, Any]]:
+    out = []
+    by_case: dict[str, list] = {}
+    for r in sim["rows"]:
+        by_case.setdefault(r["case"], []).append(r)
+    worst = {c: min(rs, key=lambda r: r["speedup"] or 0.0) for c, rs in by_case.items()}
+    met = all((r["speedup"] or 0.0) >= TARGET_SIM_SPEEDUP for r in sim["rows"])
+    out.append({
+        "target": f"simulation >= {TARGET_SIM_SPEEDUP:g}x faster than the best solve_ivp configuration at equal or smaller error, every case",
+        "met": met,
+        "numbers": "; ".join(
+            f"{c}: {min(r['speedup'] or 0.0 for r in rs):.2f}x to {max(r['speedup'] or 0.0 for r in rs):.2f}x "
+            f"(worst at tolerance {worst[c]['tolerance']:g} against {worst[c]['peer'] or '-'})"
+            for c, rs in by_case.items()),
+    })  # fmt: skip
+    met = all((r["realtime_factor"] or 0) >= TARGET_REALTIME for r in sim["rows"])
+    out.append({
+        "target": f"simulation >= {TARGET_REALTIME:g}x faster than real time",
+        "met": met,
+        "numbers": "; ".join(
+            f"{c}: {min(r['realtime_factor'] for r in rs):.0f}x to {max(r['realtime_factor'] for r in rs):.0f}x"
+            for c, rs in by_case.items()),
+    })  # fmt: skip
+    primary = [r for r in tun["blackbox"] if not r["limit_margin"]]
+    sp = [r["speedup"] for r in primary]
+    met = all(s is not None and s >= TARGET_TUNE_SPEEDUP for s in sp)
+    out.append({
+        "target": f"tuning reaches the black-box methods' best criterion >= {TARGET_TUNE_SPEEDUP:g}x sooner",
+        "met": met,
+        "numbers": "; ".join(
+            f"{r['method']}: best {_fmt(r['best_criterion'], '.5g')} after {_fmt(r['time_s'])} s, "
+            f"hopper-opt after {_fmt(r['hopper_time_to_match_s'])} s -> "
+            f"{_fmt(r['speedup'], '.1f')}x" for r in primary)
+        + f" (hopper-opt's optimum {tun['hopper_criterion']:.5g} after {tun['hopper_s']:.1f} s total, "
+          f"{tun['hopper_ipopt_s']:.1f} s in IPOPT)"
+        + "".join(
+            f"; {r['method']}: best {_fmt(r['best_criterion'], '.5g')} after {_fmt(r['time_s'])} s, "
+            f"hopper-opt after {_fmt(r['hopper_time_to_match_s'])} s -> {_fmt(r['speedup'], '.1f')}x"
+            for r in tun["blackbox"] if r["limit_margin"]),
+    })  # fmt: skip
+    slope = sca["loglog_slope"]
+    rows = sca["rows"]
+    met = slope is not None and slope <= 1.1 and all(r["ok"] for r in rows)
+    out.append({
+        "target": f"time per IPOPT iteration grows no faster than linearly from {rows[0]['strides']} to {rows[-1]['strides']} strides",
+        "met": met,
+        "numbers": f"log-log slope {_fmt(slope, '.2f')} (<= 1.1 counts as linear); per iteration per stride "
+        + ", ".join(f"{r['strides']}: {r['per_iteration_per_stride_s'] * 1e3:.1f} ms" for r in rows)
+        + ("" if all(r["ok"] for r in rows) else "; a tuning failed: " + ", ".join(
+            f"{r['strides']} strides {r['status']}" for r in rows if not r["ok"])),
+    })  # fmt: skip
+    return out
+
+
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
+        "| " + " | ".join(r) + " |" for r in rows
+    ]
+
+
+def report_md(data: dict[str, Any]) -> str:
+    m, sim, tun, sca = data["machine"], data["simulation_detail"], data["tuning"], data["scaling_detail"]
+    L = [
+        "# hopper-opt benchmarks",
+        "",
+        f"Made by `{data['command']}` (configuration `{data['config']['name']}`) on {m['date']}, "
+        f"{data['total_s']:.0f} s in all.",
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores, {m['platform']}; Python {m['python']}, "
+        f"CasADi {m['casadi']}, NumPy {m['numpy']}, SciPy {m['scipy']}; load average at the start "
+        f"{', '.join(f'{x:.2f}' for x in m['load_average_at_start'] or [])}.  The machine is shared: "
+        "speeds are compared as ratios measured in the same run.  Code: commit "
+        f"{(m.get('git') or {}).get('commit') or '?'}"
+        + (f", with uncommitted changes in {', '.join((m.get('git') or {}).get('modified'))}"
+           if (m.get("git") or {}).get("modified") else "") + ".",
+        "",
+        "## Targets",
+        "",
+    ]
+    for a in data["targets"]:
+        L.append(f"* **{'met' if a['met'] else 'missed'}**: {a['target']}. {a['numbers']}.")
+    L += ["", "## 1. Simulation: event simulator against scipy.integrate.solve_ivp", ""]
+    L += [
+        "Both integrate the same closed loop from the same initial state over the case's horizon "
+        "and write the same output grid (`simulation.dt`, with `t_eval` for solve_ivp).  "
+        "`hopper_s`, `peer_s`: wall time of the simulation alone, median of the runs.  Error: the "
+        "largest |x - x_ref|/max(1, |x_ref|) over the 14 states at the final time against the event "
+        "simulator at 1e-12.  For each hopper-opt tolerance, the fastest solve_ivp configuration "
+        "whose error is at most max(hopper-opt's error, the error floor), the floor being how far the "
+        "two 1e-12 references are apart.",
+        "",
+        "Validation at 1e-12 (the peer's own model against the event simulator):",
+        "",
+    ]
+    L += _table(
+        ["case", "events (hopper-opt / peer)", "same sequence", "max event-time difference [s]",
+         "final-state agreement", "max deviation over the output grid",
+         "same with RK45 at 1e-12: final state / grid"],
+        [[v["case"], f"{v['events_hopper']} / {v['events_peer']}", str(v["event_sequence_same"]),
+          _fmt(v["max_event_time_diff_s"], ".2e"), _fmt(v["final_state_agreement"], ".2e"),
+          _fmt(v["grid_max_deviation"], ".2e"),
+          f"{_fmt(v['final_state_agreement_rk45'], '.2e')} / {_fmt(v['grid_max_deviation_rk45'], '.2e')}"]
+         for v in sim["validation"]],
+    )  # fmt: skip
+    L += ["", "(The grid deviation with DOP853 comes from its interpolant between long steps, evaluated "
+          "at `t_eval`: with RK45 at the same tolerance the whole output grid agrees to the final-state "
+          "level.)"]  # fmt: skip
+    L += ["", "At matched error:", ""]
+    L += _table(
+        ["case", "tolerance", "hopper_s", "hopper_err", "peer (fastest at <= error)", "peer_s",
+         "peer_err", "speedup", "realtime_factor"],
+        [[r["case"], f"{r['tolerance']:g}", f"{r['hopper_s']:.4f}", _fmt(r["hopper_err"], ".1e"),
+          r["peer"] or "-", ("> " if r["peer_s_lower_bound"] else "") + f"{r['peer_s']:.4f}",
+          _fmt(r["peer_err"], ".1e"), ("> " if r["peer_s_lower_bound"] else "") + f"{r['speedup']:.2f}",
+          f"{r['realtime_factor']:.0f}"] for r in sim["rows"]],
+    )  # fmt: skip
+    L += ["", "Every configuration run (wall time median [s] / error; `x`: did not reach the horizon or "
+          "not run because a looser tolerance of the method was already slower than the cap "
+          f"of {data['config']['peer_cap_s']:g} s):", ""]  # fmt: skip
+    for case in dict.fromkeys(r["case"] for r in sim["runs"]):
+        runs = [r for r in sim["runs"] if r["case"] == case]
+        tols = sorted({r["tolerance"] for r in runs}, reverse=True)
+        impls = list(dict.fromkeys((r["impl"], r["method"]) for r in runs))
+        body = []
+        for tol in tols:
+            cells = []
+            for impl, meth in impls:
+                r = next((x for x in runs if x["impl"] == impl and x["method"] == meth and x["tolerance"] == tol), None)
+                if r is None:
+                    cells.append("x")
+                elif not r["ok"]:
+                    cells.append(f"x ({r.get('stop_reason', '')[:40]})")
+                else:
+                    cells.append(f"{r['wall_s']:.4f} / {r['err']:.1e}" + ("" if r["events_same"] else " (events differ)"))
+            body.append([f"{tol:g}"] + cells)
+        head = ["tolerance"] + [f"{'hopper-opt' if i == 'hopper-opt' else 'solve_ivp'} {m}" for i, m in impls]
+        L += [f"{case}:", ""] + _table(head, body) + [""]
+    sim_missed = not (data["targets"][0]["met"] and data["targets"][1]["met"])
+    prof = sim["profile"]
+    L += ["### Where the simulation time goes" + ("" if sim_missed else " (for reference)"), ""]
+    L += [
+        "One run per case at the problem's own tolerance; the integrator's own statistics give the "
+        "share of the right-hand side and of the event functions inside the CasADi calls; the Python "
+        "loop is the rest of `Simulator.run` (argument packing, converting the 44 x 100 output window "
+        "to numpy, appending rows, event bookkeeping).  Output evaluation (torques and forces per row, "
+        "`SimulationResult.outputs`) is outside `wall_time_s`.",
+        "",
+    ]
+    rows = []
+    for case, s in prof.items():
+        if not isinstance(s, dict) or "wall_s" not in s:
+            continue
+        w = s["wall_s"]
+
+        def pct(x, w=w):
+            return f"{x:.4f} ({100 * x / w:.0f} %)"
+
+        rows.append([case, f"{w:.4f}", f"{s['integrator_calls']}", pct(s["integrator_rhs_s"]),
+                     pct(s["integrator_events_s"]), pct(s["integrator_other_s"]),
+                     pct(s["gait_planner_s"]), pct(s["python_loop_s"]), f"{s['outputs_eval_s']:.4f}",
+                     f"{s['steps']}", f"{1e6 * s['integrator_s'] / max(1, s['steps']):.1f}",
+                     f"{1e6 * s['peer']['wall_s'] / max(1, s['peer']['nfev']) * 6:.1f}"])  # fmt: skip
+    L += _table(["case", "wall [s]", "integrator calls", "rhs evaluations [s]", "event functions [s]",
+                 "integrator, other (steps, dense output, event location) [s]", "gait planner [s]",
+                 "Python loop [s]", "outputs (after) [s]", "steps", "us per step (hopper-opt)",
+                 "us per step (solve_ivp RK45, 6 rhs)"], rows)  # fmt: skip
+    rows = []
+    for case, s in prof.items():
+        if isinstance(s, dict) and "lambda_max_per_s" in s:
+            lo, hi = s["steps_at_loosest_tol"], s["steps_at_tightest_tol"]
+            rows.append([case, f"{s['lambda_max_per_s']:.0f}", _fmt(1e3 * (s["rk45_stable_step_s"] or math.nan), ".2f"),
+                         f"{lo[1]} at {lo[0]:g}", f"{hi[1]} at {hi[0]:g}",
+                         f"{1e3 * s['tolerance_horizon_s'] / max(1, s['steps']):.2f}" if "tolerance_horizon_s" in s else "-"])  # fmt: skip
+    L += ["", "Stiffness: the largest eigenvalue modulus of the closed loop's Jacobian along the run, "
+          "the step the explicit 5(4) pair can take stably (|h lambda| <= 3.3), and the event "
+          "simulator's step counts at its loosest and tightest tolerance:", ""]  # fmt: skip
+    L += _table(["case", "max |lambda| [1/s]", "stable rk45 step [ms]", "steps (loosest tol)",
+                 "steps (tightest tol)", "mean step [ms]"], rows)  # fmt: skip
+    L += ["", "Reading: " + _sim_reading(data), ""]
+    L += ["", f"cProfile of one event-simulator run ({prof.get('cprofile_case')}), top entries by own time:", ""]
+    L += _table(["function", "calls", "own time [s]", "cumulative [s]"],
+                [[e["function"], str(e["calls"]), f"{e['tottime_s']:.4f}", f"{e['cumtime_s']:.4f}"]
+                 for e in prof.get("cprofile_top_by_tottime", [])])  # fmt: skip
+    # tuning
+    L += ["", "## 2. Tuning: hopper-opt tune against black-box search", ""]
+    bt = tun["blackbox_tolerance"]
+    L += [
+        f"Problem `{tun['problem']}`, case `{tun['case']}`, {tun['strides']} strides "
+        f"(t = {tun['horizon_s'][0]:.4f} to {tun['horizon_s'][1]:.4f} s), variables "
+        + ", ".join(f"{k} in [{v[0]:g}, {v[1]:g}] from {v[2]:g}" for k, v in tun["variables"].items())
+        + f".  Criterion at the start values: {tun['criterion_start']:.5g}.",
+        "",
+        f"hopper-opt: {tun['hopper_status']} in {tun['hopper_iterations']} iterations; IPOPT "
+        f"{tun['hopper_ipopt_s']:.2f} s, total {tun['hopper_s']:.2f} s (set-up before IPOPT "
+        f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; after "
+        f"IPOPT {tun['hopper_after_ipopt_s']:.2f} s: re-simulation and check); criterion "
+        f"{tun['hopper_criterion']:.6g} re-simulated ({tun['hopper_objective_ocp']:.6g} in the NLP); "
+        "gains " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items()) + ".",
+        "",
+        f"Black box: each evaluation is an event simulation over the tuning horizon at "
+        f"rtol = atol = {bt['blackbox_tol']:g} ({bt['evaluation_s_at_blackbox_tol']:.3f} s per evaluation, "
+        f"against {bt['evaluation_s_at_problem_tol']:.3f} s at the problem's {bt['problem_tol']:g}; the "
+        f"criterion differs by {bt['criterion_rel_diff']:.1e} relative), objective {tun['penalty']}.  "
+        "Best criterion: the best feasible evaluation; re-simulated at the problem's tolerance in the "
+        "next column.  time_s: when the method found its best; total: when it stopped.  The tuner "
+        "holds the motor limits at its shooting nodes with a back-off (`ocp.OcpOptions.limit_margin`, "
+        "1 %); the black-box methods run twice, with the limits as the problem states them (the "
+        "target is assessed on these) and backed off as the NLP does.",
+        "",
+    ]
+    L += _table(
+        ["method", "best_criterion", "at problem tol", "time_s", "total [s]", "evaluations",
+         "hopper_time_to_match_s", "speedup"],
+        [[r["method"], _fmt(r["best_criterion"], ".6g"), _fmt(r["best_criterion_at_problem_tol"], ".6g"),
+          _fmt(r["time_s"], ".2f"), f"{r['total_s']:.1f}", str(r["evaluations"]),
+          _fmt(r["hopper_time_to_match_s"], ".2f") if r["hopper_time_to_match_s"] is not None
+          else f"never (its optimum {tun['hopper_criterion']:.6g} is higher)",
+          _fmt(r["speedup"], ".1f")] for r in tun["blackbox"]],
+    )  # fmt: skip
+    L += ["", "Criterion against wall time: `bench_tuning.png`; the traces are in bench.json "
+          "(`tuning.hopper_trace`: time, NLP objective, infeasibility per iteration; "
+          "`tuning.blackbox[].trace`: time, best feasible criterion so far).", ""]  # fmt: skip
+    dg = tun.get("diagnostic_no_limit_margin") or {}
+    if dg.get("criterion_sim") is not None:
+        tms = dg.get("time_to_match_s") or {}
+        sps = dg.get("speedup") or {}
+        L += [
+            "Diagnostic (not a hopper-opt configuration): the same tuning with the NLP's back-off "
+            f"set to 0 in-process reaches {dg['criterion_sim']:.6g} ({dg['status']}, {dg['iterations']} "
+            f"iterations, {dg['total_s']:.1f} s total), re-simulated |tau_rw| peak "
+            f"{_fmt(dg.get('tau_rw_peak_resimulated'), '.5g')} N m; tune's verdict: "
+            f"{'ok' if dg['ok'] else dg['message']}.  Its time to reach the black boxes' values: "
+            + ", ".join(f"{k} {_fmt(v, '.2f')} s ({_fmt(sps.get(k), '.1f')}x)" for k, v in tms.items()) + ".",
+            "",
+        ]
+    elif dg.get("error"):
+        L += [f"Diagnostic without the back-off failed: {dg['error']}.", ""]
+    L += ["Reading: " + _tune_reading(tun), ""]
+    it = tun["hopper_ipopt_timing"]
+    if it:
+        L += [
+            "Where hopper-opt's tuning time goes: set-up "
+            f"{tun['hopper_setup_s']:.2f} s, IPOPT {tun['hopper_ipopt_s']:.2f} s of which NLP function "
+            f"evaluations (CasADi) {it.get('function_evaluations_s', math.nan):.2f} s (Lagrangian Hessian "
+            f"{it.get('hessian_s', math.nan):.2f} s, constraint Jacobians "
+            f"{it.get('jac_ineq_s', 0) + it.get('jac_eq_s', 0):.2f} s) and IPOPT itself "
+            f"{it.get('ipopt_internal_s', math.nan):.2f} s (linear solver {it.get('linear_solver_s', math.nan):.2f} s), "
+            f"after IPOPT {tun['hopper_after_ipopt_s']:.2f} s.",
+            "",
+        ]
+    # scaling
+    L += ["## 3. Scaling: hopper-opt tune against the number of strides", ""]
+    L += _table(
+        ["strides", "status", "wall_s (IPOPT)", "total [s]", "iterations", "per_iteration_s",
+         "per iteration per stride [ms]", "variables", "constraints", "jac_nnz",
+         "function evaluations [s]", "linear solver [s]"],
+        [[str(r["strides"]), r["status"], f"{r['wall_s']:.2f}", f"{r['total_s']:.2f}", str(r["iterations"]),
+          f"{r['per_iteration_s']:.4f}", f"{1e3 * r['per_iteration_per_stride_s']:.1f}", str(r["variables"]),
+          str(r["constraints"]), str(r["jac_nnz"]),
+          _fmt(r["ipopt_timing"].get("function_evaluations_s"), ".2f"),
+          _fmt(r["ipopt_timing"].get("linear_solver_s"), ".2f")] for r in sca["rows"]],
+    )  # fmt: skip
+    L += ["", f"Least-squares slope of log(per_iteration_s) against log(strides): "
+          f"{_fmt(sca['loglog_slope'], '.3f')} (1 is linear); per-iteration time per stride, last over "
+          f"first: {_fmt(sca['per_stride_ratio_last_first'], '.2f')}.", ""]  # fmt: skip
+    return "\n".join(L) + "\n"
+
+
+def _sim_reading(data: dict[str, Any]) -> str:
+    """What the simulation numbers say, in words, from the numbers."""
+    sim = data["simulation_detail"]
+    prof = sim["profile"]
+    parts = []
+    per = [(c, s) for c, s in prof.items() if isinstance(s, dict) and "wall_s" in s]
+    if per:
+        us_h = [1e6 * s["integrator_s"] / max(1, s["steps"]) for _, s in per]
+        us_p = [1e6 * s["peer"]["wall_s"] / max(1, s["peer"]["nfev"]) * 6 for _, s in per]
+        parts.append(
+            f"per integrator step the event simulator costs {min(us_h):.0f}-{max(us_h):.0f} us "
+            f"(inside CasADi), solve_ivp's RK45 {min(us_p):.0f}-{max(us_p):.0f} us (Python), so on "
+            "equal steps hopper-opt would be ~" + f"{np.median(us_p) / np.median(us_h):.0f}x faster")
+        rhs = [100 * s["integrator_rhs_s"] / s["wall_s"] for _, s in per]
+        oth = [100 * (s["integrator_other_s"] + s["integrator_events_s"]) / s["wall_s"] for _, s in per]
+        py = [100 * s["python_loop_s"] / s["wall_s"] for _, s in per]
+        parts.append(
+            f"inside the event simulator the right-hand side is only {min(rhs):.0f}-{max(rhs):.0f} % of "
+            f"the wall time; the erk's own per-step work (error control, dense output and event "
+            f"functions over the 44-entry augmented state: 20 states, the mode/run/event/time flags "
+            f"and the 20-entry copy of the state before the event) {min(oth):.0f}-{max(oth):.0f} %, "
+            f"and the Python window loop {min(py):.0f}-{max(py):.0f} %")
+        # accuracy-limited steps of a 5(4) pair grow like tol^(-1/5); much slower growth means
+        # the steps are set by stability
+        stiff = []
+        for c, s in per:
+            if "steps_at_loosest_tol" not in s:
+                continue
+            (t_lo, n_lo), (t_hi, n_hi) = s["steps_at_loosest_tol"], s["steps_at_tightest_tol"]
+            expect = (t_lo / t_hi) ** 0.2
+            if n_hi / max(1, n_lo) < 0.25 * expect:
+                stiff.append(f"{c} ({n_lo} -> {n_hi} steps from {t_lo:g} to {t_hi:g}, where accuracy "
+                             f"alone would ask ~{expect:.0f}x more)")  # fmt: skip
+        if stiff:
+            parts.append(
+                "the step count hardly changes with the tolerance on " + ", ".join(stiff) + ": the "
+                "explicit pair's steps are set by stability (the stiff stance loops, max |lambda| "
+                "in the table), not accuracy, whereas LSODA switches to BDF there and takes a fraction "
+                "of the steps; this is why LSODA is the matched peer on these cases and is faster "
+                "than hopper-opt outright at loose tolerances")
+        parts.append(
+            "at tight tolerances DOP853 (order 8) and LSODA need fewer steps than the 5(4) pair, which "
+            "eats most of the per-step advantage")
+        need = ", ".join(
+            f"{c}: {1e3 * s['tolerance_horizon_s'] / TARGET_REALTIME:.1f} ms allowed, its {s['steps']} "
+            f"steps take {1e3 * s['integrator_s']:.0f} ms in the integrator alone "
+            f"({1e3 * s['integrator_rhs_s']:.0f} ms of them right-hand side)"
+            for c, s in per if "tolerance_horizon_s" in s)
+        parts.append(f"{TARGET_REALTIME:g}x real time at the problems' own tolerance: {need}")
+    return "; ".join(parts) + "."
+
+
+def _tune_reading(tun: dict[str, Any]) -> str:
+    rows = tun["blackbox"]
+    exact = [r for r in rows if not r["limit_margin"] and r["best_criterion"] is not None]
+    marg = [r for r in rows if r["limit_margin"] and r["best_criterion"] is not None]
+    parts = []
+    hc = tun["hopper_criterion"]
+    if exact:
+        bb = min(r["best_criterion"] for r in exact)
+        if bb < hc:
+            parts.append(
+                f"with the limits as stated the black boxes find {bb:.5g}, below hopper-opt's "
+                f"{hc:.5g}: the tuner keeps its 1 % back-off from the motor limits (its optimum "
+                "sits on the backed-off torque limit), and the criterion is steep in that limit")
+        else:
+            parts.append(f"the black boxes' best {bb:.5g} is not below hopper-opt's {hc:.5g}")
+    if marg:
+        bm = min(r["best_criterion"] for r in marg)
+        parts.append(
+            f"held to the same back-off (checked on the 1 ms output grid, stricter than the NLP's "
+            f"nodes) they find {bm:.5g}, " + ("above" if bm > hc else "below") + f" hopper-opt's {hc:.5g}")
+    feas = [t for t, f, inf in tun["hopper_trace"][1:] if inf <= FEASIBLE]
+    if feas:
+        parts.append(
+            f"IPOPT's iterates are feasible (<= {FEASIBLE:g}) only from {feas[0]:.1f} s of its "
+            f"{tun['hopper_s']:.1f} s (the initial guess aside), so any value is reached late; "
+            "the black boxes' evaluations are cheap (one event simulation, "
+            + ", ".join(f"{r['per_evaluation_s']:.3f} s" for r in rows[:2]) + ")")
+    return "; ".join(parts) + "."
+
+
+def tuning_figure(tun: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .results import atomic_savefig
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    hi = [(t, f) for t, f, inf in tun["hopper_trace"] if inf > FEASIBLE and f > 0]
+    if hi:
+        ax.plot([t for t, _ in hi], [f for _, f in hi], "x", color="0.6", ms=4,
+                label=f"hopper-opt, infeasible IPOPT iterates (> {FEASIBLE:g}; objective > 0 shown)")  # fmt: skip
+    ht = [(t, f) for t, f, inf in tun["hopper_trace"] if inf <= FEASIBLE]
+    if ht:
+        ax.plot([t for t, _ in ht], [f for _, f in ht], "o-", ms=3, label="hopper-opt tune (feasible IPOPT iterates)")
+    ax.plot([tun["hopper_s"]], [tun["hopper_criterion"]], "k*", ms=10, label="hopper-opt, re-simulated optimum")
+    for r in tun["blackbox"]:
+        tr = r["trace"]
+        if tr:
+            ax.step([t for t, _ in tr] + [r["total_s"]], [c for _, c in tr] + [tr[-1][1]], where="post",
+                    label=f"{r['method']} (best so far)")  # fmt: skip
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time [s]")
+    ax.set_ylabel("criterion")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Tuning {tun['case']} over {tun['strides']} strides", fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+    plt.close(fig)
+
+
+def _config_for(args) -> BenchConfig:
+    name = os.environ.get("HOPPER_OPT_BENCH_CONFIG") or ("quick" if getattr(args, "quick", False) else "full")
+    if name not in CONFIGS:
+        from .errors import ProblemFileError
+
+        raise ProblemFileError("HOPPER_OPT_BENCH_CONFIG", "", f"{name!r} is not one of {', '.join(CONFIGS)}")
+    return CONFIGS[name]
+
+
+def run_bench(args, config: BenchConfig | None = None) -> int:
+    """`hopper-opt bench [--quick] [--out DIR]`: see the module docstring."""
+    cfg = config or _config_for(args)
+    out = Path(args.out) if getattr(args, "out", None) else Path("results") / "bench"
+    quiet = getattr(args, "quiet", False)
+
+    def say(msg: str) -> None:
+        if not quiet:
+            print(msg, flush=True)
+
+    cmd = "hopper-opt bench" + (" --quick" if getattr(args, "quick", False) else "")
+    if getattr(args, "out", None):
+        cmd += f" --out {args.out}"
+    if os.environ.get("HOPPER_OPT_BENCH_CONFIG"):
+        cmd = f"HOPPER_OPT_BENCH_CONFIG={os.environ['HOPPER_OPT_BENCH_CONFIG']} " + cmd
+    t_all = time.perf_counter()
+    machine = machine_info()
+    with tempfile.TemporaryDirectory(prefix="hopper-bench-") as td:
+        tmp = Path(td)
+        sim = bench_simulation(cfg, say)
+        tun = bench_tuning(cfg, say, tmp)
+        sca = bench_scaling(cfg, say, tmp)
+    targets = assess(sim, tun, sca)
+    data = {
+        "machine": machine,
+        "simulation": sim["rows"],
+        "tuning": tun,
+        "scaling": sca["rows"],
+        "command": cmd,
+        "config": dataclasses.asdict(cfg),
+        "targets": targets,
+        "simulation_detail": sim,
+        "scaling_detail": sca,
+        "total_s": time.perf_counter() - t_all,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    tuning_figure(tun, out / "bench_tuning.png")
+    atomic_write_text(out / "bench.md", report_md(data))
+    atomic_write_text(out / "bench.json", json_text(data))
+    for a in targets:
+        say(f"{'met' if a['met'] else 'MISSED'}: {a['target']}: {a['numbers']}")
+    say(f"-> {out / 'bench.json'}, {out / 'bench.md'}")
+    return 0
