@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ProblemFileError
+from .problem import read_input
 
 RPM = 2 * math.pi / 60.0
 _KT_LINE = re.compile(r"^#\s*torque_constant\s*:\s*(.*?)\s*$", re.IGNORECASE)
@@ -89,12 +90,7 @@ def read_bench(path: str | Path) -> BenchData:
     """Read and validate a bench CSV (see the module docstring for the format)."""
     path = Path(path)
     src = str(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ProblemFileError(src, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ProblemFileError(src, "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    text = read_input(path, encoding="utf-8-sig")
     kt = None
     data_lines: list[tuple[int, str]] = []
     for ln, line in enumerate(text.splitlines(), start=1):

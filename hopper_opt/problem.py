@@ -364,6 +364,16 @@ def _check_initial_monopod(src: str, path: str, s: dict, phase: str, params: dic
             )
 
 
+def read_input(path: Path, encoding: str = "utf-8") -> str:
+    """The text of an input file, or a ProblemFileError saying why it cannot be read."""
+    try:
+        return Path(path).read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise _err(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise _err(str(path), "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+
+
 def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile:
     """Read, validate and resolve every case of a problem file.
 
@@ -372,12 +382,7 @@ def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile
     """
     path = Path(path)
     src = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise _err(src, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise _err(src, "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    text = read_input(path)
     if len(text) > MAX_BYTES:
         raise _err(src, "", f"is {len(text)} characters long; a problem file may have "
                    f"{MAX_BYTES:.0e}")  # fmt: skip

@@ -37,7 +37,7 @@ import yaml
 from .closed_loop import HybridSystem, monopod_system
 from .errors import ProblemFileError, TuningError
 from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, Phase
-from .problem import Problem, _err, _number, load_problem
+from .problem import Problem, _err, _number, load_problem, read_input
 from .results import atomic_savefig, atomic_write_text, json_text
 from .runner import CaseResult, laws_of, parameter_values, simulate_problem
 
@@ -514,9 +514,7 @@ def gains_as_sets(path: Path) -> list[str]:
     """A tuned.yaml fragment as --set assignments."""
     src = str(path)
     try:
-        data = yaml.safe_load(Path(path).read_text())
-    except FileNotFoundError:
-        raise _err(src, "", "no such file") from None
+        data = yaml.safe_load(read_input(Path(path)))
     except yaml.YAMLError as e:
         raise _err(src, "", f"is not valid YAML ({e})") from None
     if not isinstance(data, dict) or [
