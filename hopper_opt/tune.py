@@ -663,8 +663,9 @@ def run_tune(args) -> int:
         print(
             f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}"
         )
-        print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
-              f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
+        if out.ok:
+            print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
+                  f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
     if not out.ok:
         raise TuningError(
             f"tuning failed: {out.message} (no tuned.yaml written; see {outdir / 'tune.json'})"
