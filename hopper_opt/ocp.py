@@ -47,9 +47,9 @@ class OcpOptions:
     intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
     steps: int = 4  # RK4 steps per interval
     duration_bounds: tuple[float, float] = (0.3, 3.0)  # relative to the guess
-    # hard limits are held at the nodes with this relative back-off, so that they
-    # also hold between the nodes (checked by the re-simulation)
-    limit_margin: float = 0.01
+    # hard limits are held at the nodes and after every inner RK4 step, with this
+    # relative back-off, so that they also hold in between (checked by the re-simulation)
+    limit_margin: float = 0.001
     ipopt: dict = field(default_factory=dict)
 
 
@@ -77,17 +77,25 @@ class OcpSolution:
 
 
 def rk4_interval(f: ca.Function, nx: int, npar: int, steps: int) -> ca.Function:
-    """x(h) from x(0) by `steps` RK4 steps of x' = f(x, p); inputs x, p, h."""
+    """x(h) from x(0) by `steps` RK4 steps of x' = f(x, p); inputs x, p, h.
+
+    Second output: the states after each inner step (nx x steps-1), where the
+    hard limits are held too.
+    """
     x, p, h = SX.sym("x", nx), SX.sym("p", npar), SX.sym("h")
     dt = h / steps
     xk = x
-    for _ in range(steps):
+    inner = []
+    for i in range(steps):
         k1 = f(xk, p)
         k2 = f(xk + dt / 2 * k1, p)
         k3 = f(xk + dt / 2 * k2, p)
         k4 = f(xk + dt * k3, p)
         xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4_interval", [x, p, h], [xk])
+        if i < steps - 1:
+            inner.append(xk)
+    S = ca.horzcat(*inner) if inner else SX(nx, 0)
+    return ca.Function("rk4_interval", [x, p, h], [xk, S])
 
 
 class MultiPhaseOcp:
@@ -183,7 +191,7 @@ class MultiPhaseOcp:
         w.append(u_dec)
         lbw += [0.0] * len(names)
         ubw += [1.0] * len(names)
-        T_vars, node_vars = [], []
+        T_vars, node_vars, inner_states = [], [], []
         x_prev_end = None
         total_T = 0
         nx = self.nx
@@ -217,7 +225,8 @@ class MultiPhaseOcp:
             ubg += [0.0] * nx
             # continuity over the N intervals (mapped)
             Fm = self.step[ph.mode].map(N)
-            Xn = Fm(Xk[:, :N], ca.repmat(Pk, 1, N), Tk / N)
+            Xn, Sn = Fm(Xk[:, :N], ca.repmat(Pk, 1, N), Tk / N)
+            inner_states.append((Sn, Pk))
             g.append(ca.vec(Xn - Xk[:, 1:]))
             lbg += [0.0] * (nx * N)
             ubg += [0.0] * (nx * N)
@@ -234,12 +243,18 @@ class MultiPhaseOcp:
                 g.append(ca.vec(mp))
                 lbg += [0.0] * n_in
                 ubg += [np.inf] * n_in
+            n_in = Sn.shape[1]
             for name, fn in self.path.items():
+                b = self.path_bounds[name] * (1 - opt.limit_margin)
                 v = fn.map(N + 1)(xs, ca.repmat(Pk, 1, N + 1))
                 g.append(ca.vec(v))
-                b = self.path_bounds[name] * (1 - opt.limit_margin)
                 lbg += [-b] * (N + 1)
                 ubg += [b] * (N + 1)
+                if n_in:  # and after every inner RK4 step
+                    v = fn.map(n_in)(Sn[: nx - 1, :], ca.repmat(Pk, 1, n_in))
+                    g.append(ca.vec(v))
+                    lbg += [-b] * n_in
+                    ubg += [b] * n_in
             xe = Xk[: nx - 1, N]
             if ph.end_guard is not None:
                 g.append(self.guard_fn[ph.end_guard](xe, Pk))
@@ -280,14 +295,12 @@ class MultiPhaseOcp:
         self._limits = {}
         for name, fn in self.path.items():
             vals = []
-            for k, ph in enumerate(phases):
-                Pk = MX(ca.DM(ph.params))
-                for j, n in enumerate(names):
-                    Pk[self.pnames.index(n)] = p_dec[j]
+            for k in range(len(phases)):
+                Sn, Pk = inner_states[k]
                 N = node_vars[k].shape[1] - 1
-                vals.append(
-                    ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1)))
-                )
+                vals.append(ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1))))
+                if Sn.shape[1]:
+                    vals.append(ca.vec(fn.map(Sn.shape[1])(Sn[: nx - 1, :], ca.repmat(Pk, 1, Sn.shape[1]))))
             self._limits[name] = ca.Function(
                 f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))]
             )
@@ -306,7 +319,7 @@ class MultiPhaseOcp:
                 Pk[self.pnames.index(n)] = p0[j]
             cols = [x]
             for _ in range(N):
-                x = np.asarray(self.step[ph.mode](x, Pk, T / N)).ravel()
+                x = np.asarray(self.step[ph.mode](x, Pk, T / N)[0]).ravel()
                 cols.append(x)
             parts += [np.array([T]), np.array(cols).T.ravel(order="F")]
             if ph.end_guard is not None:

@@ -616,9 +616,9 @@ def run_tune(args) -> int:
             active.append(f"{_short(n) if n != 'K_drag' else n} = upper bound {hi:g}")
     margin = OcpOptions().limit_margin
     for name, ratio in sol.limits.items():
-        if ratio > 1 - margin - 1e-4:  # held at the nodes with the back-off
+        if ratio > 1 - margin - 1e-4:  # held there with the back-off
             what = "dbeta" if name == "omega_max" else "tau_rw"
-            active.append(f"{name} (|{what}| reaches {ratio:.6f} of the limit at the nodes, {1 - margin:g} allowed there)")
+            active.append(f"{name} (|{what}| reaches {ratio:.6f} of the limit at the nodes and inner RK4 steps, {1 - margin:g} allowed there)")
     report = {
         "status": sol.status,
         "ok": out.ok,
