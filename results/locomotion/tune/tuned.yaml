@@ -1,12 +1,12 @@
 # Tuned by hopper-opt tune from problems/locomotion.yaml, case drag_pid.
-# Criterion 0.577432 (OCP), 0.577428 re-simulated; empirical 4.9055.
+# Criterion 0.520937 (OCP), 0.520931 re-simulated; empirical 4.9055.
 # Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml
 case: drag_pid
 controllers:
   wheel:
     law: pid
-    k_p: 99.5753973966198
-    k_d: 30.529549554770664
-    k_i: 1530.7813955186818
+    k_p: 87.26232896639087
+    k_d: 35.557724613965235
+    k_i: 1689.4948804833111
 parameters:
   K_drag: 0.001
