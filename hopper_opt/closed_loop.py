@@ -55,6 +55,13 @@ class HybridSystem:
     def index(self, name: str) -> int:
         return self.state_names.index(name)
 
+    def state_vector(self, values: dict[str, float]) -> np.ndarray:
+        """A state vector with the named entries set, the others 0."""
+        x = np.zeros(len(self.state_names))
+        for k, v in values.items():
+            x[self.index(k)] = v
+        return x
+
     def output_function(self, mode: str) -> ca.Function:
         names = list(self.outputs)
         return ca.Function(

@@ -68,10 +68,7 @@ def parameter_values(problem: Problem) -> dict[str, float]:
 
 
 def initial_vector(problem: Problem, system: HybridSystem) -> np.ndarray:
-    x = np.zeros(len(system.state_names))
-    for k, v in problem.initial_state.items():
-        x[system.state_names.index(k)] = v
-    return x
+    return system.state_vector(problem.initial_state)
 
 
 def simulate_problem(

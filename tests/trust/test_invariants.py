@@ -41,10 +41,7 @@ def monopod(wheel="none", hip="none", **values) -> HybridSystem:
 
 
 def state(sys: HybridSystem, **kw) -> np.ndarray:
-    x = np.zeros(len(sys.state_names))
-    for k, v in kw.items():
-        x[sys.index(k)] = v
-    return x
+    return sys.state_vector(kw)
 
 
 def values_of(run) -> dict[str, float]:

@@ -37,10 +37,7 @@ def monopod(wheel="none", hip="none", **values) -> HybridSystem:
 
 
 def state(sys: HybridSystem, **kw) -> np.ndarray:
-    x = np.zeros(len(sys.state_names))
-    for k, v in kw.items():
-        x[sys.index(k)] = v
-    return x
+    return sys.state_vector(kw)
 
 
 def dropped_vertical(sys, z_b=0.4, **kw) -> np.ndarray:
