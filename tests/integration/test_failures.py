@@ -29,7 +29,6 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 import hopper_opt.cli as cli
 from hopper_opt.cli import main
@@ -146,18 +145,8 @@ def test_first_stop_gives_the_exit_code_and_every_case_is_written(tmp_path, capf
     assert len([ln for ln in capfd.readouterr().err.splitlines() if ln.startswith("error:")]) == 2
 
 
-def _short_tuning(tmp_path: Path, **ipopt) -> Path:
-    data = yaml.safe_load((ROOT / "problems" / "locomotion.yaml").read_text())
-    data["simulation"]["horizon"] = "1 s"
-    data["tune"]["horizon"] = {"strides": 1}
-    data["tune"]["ipopt"].update(ipopt)
-    path = tmp_path / "locomotion_max_iter.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def test_tuning_at_its_iteration_limit(tmp_path, capfd):
-    prob = _short_tuning(tmp_path, max_iter=2)
+def test_tuning_at_its_iteration_limit(tmp_path, capfd, short_locomotion):
+    prob = short_locomotion(ipopt={"max_iter": 2})
     out = tmp_path / "tune"
     out.mkdir()
     (out / "tuned.yaml").write_text("# an older, good tuning\n")

@@ -6,25 +6,14 @@ import json
 from pathlib import Path
 
 import pytest
-import yaml
 
 from hopper_opt.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def short_locomotion(tmp_path: Path, **criterion) -> Path:
-    data = yaml.safe_load((ROOT / "problems/locomotion.yaml").read_text())
-    data["simulation"]["horizon"] = "1 s"
-    data["tune"]["horizon"] = {"strides": 1}
-    data["tune"]["criterion"].update(criterion)
-    path = tmp_path / "locomotion_short.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def test_tune_then_compare(tmp_path):
-    prob = short_locomotion(tmp_path)
+def test_tune_then_compare(tmp_path, short_locomotion):
+    prob = short_locomotion()
     out = tmp_path / "tune"
     assert main(["tune", str(prob), "--out", str(out), "--quiet"]) == 0
     rep = json.loads((out / "tune.json").read_text())
@@ -52,9 +41,9 @@ def test_tune_then_compare(tmp_path):
     assert "| criterion |" in (out / "compare.md").read_text()
 
 
-def test_tuning_that_cannot_succeed(tmp_path, capsys):
+def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion):
     # the hip's stance torque alone is ~14 N m: no wheel gains stay under 0.5 N m
-    prob = short_locomotion(tmp_path, tau_max="0.5 N m")
+    prob = short_locomotion(criterion={"tau_max": "0.5 N m"})
     out = tmp_path / "tune"
     code = main(["tune", str(prob), "--out", str(out), "--quiet"])
     assert code == 4
