@@ -138,6 +138,7 @@ cmd_animate = _lazy("animate", "run_animate")
 cmd_fit_drag = _lazy("fit_drag", "run_fit_drag")
 cmd_show = _lazy("show", "run_show")
 cmd_bench = _lazy("bench", "run_bench")
+cmd_stability = _lazy("stability", "run_stability")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -209,6 +210,19 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", type=Path, help="output folder (default results/bench/)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=cmd_bench)
+    st = sub.add_parser(
+        "stability",
+        help="the apex return map: periodic orbit, Floquet multipliers, exact vs FD Jacobian",
+    )
+    st.add_argument("problem")
+    which = st.add_mutually_exclusive_group()
+    which.add_argument("--case", help="the case (default: the tune case, or the only one)")
+    which.add_argument("--tuned", type=Path, help="a tuned.yaml: analyse the tuned gains")
+    st.add_argument("--set", action="append", metavar="KEY.PATH=VALUE")
+    st.add_argument("--out", type=Path,
+                    help="output folder (default results/<problem>/<case or tuned>/stability/)")  # fmt: skip
+    st.add_argument("--quiet", action="store_true")
+    st.set_defaults(func=cmd_stability)
     return ap
 
 

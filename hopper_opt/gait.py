@@ -1127,6 +1127,83 @@ class GaitController:
         self._loss_bias = 0.0
         self._warm = None
 
+    def set_loss_bias(self, value: float) -> None:
+        """Set the learnt loss bias [J] (a state of the stride-to-stride map); forgets the warm start."""
+        if not math.isfinite(value):
+            raise ValueError(f"loss bias must be finite, got {value!r}")
+        self._loss_bias = self.scaling.energy(float(value))
+        self._warm = None
+
+    def _stride_equations(self, psi: float, xi: float, z: float, dy: float, bias: float):
+        """The planner's two residuals and its outputs at (psi, xi) for apex (z, dy, dz = 0), bias.
+
+        Dimensionless; the equations :meth:`commands` solves: residuals
+        (hip work - energy gap - loss estimate, predicted apex speed - target),
+        outputs (theta_td, psi_td, hip work W, loss estimate).  nan where the
+        stance model fails.
+        """
+        P, s = self.params, self.scaling
+        z_t, dy_t = s.length(P.apex_height), s.speed(P.apex_speed)
+        mt, c = P.m_t / P.m, self.c
+        pr = predict_apex(self.kappa, psi, xi, z, dy, 0.0, c=c, loss=bias, toe_mass=mt)
+        loss = c * pr.rate_integral + 0.5 * mt * pr.touchdown_speed**2 + bias
+        e_gap = (z_t + 0.5 * dy_t * dy_t) - (z + 0.5 * dy * dy)
+        res = np.array([pr.hip_work - (e_gap + loss), pr.dy - dy_t if pr.feasible else math.nan])
+        out = np.array([touchdown_angle(psi, xi), psi, pr.hip_work, loss])
+        return res, out
+
+    def command_sensitivity(
+        self, apex, commands: StrideCommands, h: float = 1e-5
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Commands of an apex solved to machine precision, and their derivatives.
+
+        apex (y_b, z_b, dy_b, dz_b = 0) [SI] and its ``commands`` (unclipped: an
+        interior root of the two planner equations).  The root (psi_td, xi_td) is
+        polished by Newton steps; the derivatives follow from the implicit function
+        theorem on the residuals R(u, q) = 0, u = (psi_td, xi_td), q = (z_b, dy_b,
+        loss bias): dO/dq = O_q - O_u R_u^-1 R_q, the partials by central differences
+        (step h, dimensionless) of the smooth approximate stride map.
+        Returns (O, dO/dq): O = (theta_td [rad], psi_td [rad], dE_model [J],
+        E_loss_estimate [J]); dO/dq [4 x 3] in SI (per m, per m/s, per J).
+        ValueError if the commands are clipped (a bound is active: no interior root).
+        """
+        if commands.clipped:
+            raise ValueError("clipped stride commands: the planner's equations have no interior root")
+        z, dy, dz = self._apex_bar(apex)
+        if abs(dz) > 1e-9:
+            raise ValueError(f"not an apex: dz_b = {self.scaling.speed_si(dz)} m/s")
+        q = np.array([z, dy, self._loss_bias])
+        u = np.array([commands.psi_td, commands.xi_td])
+
+        def partials(u, q):
+            x = np.concatenate([u, q])
+            R, O = np.zeros((2, 5)), np.zeros((4, 5))
+            for j in range(5):
+                e = np.zeros(5)
+                e[j] = h
+                rp, op = self._stride_equations(*(x + e))
+                rm, om = self._stride_equations(*(x - e))
+                R[:, j], O[:, j] = (rp - rm) / (2 * h), (op - om) / (2 * h)
+            return R, O
+
+        for _ in range(4):  # Newton polish of the root
+            r, _ = self._stride_equations(*u, *q)
+            R, _ = partials(u, q)
+            step = np.linalg.solve(R[:, :2], r)
+            u = u - step
+            if np.max(np.abs(step)) < 1e-14:
+                break
+        r, out = self._stride_equations(*u, *q)
+        if not np.all(np.isfinite(r)) or np.max(np.abs(r)) > 1e-10:
+            raise ValueError(f"the planner's equations did not converge (residual {r})")
+        R, O = partials(u, q)
+        d = O[:, 2:] - O[:, :2] @ np.linalg.solve(R[:, :2], R[:, 2:])
+        s = self.scaling
+        q_unit = np.array([s.length(1.0), s.speed(1.0), s.energy(1.0)])  # d q_bar / d q_SI
+        o_unit = np.array([1.0, 1.0, s.energy_si(1.0), s.energy_si(1.0)])
+        out_si = out * o_unit
+        return out_si, (o_unit[:, None] * d) * q_unit[None, :]
+
     def _apex_bar(self, apex) -> tuple[float, float, float]:
         a = np.asarray(apex, dtype=float).reshape(-1)
         if a.size != 4 or not np.all(np.isfinite(a)):
