@@ -46,7 +46,7 @@ from .gait_loop import GaitLoop
 from .problem import Problem
 from .simulate import Event, SimulationOptions, Simulator, StopRun
 
-MAP_STATES = (
+MAP_STATES = (  # int_alpha only under the PID law
     "z_b", "y_t - y_b", "z_t", "alpha", "dy_b", "dy_t", "dz_t",
     "dbeta", "dalpha", "int_alpha", "loss_bias",
 )  # fmt: skip
@@ -138,10 +138,13 @@ class ReturnMap:
             ca.Function(f"r_{g.name}", [sysm.X, sysm.P], [g.reset]) for g in sysm.guards
         ]
         # the linear embedding s -> x0 and projection x1 -> s (states only; the bias apart)
-        n, nX = len(MAP_STATES), len(self.names)
+        # the PID's integral is a state of the loop only under the PID law
+        law = problem.controllers["wheel"]["law"]
+        self.states = tuple(n for n in MAP_STATES if n != "int_alpha" or law == "pid")
+        n, nX = len(self.states), len(self.names)
         self.E = np.zeros((nX, n))
         self.Pi = np.zeros((n, nX))
-        for j, name in enumerate(MAP_STATES[:-1]):
+        for j, name in enumerate(self.states[:-1]):
             if name == "y_t - y_b":
                 self.E[self._i["y_t"], j] = 1.0
                 self.Pi[j, self._i["y_t"]] = 1.0
@@ -272,13 +275,13 @@ class ReturnMap:
         return x.ravel(), Xx + XT @ dTdx, Xp + XT @ dTdp
 
     def jacobian(self, st: Stride) -> np.ndarray:
-        """Exact dP/ds at a stride (MAP_STATES x MAP_STATES)."""
-        n = len(MAP_STATES)
+        """Exact dP/ds at a stride (states x states)."""
+        n = len(self.states)
         _, Jx, Jp = self.flow_jacobian(st)
         # d commands / d s: the planner sees z_b, dy_b and the bias
         dq = np.zeros((3, n))
-        dq[0, MAP_STATES.index("z_b")] = 1.0
-        dq[1, MAP_STATES.index("dy_b")] = 1.0
+        dq[0, self.states.index("z_b")] = 1.0
+        dq[1, self.states.index("dy_b")] = 1.0
         dq[2, n - 1] = 1.0
         dO = st.d_commands @ dq  # 4 x n
         dp = np.zeros((len(self.system.param_names), n))
@@ -295,7 +298,7 @@ class ReturnMap:
 
     def fd_jacobian(self, s: np.ndarray, scale: np.ndarray, rel_step: float = 1e-4) -> np.ndarray:
         """Central finite differences of P, step rel_step*scale per coordinate."""
-        n = len(MAP_STATES)
+        n = len(self.states)
         J = np.zeros((n, n))
         for j in range(n):
             h = rel_step * scale[j]
@@ -396,9 +399,10 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
     s, n_apex, t_apex = initial_apex(rmap)
     st = rmap.stride(s, keep_rows=True)
     scale = rmap.scale(st)
+    names = rmap.states
     J = rmap.jacobian(st)
     cyc = cyclic_states(J, scale)
-    free = [j for j in range(len(MAP_STATES)) if j not in cyc]
+    free = [j for j in range(len(names)) if j not in cyc]
     history = []
     converged = False
     for it in range(max_newton + 1):
@@ -431,12 +435,12 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
     J_fd = rmap.fd_jacobian(st.s, scale, fd_step)
     fd_err = scaled_rel_err(J, J_fd, scale)
     mult, part, vecs = modes(J, scale)
-    directions = [MAP_STATES[int(np.argmax(part[:, k]))] for k in range(len(mult))]
+    directions = [names[int(np.argmax(part[:, k]))] for k in range(len(mult))]
     drift = {}
     for j in cyc:
         d = float(st.s_next[j] - st.s[j])
         if abs(d) > newton_tol * scale[j]:
-            drift[MAP_STATES[j]] = d
+            drift[names[j]] = d
     for name in LEFT_OUT:
         drift[name] = float(st.x1[rmap._i[name]] - st.x0[rmap._i[name]])
     periodic = converged and not (set(drift) - set(LEFT_OUT))
@@ -446,9 +450,9 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
         details.append({
             "re": float(lam.real), "im": float(lam.imag), "abs": float(abs(lam)),
             "direction": directions[k],
-            "participation": {n: float(p) for n, p in zip(MAP_STATES, part[:, k]) if p > 1e-3},
+            "participation": {n: float(p) for n, p in zip(names, part[:, k]) if p > 1e-3},
             "eigenvector_scaled": {n: [float(c.real), float(c.imag)]
-                                   for n, c in zip(MAP_STATES, vecs[:, k]) if abs(c) > 1e-3},
+                                   for n, c in zip(names, vecs[:, k]) if abs(c) > 1e-3},
         })  # fmt: skip
     events = [(e.name, float(e.t)) for e in st.events]
     data = {
@@ -466,12 +470,12 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
             "their range over the stride (D^-1 J D); central differences",
             "relative_step": fd_step,
         },  # fmt: skip
-        "states": list(MAP_STATES),
+        "states": list(names),
         "left_out": LEFT_OUT,
         "units": UNITS,
-        "cyclic_states": [MAP_STATES[j] for j in cyc],
-        "orbit": {n: float(v) for n, v in zip(MAP_STATES, st.s)},
-        "scale": {n: float(v) for n, v in zip(MAP_STATES, scale)},
+        "cyclic_states": [names[j] for j in cyc],
+        "orbit": {n: float(v) for n, v in zip(names, st.s)},
+        "scale": {n: float(v) for n, v in zip(names, scale)},
         "newton": {
             "converged": bool(converged),
             "iterations": len(history) - 1,
