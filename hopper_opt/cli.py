@@ -139,6 +139,7 @@ cmd_fit_drag = _lazy("fit_drag", "run_fit_drag")
 cmd_show = _lazy("show", "run_show")
 cmd_bench = _lazy("bench", "run_bench")
 cmd_stability = _lazy("stability", "run_stability")
+cmd_sweep = _lazy("sweep", "run_sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -223,6 +224,23 @@ def build_parser() -> argparse.ArgumentParser:
                     help="output folder (default results/<problem>/<case or tuned>/stability/)")  # fmt: skip
     st.add_argument("--quiet", action="store_true")
     st.set_defaults(func=cmd_stability)
+    sw = sub.add_parser("sweep", help="a design study: one case simulated (or tuned) over a grid")
+    sw.add_argument("problem")
+    sw.add_argument("--vary", action="append", required=True, metavar="NAME=LO:HI:N",
+                    help="N values from LO to HI (also log:LO:HI:N or V1,V2,...); NAME a short "
+                    "name (K_drag, k_p, ...) or a key path; repeatable: the full grid")  # fmt: skip
+    sw.add_argument("--case", help="the case (default: tune.case, or the only one)")
+    sw.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
+                    help="a fixed override at every point (repeatable)")  # fmt: skip
+    sw.add_argument("--tune", action="store_true", help="tune at each point instead of simulating")
+    sw.add_argument("--jobs", type=int, help="local worker processes (default: the CPUs)")
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="run the points on a Dask cluster (needs dask.distributed)")  # fmt: skip
+    sw.add_argument("--omega-max", metavar="SPEED",
+                    help="wheel-speed limit of wheel_speed_bounded (default tune.criterion.omega_max)")  # fmt: skip
+    sw.add_argument("--out", type=Path, help="output folder (default results/<problem>/sweep/)")
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(func=cmd_sweep)
     return ap
 
 
