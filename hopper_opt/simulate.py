@@ -1,15 +1,25 @@
-"""Event-stepping hybrid simulator on a CasADi integrator (``erk``).
+"""Event-stepping hybrid simulator on CasADi integrators (``erk``, ``rosenbrock``).
 
-The closed loop is integrated window by window on a uniform output grid.  The
+The closed loop is integrated window by window on a uniform output grid, one
+integrator per mode: the explicit 5(4) pair ``erk``, or the linearly implicit
+``rosenbrock`` in the modes listed in ``SimulationOptions.stiff_modes``.  The
 integrator's own zero-crossing events locate each guard (touchdown, liftoff,
 apex, falls) on the dense output of the step in which it becomes negative; the
-transition applies the reset and *freezes* the state (a ``run`` flag
-multiplying the right-hand side), so that every event ends the integrator
-call.  Python then records the event, lets the event handlers act (the gait
-controller at apex) and restarts from the event.  Time is scaled per output
-interval (a piecewise-constant control ``u``), so one integrator Function
-serves any start time: the first interval runs from the event to the next grid
-point, the others are one grid step each.
+transition applies the reset and *freezes* the state (the event index, -1
+while running, switches the right-hand side off), so that every event ends the
+integrator call.  Python then records the event, lets the event handlers act
+(the gait controller at apex) and restarts from the event.  Time is scaled per
+output interval (a piecewise-constant control ``u``), so one integrator
+Function serves any start time: the first interval runs from the event to the
+next grid point, the others are one grid step each.
+
+What a call costs is mostly the integrator's own work per step on its state, so
+that state holds only what can change: the entries of X whose right-hand side
+is not structurally zero in the mode or that a reset of the mode changes (the
+others, e.g. the pinned toe in stance, are parameters of the call and stay
+exactly constant), the event index and time, and the pre-event values of the
+entries a reset changes.  Each call writes into preallocated arrays
+(``Function.buffer``).
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ from .errors import SimulationError
 
 SX = ca.SX
 
-MAX_NUM_STEPS = 100000  # integrator steps per integrator call (one window)
+MAX_NUM_STEPS = 100000  # integrator steps per output interval
 
 
 class _SigintFlag:
@@ -72,6 +82,9 @@ class SimulationOptions:
     chatter_window: float = 0.02  # ... within this time is "chattering"
     max_step: float = 0.0  # 0: unbounded
     jit: bool = False  # compile the right-hand sides to C (needs a C compiler)
+    # modes integrated by CasADi's linearly implicit "rosenbrock" instead of the explicit "erk":
+    # for closed loops whose steps the explicit pair can only take at its stability limit
+    stiff_modes: tuple[str, ...] = ()
 
 
 @dataclass
@@ -117,12 +130,34 @@ class SimulationResult:
             rows = np.nonzero(self.mode == k)[0]
             if rows.size == 0:
                 continue
-            f = self.system.output_function(mode).map(rows.size)
-            out[rows] = np.asarray(f(self.X[rows].T, self.P[rows].T)).T.reshape(rows.size, -1)
+            out[rows] = _eval_rows(self.system.output_function(mode), self.X[rows], self.P[rows])
         return {n: out[:, j] for j, n in enumerate(names)}
 
     def mode_names(self) -> list[str]:
         return [self.system.modes[int(m)] for m in self.mode]
+
+
+OUTPUT_CHUNK = 1024  # rows per evaluation of the mapped output function
+
+
+def _eval_rows(f: ca.Function, X: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """f(x, p) for every row of X and P, in chunks of a mapped f evaluated in place."""
+    n = X.shape[0]
+    chunk = min(n, OUTPUT_CHUNK)
+    fm = f.map(chunk)
+    m = -(-n // chunk) * chunk
+    # padded with the last row (a zero row would put the toe on the body); C-order rows
+    # are the column-major (entries, chunk) blocks the mapped function reads and writes
+    Xp = np.pad(X, ((0, m - n), (0, 0)), mode="edge")
+    Pp = np.pad(P, ((0, m - n), (0, 0)), mode="edge")
+    out = np.zeros((m, f.size1_out(0)))
+    buf, run = fm.buffer()
+    for a in range(0, m, chunk):
+        buf.set_arg(0, memoryview(Xp[a : a + chunk]))
+        buf.set_arg(1, memoryview(Pp[a : a + chunk]))
+        buf.set_res(0, memoryview(out[a : a + chunk]))
+        run()
+    return out[:n]
 
 
 # (event handler) -> may return parameter overrides, or raise StopRun
@@ -143,35 +178,151 @@ class SimulationResultBuilder:
     stride: int = 0
 
 
+class _ModeIntegrator:
+    """The integrator of one mode, evaluated in place on preallocated arrays.
+
+    ``call`` returns the output window, one row per output time: the integrated
+    entries ``dyn`` of the state, then (with guards) the event index, the event
+    time and the pre-event values of ``changed``; the array is reused by the
+    next call.  The ``held`` entries are parameters of the call.
+    """
+
+    def __init__(self, F: ca.Function, nX: int, guards: list, dyn: list[int], held: list[int],
+                 changed: list[int], window: int):  # fmt: skip
+        self.F = F
+        self.nX = nX
+        self.guards = guards
+        self.dyn = np.asarray(dyn, dtype=int)
+        self.held = np.asarray(held, dtype=int)
+        self.changed = np.asarray(changed, dtype=int)
+        self.nd = len(dyn)
+        nZ = F.size1_in(F.index_in("x0"))
+        self.z0 = np.zeros(nZ)
+        self.p = np.zeros(F.size1_in(F.index_in("p")))
+        self.u = np.zeros(2)
+        self.out = np.zeros((window, nZ))  # C order: the (nZ, window) column-major result
+        self.buf, self._eval = F.buffer()
+        self.buf.set_arg(F.index_in("x0"), memoryview(self.z0))
+        self.buf.set_arg(F.index_in("p"), memoryview(self.p))
+        self.buf.set_arg(F.index_in("u"), memoryview(self.u))
+        self.buf.set_res(F.index_out("xf"), memoryview(self.out))
+
+    def call(self, x: np.ndarray, pvec: np.ndarray, delta: float, dt: float) -> np.ndarray:
+        nd, nP, nh = self.nd, pvec.size, self.held.size
+        self.z0[:nd] = x[self.dyn]
+        if self.guards:
+            self.z0[nd] = -1.0  # running
+            self.z0[nd + 1] = 0.0
+            self.z0[nd + 2 :] = x[self.changed]
+        self.p[:nP] = pvec
+        self.p[nP : nP + nh] = x[self.held]
+        self.p[-2] = self.u[0] = delta
+        self.p[-1] = self.u[1] = dt
+        self._eval()
+        if self.buf.ret() != 0:  # the ordinary call raises with CasADi's message
+            self.F(x0=self.z0, p=self.p, u=self.u.reshape(1, 2))
+            raise RuntimeError("integrator evaluation failed")
+        return self.out
+
+    def state(self, row: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """The full state of an output row; the held entries from x."""
+        out = x.copy()
+        out[self.dyn] = row[: self.nd]
+        return out
+
+    def stats(self) -> dict:
+        return self.buf.stats()
+
+
+class _Rows:
+    """Output rows (time, state, mode, parameter-vector index, event flag), grown as needed."""
+
+    def __init__(self, capacity: int, nX: int):
+        self.n = 0
+        self.t = np.empty(capacity)
+        self.X = np.empty((capacity, nX))
+        self.mode = np.empty(capacity, dtype=int)
+        self.p = np.empty(capacity, dtype=int)
+        self.event = np.zeros(capacity, dtype=bool)
+
+    def _reserve(self, k: int) -> None:
+        if self.n + k <= self.t.size:
+            return
+        cap = max(2 * self.t.size, self.n + k)
+        for name in ("t", "X", "mode", "p", "event"):
+            old = getattr(self, name)
+            new = np.zeros((cap,) + old.shape[1:], dtype=old.dtype)
+            new[: self.n] = old[: self.n]
+            setattr(self, name, new)
+
+    def add(self, t: float, x: np.ndarray, mode: int, p: int, event: bool) -> None:
+        self._reserve(1)
+        n = self.n
+        self.t[n], self.X[n], self.mode[n], self.p[n], self.event[n] = t, x, mode, p, event
+        self.n += 1
+
+    def add_grid(self, k0: int, dt: float, Z: np.ndarray, mi: _ModeIntegrator, x: np.ndarray,
+                 mode: int, p: int) -> None:  # fmt: skip
+        """Output rows k0, k0 + 1, ... (times k dt) from the window rows Z."""
+        k = Z.shape[0]
+        self._reserve(k)
+        n = self.n
+        self.t[n : n + k] = (k0 + np.arange(k)) * dt
+        if mi.held.size:
+            self.X[n : n + k][:, mi.dyn] = Z[:, : mi.nd]
+            self.X[n : n + k][:, mi.held] = x[mi.held]
+        else:
+            self.X[n : n + k] = Z[:, : mi.nd]
+        self.mode[n : n + k] = mode
+        self.p[n : n + k] = p
+        self.event[n : n + k] = False
+        self.n += k
+
+    def arrays(self):
+        n = self.n
+        return self.t[:n], self.X[:n], self.mode[:n], self.p[:n], self.event[:n]
+
+
 class Simulator:
     """Builds, once per hybrid system and options, the integrator with events."""
 
     def __init__(self, system: HybridSystem, options: SimulationOptions = SimulationOptions()):
         if options.dt <= 0 or options.horizon <= 0:
             raise SimulationError("horizon and dt must be positive")
+        unknown = [m for m in options.stiff_modes if m not in system.modes]
+        if unknown:
+            raise SimulationError(
+                f"stiff mode {unknown[0]!r} is not one of {', '.join(system.modes)}"
+            )
         self.system = system
         self.options = options
         self._build()
 
     def _build(self) -> None:
-        """One integrator per mode: the mode is constant between events."""
+        """One integrator per mode: the mode is constant between events.
+
+        The integrated state of a mode is the part of X that can change in it:
+        an entry whose right-hand side is structurally 0 in the mode and that
+        no reset of the mode changes (the pinned toe and the virtual toe in
+        stance, for example) is held, passed as a parameter, so it stays
+        exactly constant.  In a mode with guards the state goes on with the
+        event index (-1 while running; the guard's index, which freezes the
+        state, once it fires), the event time within the call, and the
+        pre-event values of the entries that a reset of this mode changes (the
+        others are the same before and after the event).
+        """
         sys, opt = self.system, self.options
         X, P = sys.X, sys.P
         nX = X.numel()
-        mode, run, ev, tev = SX.sym("mode"), SX.sym("run"), SX.sym("ev"), SX.sym("tev")
-        Xpre = SX.sym("Xpre", nX)
-        Z = ca.vertcat(X, mode, run, ev, tev, Xpre)
         delta, dt = SX.sym("delta"), SX.sym("dt")
-        Pa = ca.vertcat(P, delta, dt)
         u = SX.sym("u")
         idx, t = SX.sym("index"), SX.sym("t")
         t_real = ca.if_else(t <= 1, t * delta, delta + (t - 1) * dt)
         z = SX.sym("z", 0)
         tout = [float(k) for k in range(1, opt.window + 1)]
+        self._modes: dict[int, _ModeIntegrator] = {}
         self.F: dict[int, ca.Function] = {}
         for k, m in enumerate(sys.modes):
-            ode = u * run * ca.vertcat(sys.rhs[m], SX.zeros(4 + nX))
-            dae = {"x": Z, "p": Pa, "u": u, "ode": ode}
             iopts = {
                 "abstol": opt.abstol,
                 "reltol": opt.reltol,
@@ -184,17 +335,29 @@ class Simulator:
                 iopts["common_options"] = {
                     "jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]},
                 }  # fmt: skip
+            rhs = sys.rhs[m]
             ids = [i for i, g in enumerate(sys.guards) if g.mode == m]
+            changed = sorted({
+                i for j in ids for i in range(nX) if not ca.is_equal(sys.guards[j].reset[i], X[i], 1)
+            })  # fmt: skip
+            held = [i for i in range(nX) if rhs[i].is_zero() and i not in changed]
+            dyn = [i for i in range(nX) if i not in held]
+            Xd = ca.vertcat(*[X[i] for i in dyn])
+            Pa = ca.vertcat(P, *[X[i] for i in held], delta, dt)
+            f = ca.vertcat(*[rhs[i] for i in dyn])
             if ids:
-                post = ca.vertcat(X, k, 0, -1, t_real, X)
+                ev, tev = SX.sym("ev"), SX.sym("tev")
+                pre = SX.sym("pre", len(changed))
+                Z = ca.vertcat(Xd, ev, tev, pre)
+                running = ev < -0.5
+                ode = u * running * ca.vertcat(f, SX.zeros(2 + len(changed)))
+                x_changed = ca.vertcat(*[X[i] for i in changed])
+                post = None
                 for j in range(len(ids) - 1, -1, -1):
-                    g = sys.guards[ids[j]]
-                    target = sys.modes.index(g.target) if g.target is not None else k
-                    post_j = ca.vertcat(g.reset, target, 0, ids[j], t_real, X)
-                    post = ca.if_else(idx == j, post_j, post)
-                dae["zero"] = ca.vertcat(
-                    *[ca.if_else(run > 0.5, sys.guards[i].expr, 1) for i in ids]
-                )
+                    reset = sys.guards[ids[j]].reset
+                    post_j = ca.vertcat(*[reset[i] for i in dyn], j, t_real, x_changed)
+                    post = post_j if post is None else ca.if_else(idx == j, post_j, post)
+                zero = ca.vertcat(*[ca.if_else(running, sys.guards[i].expr, 1) for i in ids])
                 tr = ca.Function(
                     f"transition_{m}", [idx, t, Z, z, Pa, u], [post, z],
                     ca.event_in(), ca.event_out(),
@@ -203,7 +366,15 @@ class Simulator:
                     transition=tr, max_events=10 * len(ids) + 10,
                     event_tol=opt.event_tol, max_event_iter=100,
                 )  # fmt: skip
-            self.F[k] = ca.integrator(f"hybrid_{m}", "erk", dae, 0.0, tout, iopts)
+                dae = {"x": Z, "p": Pa, "u": u, "ode": ode, "zero": zero}
+            else:
+                dae = {"x": Xd, "p": Pa, "u": u, "ode": u * f}
+            plugin = "rosenbrock" if m in opt.stiff_modes else "erk"
+            F = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
+            self.F[k] = F
+            self._modes[k] = _ModeIntegrator(
+                F, nX, [sys.guards[i] for i in ids], dyn, held, changed, opt.window
+            )
         self.n_window = opt.window
         self.nX = nX
 
@@ -241,11 +412,12 @@ class Simulator:
         pvec = sys.param_vector(builder.params)
         dt, horizon = opt.dt, opt.horizon
         n_grid = int(round(horizon / dt))
-        rows_t, rows_x, rows_m, rows_p, rows_e = [0.0], [x.copy()], [mode], [pvec], [False]
+        rows = _Rows(n_grid + 1, self.nX)
+        pvecs = [pvec]
+        rows.add(0.0, x, mode, 0, False)
         t, k_next = 0.0, 1  # k_next: index of the next grid point
         stop = "horizon"
         N = self.n_window
-        nX = self.nX
         wall0 = time.perf_counter()
         sigint = _SigintFlag()
         try:
@@ -253,48 +425,46 @@ class Simulator:
                 if sigint.raised:
                     raise KeyboardInterrupt
                 delta = k_next * dt - t
-                z0 = np.concatenate([x, [mode, 1.0, -1.0, 0.0], x])
-                pa = np.concatenate([pvec, [delta, dt]])
+                mi = self._modes[mode]
                 try:
-                    res = self.F[mode](x0=z0, p=pa, u=np.array([[delta, dt]]))
+                    Zf = mi.call(x, pvec, delta, dt)
                 except RuntimeError as err:
                     if sigint.raised or "KeyboardInterrupt" in str(err):  # Ctrl-C inside CasADi
                         raise KeyboardInterrupt from None
                     stop = f"integrator failure at t = {t:.6g} s: {self._failure_reason(mode, err)}"
                     break
-                Zf = np.asarray(res["xf"])
-                if not np.all(np.isfinite(Zf[:nX])):
-                    bad = np.nonzero(~np.all(np.isfinite(Zf[:nX]), axis=0))[0][0]
-                    Zf = Zf[:, :bad]
-                    if Zf.shape[1] == 0:
+                nd = mi.nd
+                n_rows = Zf.shape[0]
+                finite = np.isfinite(Zf[:, :nd]).all(axis=1)
+                if not finite.all():
+                    n_rows = int(np.argmin(finite))
+                    if n_rows == 0:
                         stop = f"integrator failure at t = {t:.6g} s: non-finite state"
                         break
-                run = Zf[nX + 1]
-                frozen = np.nonzero(run < 0.5)[0]
-                n_ok = frozen[0] if frozen.size else Zf.shape[1]
-                times = (k_next + np.arange(Zf.shape[1])) * dt
+                if mi.guards:
+                    fired = np.nonzero(Zf[:n_rows, nd] > -0.5)[0]
+                    first = int(fired[0]) if fired.size else -1
+                else:
+                    first = -1
+                n_ok = first if first >= 0 else n_rows
                 n_ok = min(n_ok, n_grid - k_next + 1)
-                for j in range(n_ok):
-                    rows_t.append(times[j])
-                    rows_x.append(Zf[:nX, j].copy())
-                    rows_m.append(mode)
-                    rows_p.append(pvec)
-                    rows_e.append(False)
-                if not frozen.size or frozen[0] >= n_grid - k_next + 1:
-                    if Zf.shape[1] < N and not frozen.size:
-                        stop = f"integrator failure at t = {times[Zf.shape[1] - 1]:.6g} s: non-finite state"
+                rows.add_grid(k_next, dt, Zf[:n_ok], mi, x, mode, len(pvecs) - 1)
+                if first < 0 or first >= n_grid - k_next + 1:
+                    if n_rows < N and first < 0:
+                        t_bad = (k_next + n_rows - 1) * dt
+                        stop = f"integrator failure at t = {t_bad:.6g} s: non-finite state"
                         break
                     k_next += n_ok
-                    t = times[n_ok - 1]
-                    x = Zf[:nX, n_ok - 1].copy()
+                    t = (k_next - 1) * dt
+                    x = mi.state(Zf[n_ok - 1], x)
                     continue
-                zc = Zf[:, frozen[0]]
-                gi = int(round(zc[nX + 2]))
-                t_ev = t + float(zc[nX + 3])
-                guard = sys.guards[gi]
-                x_post = zc[:nX].copy()
-                x_pre = zc[nX + 4 :].copy()
-                new_mode = int(round(zc[nX]))
+                zc = Zf[first]
+                guard = mi.guards[int(round(zc[nd]))]
+                t_ev = t + float(zc[nd + 1])
+                x_post = mi.state(zc, x)
+                x_pre = x_post.copy()
+                x_pre[mi.changed] = zc[nd + 2 :]
+                new_mode = sys.modes.index(guard.target) if guard.target is not None else mode
                 evt = Event(
                     t=t_ev, name=guard.name, stride=builder.stride, x_pre=x_pre, x_post=x_post,
                     mode_before=sys.modes[mode], mode_after=sys.modes[new_mode],
@@ -304,7 +474,7 @@ class Simulator:
                 t, x, mode = t_ev, x_post, new_mode
                 if guard.target is None:
                     stop = f"fall ({guard.name.removeprefix('fall_')}) at t = {t_ev:.6g} s"
-                    self._append_event(rows_t, rows_x, rows_m, rows_p, rows_e, evt, mode, pvec)
+                    rows.add(evt.t, evt.x_post, mode, len(pvecs) - 1, True)
                     break
                 h = handlers.get(guard.name)
                 if h is not None:
@@ -312,14 +482,16 @@ class Simulator:
                         upd = h(evt, builder)
                     except StopRun as s:
                         stop = str(s)
-                        self._append_event(rows_t, rows_x, rows_m, rows_p, rows_e, evt, mode, pvec)
+                        rows.add(evt.t, evt.x_post, mode, len(pvecs) - 1, True)
                         break
                     if upd:
                         builder.params.update(upd)
                         pvec = sys.param_vector(builder.params)
+                        pvecs.append(pvec)
                 if guard.name == "apex":
                     builder.stride += 1
-                self._append_event(rows_t, rows_x, rows_m, rows_p, rows_e, evt, mode, pvec)
+                # one row per event, right-continuous: the state after the reset
+                rows.add(evt.t, evt.x_post, mode, len(pvecs) - 1, True)
                 recent = [e for e in builder.events if e.t > t_ev - opt.chatter_window]
                 if len(recent) >= opt.chatter_events:
                     stop = (
@@ -336,14 +508,15 @@ class Simulator:
         if sigint.raised and stop == "horizon":  # Ctrl-C during the last integrator call
             stop = f"interrupted at t = {t:.6g} s"
         wall = time.perf_counter() - wall0
-        order = np.argsort(np.asarray(rows_t), kind="stable")
+        tr, Xr, mr, pr, er = rows.arrays()
+        order = np.argsort(tr, kind="stable")
         return SimulationResult(
             system=sys,
-            t=np.asarray(rows_t)[order],
-            X=np.asarray(rows_x)[order],
-            mode=np.asarray(rows_m)[order],
-            P=np.asarray(rows_p)[order],
-            is_event=np.asarray(rows_e)[order],
+            t=tr[order],
+            X=Xr[order],
+            mode=mr[order],
+            P=np.asarray(pvecs)[pr[order]],
+            is_event=er[order],
             events=builder.events,
             stop_reason=stop,
             wall_time_s=wall,
@@ -353,25 +526,18 @@ class Simulator:
     def _failure_reason(self, mode: int, err: RuntimeError) -> str:
         """Why an integrator call failed: CasADi's message says only 'Evaluation failed'."""
         try:
-            steps = int(self.F[mode].stats().get("n_steps", 0))
+            steps = int(self._modes[mode].stats().get("n_steps", 0))
         except Exception:  # the statistics are a courtesy
             steps = 0
         if steps >= MAX_NUM_STEPS:
+            plugin = "rosenbrock" if self.system.modes[mode] in self.options.stiff_modes else "erk"
+            hint = "" if plugin == "rosenbrock" else " (SimulationOptions.stiff_modes: rosenbrock)"
             return (
-                f"{MAX_NUM_STEPS} steps within one integrator call of {self.n_window} output "
-                "intervals (the closed loop is too stiff for the explicit erk, or the tolerances "
-                "are too tight)"
+                f"{MAX_NUM_STEPS} steps within one output interval of {plugin} in mode "
+                f"{self.system.modes[mode]} (the closed loop is too stiff for the explicit "
+                f"erk{hint}, or the tolerances are too tight)"
             )
         return str(err).splitlines()[-1]
-
-    @staticmethod
-    def _append_event(rows_t, rows_x, rows_m, rows_p, rows_e, evt, mode, pvec) -> None:
-        # one row per event, right-continuous: the state after the reset
-        rows_t.append(evt.t)
-        rows_x.append(evt.x_post)
-        rows_m.append(mode)
-        rows_p.append(pvec)
-        rows_e.append(True)
 
 
 def grid_steps(horizon: float, dt: float) -> int:

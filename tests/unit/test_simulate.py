@@ -20,6 +20,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from hopper_opt.closed_loop import HybridSystem, monopod_system
+from hopper_opt.errors import SimulationError
 from hopper_opt.problem import load_problem
 from hopper_opt.runner import simulate_problem
 from hopper_opt.simulate import SimulationOptions, Simulator
@@ -233,6 +234,56 @@ def test_apex_fires_once_per_flight():
     apexes = [e.t for e in run.events if e.name == "apex"]
     assert run.stop_reason == "horizon", run.stop_reason
     assert np.all(np.diff(apexes) > 0.1), apexes  # one apex per hop (hops last ~0.4 s)
+
+
+def _with_simulation(problem: str, name: str, **changes):
+    prob = load_problem(PROBLEMS / f"{problem}.yaml").case(name)
+    return replace(prob, simulation=replace(prob.simulation, **changes))
+
+
+def test_rosenbrock_in_stance_matches_erk_and_holds_the_toe_exactly():
+    """standing: the stiff stance loop on rosenbrock against erk, both at 1e-12."""
+    runs = {
+        sm: simulate_problem(_with_simulation("standing", "reaction_wheel", reltol=1e-12,
+                                              abstol=1e-12, stiff_modes=sm)).run
+        for sm in ((), ("stance",))
+    }  # fmt: skip
+    erk, ros = runs[()], runs[("stance",)]
+    assert ros.stop_reason == erk.stop_reason == "horizon"
+    assert [e.name for e in ros.events] == [e.name for e in erk.events]
+    # two different integrators, each accurate to ~1e-11 in state (measured: 4e-15 s, 8e-13)
+    assert max(abs(a.t - b.t) for a, b in zip(ros.events, erk.events)) < 1e-9
+    scale = np.maximum(1.0, np.abs(erk.X[-1]))
+    assert np.max(np.abs(ros.X[-1] - erk.X[-1]) / scale) < 1e-8
+    # the pinned toe is held, not integrated: exactly at rest on the ground in stance
+    stance = ros.mode == ros.system.modes.index("stance")
+    for n in ("z_t", "dy_t", "dz_t"):
+        assert np.all(ros.column(n)[stance] == 0.0), n
+
+
+def test_rosenbrock_locomotion_has_no_spurious_touchdown():
+    """Regression: with the pinned toe integrated, rosenbrock's linear solves left z_t at
+    +-1e-16 m at liftoff; a positive z_t armed the touchdown guard at once and the toe,
+    pushed down by the flight hip PD, 'touched down' 1 ns after liftoff, then the
+    monopod fell at t = 0.87 s."""
+    runs = {
+        sm: simulate_problem(_with_simulation("locomotion", "drag_pid", horizon=1.0, reltol=1e-8,
+                                              abstol=1e-8, stiff_modes=sm)).run
+        for sm in ((), ("flight", "stance"))
+    }  # fmt: skip
+    erk, ros = runs[()], runs[("flight", "stance")]
+    assert ros.stop_reason == "horizon", ros.stop_reason
+    assert [e.name for e in ros.events] == [e.name for e in erk.events]
+    # at 1e-8 both locate the events to ~1e-8 s (measured 1e-10 s)
+    assert max(abs(a.t - b.t) for a, b in zip(ros.events, erk.events)) < 1e-6
+    flight_gaps = [b.t - a.t for a, b in zip(ros.events, ros.events[1:]) if a.name == "liftoff"]
+    assert min(flight_gaps) > 0.05  # liftoff is followed by a flight, not an instant touchdown
+
+
+def test_unknown_stiff_mode_is_an_error():
+    sys = monopod()
+    with pytest.raises(SimulationError, match="stiff mode 'stnace'"):
+        Simulator(sys, SimulationOptions(horizon=1.0, stiff_modes=("stnace",)))
 
 
 # ----------------------------------------------------------------------------
