@@ -604,6 +604,11 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
         "points": [{n: rows[i][n] for n in names} for i in front],
         "conflict": len(front) > 1,
     }  # fmt: skip
+    fb = [i for i in usable if bounded[i]]
+    if fb:
+        pts = np.array([[rows[i][o] for o in PARETO_OBJECTIVES] for i in fb])
+        fb = [fb[k] for k in pareto_front(pts)]
+    out["pareto"]["bounded_indices"] = fb  # the front among the bounded points
     t = [r["point_time_s"] for r in rows if isinstance(r.get("point_time_s"), float)]
     if t:
         out["point_time_s"] = {"mean": float(np.mean(t)), "min": float(np.min(t)),
@@ -1011,10 +1016,15 @@ def run_sweep(args) -> int:
     if plan.held:
         held_note = (f"; {', '.join(plan.held)} swept, so held at each point's value (the "
                      "tuner tunes the other variables)")  # fmt: skip
-    where = f"Dask scheduler {scheduler}" if scheduler else (
-        f"{min(jobs, max(len(tasks), 1))} process(es)")  # fmt: skip
+    if scheduler:
+        where = f" on the Dask scheduler at {scheduler}"
+    elif tasks:
+        n_proc = 1 if jobs <= 1 or len(tasks) <= 1 else min(jobs, len(tasks))
+        where = " in this process" if n_proc == 1 else f" on {n_proc} processes"
+    else:
+        where = ""
     say(f"{plan.problem}/{plan.case}: {plan.mode} at {total} points "
-        f"({total - len(tasks)} already in {csv_path}), {len(tasks)} to run on {where}{held_note}")  # fmt: skip
+        f"({total - len(tasks)} already in {csv_path}), {len(tasks)} to run{where}{held_note}")  # fmt: skip
     plan.out.mkdir(parents=True, exist_ok=True)
     from .results import atomic_savefig, atomic_write_text, json_text
 
@@ -1064,29 +1074,32 @@ def run_sweep(args) -> int:
     body = "".join(lines[k] for k in order if k in lines) + "".join(lines[k] for k in extra)
     atomic_write_text(csv_path, csv_line(list(plan.columns)) + body)
     _, table = read_table(csv_path)
-    rows = table[: sum(k in lines for k in order)]  # the grid's rows come first
+    keys = [k for k in order if k in lines]
+    rows = table[: len(keys)]  # the grid's rows come first
     summary = summarise(list(plan.axes), rows)
     meta.update({"complete": True, "done": len(rows), "ok": int(sum(bool(r.get("ok")) for r in rows)),
                  "rows_outside_grid": len(extra), **summary,
                  "wall_time_s": time.perf_counter() - t_start, "points_run": len(tasks)})  # fmt: skip
+    b = summary["bounded"]
+    if len(plan.axes) == 1:
+        rng = "; ".join(f"[{lo:g}, {hi:g}]" for lo, hi in b["ranges"]) or "none"
+        rng = f"{plan.axes[0].name} in {rng}"
+    else:
+        rng = f"{b['count']} of {len(rows)} points"
+    limit = f"{plan.omega_max:g} rad/s" if plan.omega_max is not None else "no limit"
+    front = "; ".join(_label(plan.axes, keys[i]) for i in summary["pareto"]["indices"])
     title = (f"{plan.problem} / {plan.case}: {plan.mode} over "
-             f"{', '.join(a.name for a in plan.axes)} ({len(rows)} points)")  # fmt: skip
+             f"{', '.join(a.name for a in plan.axes)} ({len(rows)} points)\n"
+             f"wheel speed bounded (settled, peak <= {limit}): {rng}; "
+             f"Pareto front: {front or 'none'}")  # fmt: skip
     import matplotlib.pyplot as plt
 
     fig = plot_sweep(list(plan.axes), rows, summary, title, plan.omega_max, plan.mode)
     atomic_savefig(fig, plan.out / PNG_NAME)
     plt.close(fig)
     atomic_write_text(json_path, json_text(meta))
-    b = summary["bounded"]
-    if len(plan.axes) == 1:
-        rng = "; ".join(f"[{lo:g}, {hi:g}]" for lo, hi in b["ranges"]) or "none"
-    else:
-        rng = f"{b['count']} of {len(rows)} points"
-    fr = "; ".join(_label(plan.axes, [str(p[a.name]) for a in plan.axes])
-                   for p in summary["pareto"]["points"])  # fmt: skip
-    say(f"{plan.problem}/{plan.case}: wheel speed bounded for {plan.axes[0].name if len(plan.axes) == 1 else 'the grid'} "
-        f"in {rng} (omega_max {plan.omega_max if plan.omega_max is not None else 'none'}); "
-        f"Pareto front: {fr or 'none'}; {meta['ok']} of {len(rows)} points ok, "
+    say(f"{plan.problem}/{plan.case}: wheel speed bounded (settled, peak <= {limit}) for "
+        f"{rng}; Pareto front: {front or 'none'}; {meta['ok']} of {len(rows)} points ok, "
         f"{meta['wall_time_s']:.1f} s -> {plan.out}")  # fmt: skip
     return 0
 
