@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", metavar="ADDRESS",
                     help="run the points on a Dask cluster (needs dask.distributed)")  # fmt: skip
     sw.add_argument("--omega-max", metavar="SPEED",
-                    help="wheel-speed limit of wheel_speed_bounded (default tune.criterion.omega_max)")  # fmt: skip
+                    help="wheel-speed limit of wheel_speed_bounded (default tune.criterion.omega_max; none: no limit)")  # fmt: skip
     sw.add_argument("--out", type=Path, help="output folder (default results/<problem>/sweep/)")
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=cmd_sweep)

@@ -31,8 +31,9 @@ the motor limit:
   strides, the least-squares drift over the last second (``dbeta_drift``)
   changes the speed by at most that much in that second;
 * within the limit: ``dbeta_peak <= omega_max``, the ``--omega-max`` option or
-  else the problem's ``tune.criterion.omega_max``; without either no limit is
-  applied (``wheel_speed_within_limit`` is empty).
+  else the problem's ``tune.criterion.omega_max``; without either (or with
+  ``--omega-max none``) no limit is applied (``wheel_speed_within_limit`` is
+  empty).
 
 The Pareto front is the set of points (that reached their horizon) not
 dominated in (``alpha_rms``, ``dbeta_peak``, ``drag_power_mean``), all to be
@@ -854,7 +855,9 @@ def plan_sweep(args) -> SweepPlan:
             raise _bad(f"--vary {at}", str(e)) from None
     omega_max, origin = None, "none"
     given = getattr(args, "omega_max", None)
-    if given is not None:
+    if given is not None and str(given).strip().lower() == "none":
+        origin = "--omega-max none"
+    elif given is not None:
         try:
             omega_max = to_si(str(given), "rad/s")
         except UnitError as e:
@@ -1086,11 +1089,12 @@ def run_sweep(args) -> int:
         rng = f"{plan.axes[0].name} in {rng}"
     else:
         rng = f"{b['count']} of {len(rows)} points"
-    limit = f"{plan.omega_max:g} rad/s" if plan.omega_max is not None else "no limit"
+    limit = (f"settled, peak <= {plan.omega_max:g} rad/s" if plan.omega_max is not None
+             else "settled, no speed limit")  # fmt: skip
     front = "; ".join(_label(plan.axes, keys[i]) for i in summary["pareto"]["indices"])
     title = (f"{plan.problem} / {plan.case}: {plan.mode} over "
              f"{', '.join(a.name for a in plan.axes)} ({len(rows)} points)\n"
-             f"wheel speed bounded (settled, peak <= {limit}): {rng}; "
+             f"wheel speed bounded ({limit}): {rng}; "
              f"Pareto front: {front or 'none'}")  # fmt: skip
     import matplotlib.pyplot as plt
 
@@ -1098,7 +1102,7 @@ def run_sweep(args) -> int:
     atomic_savefig(fig, plan.out / PNG_NAME)
     plt.close(fig)
     atomic_write_text(json_path, json_text(meta))
-    say(f"{plan.problem}/{plan.case}: wheel speed bounded (settled, peak <= {limit}) for "
+    say(f"{plan.problem}/{plan.case}: wheel speed bounded ({limit}) for "
         f"{rng}; Pareto front: {front or 'none'}; {meta['ok']} of {len(rows)} points ok, "
         f"{meta['wall_time_s']:.1f} s -> {plan.out}")  # fmt: skip
     return 0

@@ -301,3 +301,22 @@ def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
     assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "simulation.horizon=1",
                   "--case", "rw_pid") == 2  # fmt: skip
     assert "case 'drag_pid', not 'rw_pid'" in capsys.readouterr().err
+
+
+def test_the_speed_limit_is_the_tune_criterion_unless_given():
+    from hopper_opt.sweep import plan_sweep
+
+    def plan(tmp_path, omega_max):
+        class Args:
+            problem, vary, case, set, tune, jobs, scheduler = (
+                str(LOCOMOTION), ["K_drag=1e-4,2e-4"], None, None, False, None, None)  # fmt: skip
+            out = tmp_path
+
+        Args.omega_max = omega_max
+        return plan_sweep(Args)
+
+    p = plan(Path("unused"), None)
+    assert p.omega_max == 300.0 and p.omega_max_origin == "tune.criterion.omega_max"
+    assert plan(Path("unused"), "none").omega_max is None
+    assert plan(Path("unused"), "3000 rpm").omega_max == pytest.approx(100 * math.pi, rel=1e-15)
+    assert not Path("unused").exists()  # planning writes nothing
