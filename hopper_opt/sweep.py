@@ -932,10 +932,11 @@ def _tasks(plan: SweepPlan, skip: set[tuple[str, ...]]) -> list[PointTask]:
     return tasks
 
 
-def _execute(tasks: list[PointTask], jobs: int, scheduler: str | None, done) -> None:
-    """Compute the tasks, calling ``done(task, row)`` in the parent as each ends."""
-    if scheduler:
-        _execute_dask(tasks, scheduler, done)
+def _execute(tasks: list[PointTask], jobs: int, client, done) -> None:
+    """Compute the tasks, calling ``done(task, row)`` in the parent as each ends:
+    on the Dask ``client`` if one is given, else over ``jobs`` local processes."""
+    if client is not None:
+        _execute_dask(tasks, client, done)
         return
     if jobs <= 1 or len(tasks) <= 1:
         for t in tasks:
@@ -969,15 +970,19 @@ def _stop_pool(pool: ProcessPoolExecutor, futures) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _execute_dask(tasks: list[PointTask], address: str, done) -> None:
+def _connect(address: str):
     from distributed import Client
-    from distributed import as_completed as dask_completed
 
     try:
-        client = Client(address, timeout="20s")
+        return Client(address, timeout="20s")
     except (OSError, TimeoutError, ValueError) as e:
         raise _bad("--scheduler", f"cannot connect to {address} ({' '.join(str(e).split())})") \
             from None  # fmt: skip
+
+
+def _execute_dask(tasks: list[PointTask], client, done) -> None:
+    from distributed import as_completed as dask_completed
+
     futures = []
     try:
         futures = client.map(run_point, tasks, pure=False)
@@ -988,8 +993,6 @@ def _execute_dask(tasks: list[PointTask], address: str, done) -> None:
         if futures:
             client.cancel(futures)
         raise
-    finally:
-        client.close()
 
 
 def _g(v: Any) -> str:
@@ -1007,7 +1010,7 @@ def run_sweep(args) -> int:
     t_start = time.perf_counter()
     plan = plan_sweep(args)
     quiet = getattr(args, "quiet", False)
-    csv_path, json_path = plan.out / CSV_NAME, plan.out / JSON_NAME
+    csv_path = plan.out / CSV_NAME
     existing = _check_resume(plan)
     done_keys = set(existing.lines) if existing else set()
     tasks = _tasks(plan, done_keys)
@@ -1028,6 +1031,21 @@ def run_sweep(args) -> int:
         where = ""
     say(f"{plan.problem}/{plan.case}: {plan.mode} at {total} points "
         f"({total - len(tasks)} already in {csv_path}), {len(tasks)} to run{where}{held_note}")  # fmt: skip
+    client = _connect(scheduler) if scheduler and tasks else None  # before anything is written
+    try:
+        return _run_points(plan, existing, tasks, jobs, client, say, t_start)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTask], jobs: int,
+                client, say, t_start: float) -> int:  # fmt: skip
+    """Append the rows of the tasks to sweep.csv as they finish (sweep.json
+    marks the sweep incomplete meanwhile); then sweep.csv in grid order, the
+    summary in sweep.json and sweep.png."""
+    csv_path, json_path = plan.out / CSV_NAME, plan.out / JSON_NAME
+    total = len(grid(list(plan.axes)))
     plan.out.mkdir(parents=True, exist_ok=True)
     from .results import atomic_savefig, atomic_write_text, json_text
 
@@ -1062,7 +1080,7 @@ def run_sweep(args) -> int:
                 f"{'yes' if row.get('wheel_speed_bounded') else 'no'} ({row['point_time_s']:.2f} s)")  # fmt: skip
 
         try:
-            _execute(tasks, jobs, scheduler, done)
+            _execute(tasks, jobs, client, done)
         except KeyboardInterrupt:
             print(f"{count[0]} of {total} points are in {csv_path}; run the same command again "
                   "to resume", file=sys.stderr)  # fmt: skip

@@ -1,0 +1,1 @@
+"""End-to-end tests: problems run through the command line and the API."""
