@@ -657,9 +657,9 @@ def plot_sweep(axes: list[Axis], rows: list[dict[str, Any]], summary: dict[str, 
             for c, col in enumerate(cols):
                 xs = np.array([rows[i][xname] for i in idx], dtype=float)
                 ys = np.array([num(i, col) for i in idx])
-                color = colors[(g * len(cols) + c) % len(colors)]
+                color = colors[g % len(colors)]  # one colour per group, one line style per metric
                 lab = col + (f" ({label_g})" if label_g else "")
-                pax.plot(xs, ys, "-", color=color, lw=1, label=lab)
+                pax.plot(xs, ys, ("-", "--")[c % 2], color=color, lw=1, label=lab)
                 b = np.array([bool(rows[i].get("wheel_speed_bounded")) for i in idx])
                 pax.plot(xs[b], ys[b], "o", color=color, ms=5)
                 pax.plot(xs[~b], ys[~b], "o", mfc="none", color=color, ms=5)
@@ -1100,20 +1100,23 @@ def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTas
     summary = summarise(list(plan.axes), rows)
     meta.update({"complete": True, "done": len(rows), "ok": int(sum(bool(r.get("ok")) for r in rows)),
                  "rows_outside_grid": len(extra), **summary,
-                 "wall_time_s": time.perf_counter() - t_start, "points_run": len(tasks)})  # fmt: skip
+                 "run_wall_time_s": time.perf_counter() - t_start, "points_run": len(tasks)})  # fmt: skip
     b = summary["bounded"]
     if len(plan.axes) == 1:
-        rng = "; ".join(f"[{lo:g}, {hi:g}]" for lo, hi in b["ranges"]) or "none"
+        rng = "; ".join(f"[{lo:g}, {hi:g}]" if lo != hi else f"{{{lo:g}}}"
+                        for lo, hi in b["ranges"]) or "none"  # fmt: skip
         rng = f"{plan.axes[0].name} in {rng}"
     else:
         rng = f"{b['count']} of {len(rows)} points"
     limit = (f"settled, peak <= {plan.omega_max:g} rad/s" if plan.omega_max is not None
              else "settled, no speed limit")  # fmt: skip
-    front = "; ".join(_label(plan.axes, keys[i]) for i in summary["pareto"]["indices"])
+    idx = summary["pareto"]["indices"]
+    front = "; ".join(_label(plan.axes, keys[i]) for i in idx)
+    short = front if len(front) <= 50 else f"{len(idx)} points (sweep.json)"
     title = (f"{plan.problem} / {plan.case}: {plan.mode} over "
              f"{', '.join(a.name for a in plan.axes)} ({len(rows)} points)\n"
              f"wheel speed bounded ({limit}): {rng}; "
-             f"Pareto front: {front or 'none'}")  # fmt: skip
+             f"Pareto front: {short or 'none'}")  # fmt: skip
     import matplotlib.pyplot as plt
 
     fig = plot_sweep(list(plan.axes), rows, summary, title, plan.omega_max, plan.mode)
@@ -1122,6 +1125,6 @@ def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTas
     atomic_write_text(json_path, json_text(meta))
     say(f"{plan.problem}/{plan.case}: wheel speed bounded ({limit}) for "
         f"{rng}; Pareto front: {front or 'none'}; {meta['ok']} of {len(rows)} points ok, "
-        f"{meta['wall_time_s']:.1f} s -> {plan.out}")  # fmt: skip
+        f"{meta['run_wall_time_s']:.1f} s -> {plan.out}")  # fmt: skip
     return 0
 
