@@ -320,3 +320,17 @@ def test_the_speed_limit_is_the_tune_criterion_unless_given():
     assert plan(Path("unused"), "none").omega_max is None
     assert plan(Path("unused"), "3000 rpm").omega_max == pytest.approx(100 * math.pi, rel=1e-15)
     assert not Path("unused").exists()  # planning writes nothing
+
+
+def test_the_case_is_given_or_tune_case_or_the_only_one(tmp_path, capsys):
+    # pendulum.yaml has several cases and no tune section: the command must be told
+    code = main(["sweep", str(ROOT / "problems/pendulum.yaml"), "--vary", "k_p=1,2",
+                 "--out", str(tmp_path / "out"), "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "give --case, one of pd, pd_disturbed, pd_wheel_speed" in err
+    assert not (tmp_path / "out").exists()
+    from hopper_opt.sweep import _choose_case
+
+    assert _choose_case(load_problem(LOCOMOTION), None) == "drag_pid"  # tune.case
+    assert _choose_case(load_problem(LOCOMOTION), "rw_pd") == "rw_pd"
+    assert _choose_case(load_problem(ROOT / "tests/data/good_minimal.yaml"), None) == "default"
