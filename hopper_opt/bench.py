@@ -6,34 +6,45 @@ each whole, plus ``bench_tuning.png`` (criterion against wall time).
 
 1. Simulation.  For standing/reaction_wheel, constant_angle/drag_wheel and
    locomotion/drag_pid, the event simulator (``runner.simulate_problem``; its
-   time is ``metrics['wall_time_s']``, the simulation alone) at several
-   tolerances (reltol = abstol) against ``scipy.integrate.solve_ivp`` running
-   the same closed loop (``hopper_opt.scipy_peer``: its own numpy right-hand
-   side, events and resets; the gait planner is shared) with RK45, DOP853,
-   LSODA, Radau and BDF.  The error of a run is the largest state error at
-   the final time, |x - x_ref|/max(1, |x_ref|) over the 14 states of the
-   peer, against the event simulator at 1e-12; that reference is checked
-   against solve_ivp DOP853 at 1e-12 (events, final state, the whole output
-   grid), and their difference is the error floor: errors below it cannot be
-   told apart, so a peer configuration matches a hopper-opt configuration
-   when its error is <= max(hopper-opt's error, floor).  Wall times are
-   medians of ``repeats`` runs.  A method's tolerance sweep stops after a
-   configuration slower than ``peer_cap_s`` (tighter ones are slower still);
-   where no measured configuration matches, the peer's time is reported as
-   a lower bound (> the cap).
+   time is ``metrics['wall_time_s']``, the simulation alone) in each of its
+   configurations (``HOPPER_CONFIGS``: erk in every mode; rosenbrock in
+   stance, ``SimulationOptions.stiff_modes``; the same with 1000 output
+   intervals per integrator call) at several tolerances (reltol = abstol)
+   against ``scipy.integrate.solve_ivp`` running the same closed loop
+   (``hopper_opt.scipy_peer``: its own right-hand side, events and resets; the
+   gait planner is shared) with RK45, DOP853, LSODA, Radau and BDF.  The error
+   of a run is the largest state error at the final time, |x - x_ref|/max(1,
+   |x_ref|) over the 14 states of the peer, against the event simulator at
+   1e-12; that reference is checked against solve_ivp DOP853 at 1e-12 (events,
+   final state, the whole output grid), and their difference is the error
+   floor: errors below it cannot be told apart, so a peer configuration
+   matches a hopper-opt run when its error is <= max(hopper-opt's error,
+   floor).  The targets take, at each tolerance, hopper-opt's configuration
+   with the largest speedup, as the peer's side takes its fastest method.
+   Wall times are medians of ``repeats`` runs.  A method's tolerance sweep
+   stops after a configuration slower than ``peer_cap_s`` (tighter ones are
+   slower still); where no measured configuration matches, the peer's time is
+   reported as a lower bound (> the cap).
 2. Tuning.  The tuning criterion (``tune.criterion_of_run`` over the tuning
    horizon, the motor limits as a penalty 100*relative violation) minimised
    over the same variables and bounds (scaled to [0, 1], as the tuner does)
    by Nelder-Mead (bounded) and differential evolution (seeded, started from
    the same start values), each evaluation an event simulation, against
-   ``tune.tune``.  Black-box evaluations simulate at ``blackbox_tol`` (1e-6:
-   1.6x cheaper than the problem's 1e-10 and the criterion differs by ~1e-7
-   relative, measured and reported); their best point is re-simulated at the
-   problem's tolerance.  hopper-opt's time to reach a black-box value is the
+   ``tune.tune``.  Black-box evaluations simulate at ``blackbox_tol`` (1e-6,
+   the criterion differs by ~1e-7 relative, measured and reported) on an
+   output grid of ``blackbox_dt`` (1e-4 s), where the limits are checked: on
+   the problem's 1 ms grid a search places the torque peak between samples
+   and so uses more of the limit than it is given.  Every optimum, the
+   tuner's too, is checked again on a ``check_dt`` grid (1e-5 s: the
+   continuous-time peak to ~1e-7).  Three sets of limits: as stated (the
+   target), backed off as the NLP's bound, and at the peaks the tuner's
+   optimum reaches.  hopper-opt's time to reach a black-box value is the
    set-up time (the initial simulation, phase plan, NLP construction) plus
    the IPOPT iterations mapped linearly over its wall time, counting only
    iterates with infeasibility <= 1e-6; if no iterate reaches it but the
-   re-simulated optimum does, it is the total time.
+   re-simulated optimum does, it is the total time.  Diagnostics (``tune``
+   with one thing changed in-process): IPOPT restarted from a black-box
+   optimum, the back-off fitted to the measured overshoot, no back-off.
 3. Scaling.  ``tune.tune`` with 1, 2, 4, 8, 16 strides: IPOPT wall time,
    iterations, time per iteration, NLP size and Jacobian non-zeros, and
    IPOPT's own timing split (function evaluations, Hessian, linear solver).
@@ -78,6 +89,13 @@ TARGET_TUNE_SPEEDUP = 10.0
 FEASIBLE = 1e-6  # IPOPT iterates with infeasibility <= this count
 PENALTY = 100.0  # black-box objective: criterion + PENALTY * relative limit violation
 FAILED = 1e3  # black-box objective of a simulation that did not complete
+# hopper-opt's configurations: label, modes on rosenbrock (SimulationOptions.stiff_modes),
+# output intervals per integrator call (None: the problem's simulation.window)
+HOPPER_CONFIGS = (
+    ("erk", (), None),
+    ("erk, rosenbrock in stance", ("stance",), None),
+    ("erk, rosenbrock in stance, window 1000", ("stance",), 1000),
+)
 
 
 @dataclass(frozen=True)
@@ -86,6 +104,7 @@ class BenchConfig:
     sim_horizon: float | None  # None: each case's own horizon
     hopper_tols: tuple[float, ...]
     peer_tols: tuple[float, ...]
+    hopper_configs: tuple[tuple[str, tuple[str, ...], int | None], ...] = HOPPER_CONFIGS
     peer_methods: tuple[str, ...] = PEER_METHODS
     ref_tol: float = 1e-12
     repeats: int = 5
@@ -99,6 +118,8 @@ class BenchConfig:
     de_maxiter: int = 25
     de_polish: bool = True
     blackbox_tol: float = 1e-6
+    blackbox_dt: float = 1e-4  # output grid on which the black box checks the limits [s]
+    check_dt: float = 1e-5  # output grid of the final check of every optimum's limits [s]
     scaling_strides: tuple[int, ...] = (1, 2, 4, 8, 16)
     cases: tuple[tuple[str, str], ...] = CASES
 
@@ -119,7 +140,7 @@ CONFIGS = {
     ),
     "tiny": BenchConfig(
         name="tiny", sim_horizon=0.5, hopper_tols=(1e-6, 1e-10), peer_tols=(1e-6, 1e-10),
-        peer_methods=("RK45", "DOP853", "LSODA"), repeats=3, slow_s=0.3, slow_repeats=1,
+        hopper_configs=HOPPER_CONFIGS[::2], peer_methods=("RK45", "DOP853", "LSODA"), repeats=3, slow_s=0.3, slow_repeats=1,
         peer_cap_s=2.0, tune_strides=1, tune_horizon=1.0, nm_maxfev=10, de_popsize=2,
         de_maxiter=1, de_polish=False, scaling_strides=(1, 2),
     ),
@@ -141,6 +162,16 @@ def _with_sim(prob, **changes):
 
 def _with_tol(prob, tol: float):
     return _with_sim(prob, reltol=tol, abstol=tol)
+
+
+def _with_config(prob, stiff_modes: tuple[str, ...], window: int | None):
+    return _with_sim(prob, stiff_modes=stiff_modes, window=window or prob.simulation.window)
+
+
+def _with_dt(prob, dt: float):
+    """The same run on a finer output grid, each integrator call as long as before."""
+    s = prob.simulation
+    return _with_sim(prob, dt=dt, window=max(2, int(round(s.window * s.dt / dt))))
 
 
 def _median(xs) -> float:
@@ -292,31 +323,38 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
         if cfg.sim_horizon is not None:
             prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
         T = prob.simulation.horizon
-        label = f"{fname}/{case}"
-        say(f"simulation {label}: reference (event simulator at {cfg.ref_tol:g}) and its check")
+        label_case = f"{fname}/{case}"
+        say(f"simulation {label_case}: reference (event simulator at {cfg.ref_tol:g}) and its check")
         ref = simulate_problem(_with_tol(prob, cfg.ref_tol))
         x_ref = _hopper_final(ref)
         val = validate_peer(prob, ref, cfg.ref_tol)
-        val["case"] = label
+        val["case"] = label_case
+        # rosenbrock in stance at the same tolerance: a second integrator of the same model
+        ros = simulate_problem(_with_config(_with_tol(prob, cfg.ref_tol), ("stance",), None))
+        val["rosenbrock_stance_final_state_agreement"] = (
+            final_error(_hopper_final(ros), x_ref) if ros.ok else math.inf)
+        val["rosenbrock_stance_events_same"] = _events_match(_hopper_events(ref), _hopper_events(ros))[0]
         validation.append(val)
         floor = val["final_state_agreement"]
         hop = []
-        for tol in cfg.hopper_tols:
-            q = _with_tol(prob, tol)
-            res = [simulate_problem(q) for _ in range(cfg.repeats)]
-            r0 = res[0]
-            same, dt_max = _events_match(_hopper_events(ref), _hopper_events(r0))
-            rec = {
-                "case": label, "impl": "hopper-opt", "method": "erk", "tolerance": tol,
-                "wall_s": _median([r.metrics["wall_time_s"] for r in res]),
-                "wall_all_s": [r.metrics["wall_time_s"] for r in res],
-                "err": final_error(_hopper_final(r0), x_ref) if r0.ok else math.inf,
-                "ok": r0.ok, "events": len(r0.run.events), "events_same": same,
-                "max_event_time_err_s": dt_max, "repeats": len(res),
-            }  # fmt: skip
-            hop.append(rec)
-            runs.append(rec)
-            say(f"  hopper-opt erk {tol:g}: {rec['wall_s']:.4f} s, error {rec['err']:.2e}")
+        for label, stiff, window in cfg.hopper_configs:
+            for tol in cfg.hopper_tols:
+                q = _with_config(_with_tol(prob, tol), stiff, window)
+                res = [simulate_problem(q) for _ in range(cfg.repeats)]
+                r0 = res[0]
+                same, dt_max = _events_match(_hopper_events(ref), _hopper_events(r0))
+                rec = {
+                    "case": label_case, "impl": "hopper-opt", "method": label, "stiff_modes": list(stiff),
+                    "window": q.simulation.window, "tolerance": tol,
+                    "wall_s": _median([r.metrics["wall_time_s"] for r in res]),
+                    "wall_all_s": [r.metrics["wall_time_s"] for r in res],
+                    "err": final_error(_hopper_final(r0), x_ref) if r0.ok else math.inf,
+                    "ok": r0.ok, "stop_reason": r0.run.stop_reason, "events": len(r0.run.events),
+                    "events_same": same, "max_event_time_err_s": dt_max, "repeats": len(res),
+                }  # fmt: skip
+                hop.append(rec)
+                runs.append(rec)
+                say(f"  hopper-opt {label} {tol:g}: {rec['wall_s']:.4f} s, error {rec['err']:.2e}")
         peers = []
         for meth in cfg.peer_methods:
             for tol in cfg.peer_tols:
@@ -325,7 +363,7 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
                 walls = [first.wall_time_s] + [_run_peer(prob, meth, tol)[0].wall_time_s for _ in range(n - 1)]
                 same, dt_max = _events_match(_hopper_events(ref), first.events)
                 rec = {
-                    "case": label, "impl": "solve_ivp", "method": meth, "tolerance": tol,
+                    "case": label_case, "impl": "solve_ivp", "method": meth, "tolerance": tol,
                     "wall_s": _median(walls), "wall_all_s": walls,
                     "err": final_error(first.x_final, x_ref) if first.ok else math.inf,
                     "ok": first.ok, "stop_reason": first.stop_reason,
@@ -339,16 +377,20 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
                     + ("" if first.ok else f" ({first.stop_reason})"))  # fmt: skip
                 if rec["wall_s"] > cfg.peer_cap_s:
                     break
+        case_rows = []
         for h in hop:
             bound = max(h["err"], floor)
             ok_peers = [p for p in peers if p["ok"] and p["err"] <= bound]
             row = {
-                "case": label, "tolerance": h["tolerance"], "hopper_s": h["wall_s"],
-                "hopper_err": h["err"], "error_floor": floor,
+                "case": label_case, "config": h["method"], "tolerance": h["tolerance"],
+                "hopper_s": h["wall_s"], "hopper_ok": h["ok"], "hopper_err": h["err"], "error_floor": floor,
                 "realtime_factor": T / h["wall_s"] if h["wall_s"] > 0 else None,
                 "simulated_s": T,
             }  # fmt: skip
-            if ok_peers:
+            if not h["ok"]:
+                row.update(peer=None, peer_method=None, peer_tolerance=None, peer_s=None, peer_err=None,
+                           speedup=None, matched=False, peer_s_lower_bound=False)  # fmt: skip
+            elif ok_peers:
                 best = min(ok_peers, key=lambda p: p["wall_s"])
                 row.update(
                     peer=f"{best['method']} rtol=atol={best['tolerance']:g}",
@@ -373,31 +415,57 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
                     speedup=None if bound_s is None else bound_s / h["wall_s"],
                     matched=False, peer_s_lower_bound=True,
                 )  # fmt: skip
-            rows.append(row)
+            case_rows.append(row)
+        # hopper-opt's best configuration at each tolerance: the one with the largest speedup
+        for tol in cfg.hopper_tols:
+            at = [r for r in case_rows if r["tolerance"] == tol]
+            best = max(at, key=lambda r: r["speedup"] or 0.0)
+            for r in at:
+                r["best_config"] = r is best
+        rows += case_rows
     say("simulation: where the time goes")
     profile = simulation_profile(cfg)
     return {"rows": rows, "runs": runs, "validation": validation, "profile": profile}
 
 
-class _TimedIntegrator:
-    """Wraps a CasADi integrator Function: wall time per call and its own stats."""
+STATS_RHS = ("t_wall_rhsF",)
+STATS_EVENTS = ("t_wall_zeroF", "t_wall_fwd1_zeroF", "t_wall_jumpF")  # guards, their slopes, transitions
+STATS_JAC = ("t_wall_jacF",)  # rosenbrock's Jacobian
 
-    def __init__(self, f):
-        self.f = f
-        self.acc = {"calls": 0, "wall_s": 0.0, "rhs_s": 0.0, "events_s": 0.0, "steps": 0, "rhs_evals": 0}
 
-    def __call__(self, **kw):
+class _TimedMode:
+    """Wraps one mode's integrator call (simulate._ModeIntegrator.call): wall time per call
+    and what the integrator's own statistics add up over the call (its timers are
+    cumulative over the evaluation memory; step and evaluation counts are per call)."""
+
+    def __init__(self, mi):
+        self.mi, self.orig = mi, mi.call
+        self.acc = dict.fromkeys(("calls", "wall_s", "rhs_s", "events_s", "jac_s", "steps", "rhs_evals"), 0.0)
+        self.last = self._timers()
+
+    def _timers(self) -> dict[str, float]:
+        try:
+            st = self.mi.stats()
+        except RuntimeError:  # not evaluated yet: every timer is at 0
+            return {}
+        return {k: float(st.get(k, 0.0)) for k in STATS_RHS + STATS_EVENTS + STATS_JAC} | {
+            "_steps": float(st.get("n_steps", 0)), "_rhs": float(st.get("n_rhs", 0))}  # fmt: skip
+
+    def __call__(self, *args):
         t = time.perf_counter()
         try:
-            return self.f(**kw)
+            return self.orig(*args)
         finally:
             self.acc["wall_s"] += time.perf_counter() - t
             self.acc["calls"] += 1
-            st = self.f.stats()
-            self.acc["rhs_s"] += st.get("t_wall_rhsF", 0.0)
-            self.acc["events_s"] += sum(st.get(k, 0.0) for k in ("t_wall_zeroF", "t_wall_fwd1_zeroF", "t_wall_transition"))
-            self.acc["steps"] += int(st.get("n_steps", 0))
-            self.acc["rhs_evals"] += int(st.get("n_rhs", 0))
+            now = self._timers()
+            d = {k: now.get(k, 0.0) - self.last.get(k, 0.0) for k in now}
+            self.last = now
+            self.acc["rhs_s"] += sum(d.get(k, 0.0) for k in STATS_RHS)
+            self.acc["events_s"] += sum(d.get(k, 0.0) for k in STATS_EVENTS)
+            self.acc["jac_s"] += sum(d.get(k, 0.0) for k in STATS_JAC)
+            self.acc["steps"] += now.get("_steps", 0.0)
+            self.acc["rhs_evals"] += now.get("_rhs", 0.0)
 
 
 def _time_split(prob) -> dict[str, Any]:
@@ -405,8 +473,7 @@ def _time_split(prob) -> dict[str, Any]:
     from . import gait_loop, runner
 
     sim = runner._simulator(prob.model, runner.laws_of(prob), prob.simulation)
-    orig_F = sim.F
-    timed = {k: _TimedIntegrator(f) for k, f in orig_F.items()}
+    timed = {k: _TimedMode(mi) for k, mi in sim._modes.items()}
     orig_apex = gait_loop.GaitLoop.on_apex
     planner = [0.0, 0]
 
@@ -418,29 +485,33 @@ def _time_split(prob) -> dict[str, Any]:
             planner[0] += time.perf_counter() - t
             planner[1] += 1
 
-    sim.F = timed
+    for k, tm in timed.items():
+        sim._modes[k].call = tm
     gait_loop.GaitLoop.on_apex = on_apex
     try:
         t = time.perf_counter()
         res = runner.simulate_problem(prob)
         total = time.perf_counter() - t
     finally:
-        sim.F = orig_F
+        for k in timed:
+            del sim._modes[k].call
         gait_loop.GaitLoop.on_apex = orig_apex
     t = time.perf_counter()
     res.run.outputs()
     t_out = time.perf_counter() - t
-    acc = {k: sum(ti.acc[k] for ti in timed.values()) for k in timed[next(iter(timed))].acc}
+    acc = {k: sum(tm.acc[k] for tm in timed.values()) for k in next(iter(timed.values())).acc}
     wall = res.metrics["wall_time_s"]
     return {
         "wall_s": wall,
-        "integrator_calls": acc["calls"],
+        "integrator_calls": int(acc["calls"]),
         "integrator_s": acc["wall_s"],
         "integrator_rhs_s": acc["rhs_s"],
         "integrator_events_s": acc["events_s"],
-        "integrator_other_s": acc["wall_s"] - acc["rhs_s"] - acc["events_s"],
-        "steps": acc["steps"],
-        "rhs_evals": acc["rhs_evals"],
+        "integrator_jacobian_s": acc["jac_s"],
+        "integrator_other_s": acc["wall_s"] - acc["rhs_s"] - acc["events_s"] - acc["jac_s"],
+        "steps": int(acc["steps"]),
+        "rhs_evals": int(acc["rhs_evals"]),
+        "integrated_entries": {sim.system.modes[k]: int(mi.z0.size) for k, mi in sim._modes.items()},
         "gait_planner_s": planner[0],
         "gait_planner_calls": planner[1],
         "python_loop_s": wall - acc["wall_s"] - planner[0],
@@ -501,7 +572,8 @@ def _cprofile_top(fn, n: int = 10) -> list[dict[str, Any]]:
 
 
 def simulation_profile(cfg: BenchConfig) -> dict[str, Any]:
-    """Where the event simulator's time goes, per case, at the problem's own tolerance."""
+    """Where the event simulator's time goes, per case and configuration, at the problem's
+    own tolerance."""
     from .problem import load_problem
     from .runner import simulate_problem
 
@@ -510,26 +582,30 @@ def simulation_profile(cfg: BenchConfig) -> dict[str, Any]:
         prob = load_problem(_problem_path(fname)).cases[case]
         if cfg.sim_horizon is not None:
             prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
-        res = simulate_problem(prob)  # (also builds the simulator)
-        split = _time_split(prob)
-        split["tolerance"] = prob.simulation.reltol
-        # steps at the loosest and tightest tolerance: a step count that hardly moves with
-        # the tolerance is set by stability (stiffness), not accuracy
-        for key, tol in (("steps_at_loosest_tol", cfg.hopper_tols[0]), ("steps_at_tightest_tol", cfg.hopper_tols[-1])):
-            q = _with_tol(prob, tol)
-            simulate_problem(q)
-            split[key] = [tol, _time_split(q)["steps"]]
-        lam = _lambda_max(res)
-        split["lambda_max_per_s"] = lam
-        split["tolerance_horizon_s"] = prob.simulation.horizon
-        split["rk45_stable_step_s"] = 3.3 / lam if lam > 0 else None
-        split["peer"] = _peer_split(prob)
-        out[f"{fname}/{case}"] = split
+        for label, stiff, window in cfg.hopper_configs:
+            q0 = _with_config(prob, stiff, window)
+            res = simulate_problem(q0)  # (also builds the simulator)
+            split = _time_split(q0)
+            split["tolerance"] = prob.simulation.reltol
+            split["case"], split["config"] = f"{fname}/{case}", label
+            # steps at the loosest and tightest tolerance: a step count that hardly moves with
+            # the tolerance is set by stability (stiffness), not accuracy
+            for key, tol in (("steps_at_loosest_tol", cfg.hopper_tols[0]), ("steps_at_tightest_tol", cfg.hopper_tols[-1])):
+                q = _with_tol(q0, tol)
+                simulate_problem(q)
+                split[key] = [tol, _time_split(q)["steps"]]
+            split["tolerance_horizon_s"] = prob.simulation.horizon
+            if not stiff:
+                lam = _lambda_max(res)
+                split["lambda_max_per_s"] = lam
+                split["rk45_stable_step_s"] = 3.3 / lam if lam > 0 else None
+                split["peer"] = _peer_split(prob)
+            out[f"{fname}/{case} | {label}"] = split
     fname, case = cfg.cases[-1]
     prob = load_problem(_problem_path(fname)).cases[case]
     if cfg.sim_horizon is not None:
         prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
-    out["cprofile_case"] = f"{fname}/{case}"
+    out["cprofile_case"] = f"{fname}/{case} | {cfg.hopper_configs[0][0]}"
     out["cprofile_top_by_tottime"] = _cprofile_top(lambda: simulate_problem(prob))
     return out
 
@@ -639,14 +715,14 @@ def hopper_time_to(h: dict[str, Any], value: float) -> float | None:
 
 
 class _BlackBox:
-    """The criterion of scaled gains u in [0, 1]^n, by the event simulator."""
+    """The criterion of scaled gains u in [0, 1]^n, by the event simulator, with the motor
+    limits (omega_lim, tau_lim) checked on the simulation's output grid as a penalty."""
 
-    def __init__(self, prob, spec, t0: float, t1: float, margin: float = 0.0):
+    def __init__(self, prob, spec, t0: float, t1: float, limits: tuple[float, float] | None = None):
         from .tune import criterion_values
 
         self.prob, self.spec, self.t0, self.t1 = prob, spec, t0, t1
-        self.omega_max = spec.omega_max * (1 - margin)
-        self.tau_max = spec.tau_max * (1 - margin)
+        self.omega_max, self.tau_max = limits or (spec.omega_max, spec.tau_max)
         self.names = list(spec.variables)
         self.lo = np.array([spec.variables[n][0] for n in self.names])
         self.hi = np.array([spec.variables[n][1] for n in self.names])
@@ -660,14 +736,18 @@ class _BlackBox:
         return dict(zip(self.names, (float(x) for x in v)))
 
     def evaluate(self, u, prob=None) -> tuple[float, float, bool]:
+        f, c, feas, _ = self.evaluate_full(u, prob)
+        return f, c, feas
+
+    def evaluate_full(self, u, prob=None) -> tuple[float, float, bool, dict]:
         from .tune import _resimulate, criterion_of_run
 
         res = _resimulate(prob or self.prob, self.gains(u) | self.crit, self.t1)
         if not res.ok:
-            return FAILED, math.nan, False
+            return FAILED, math.nan, False, {}
         c = criterion_of_run(res, self.t0, self.t1)
         viol = max(0.0, c["dbeta_peak"] / self.omega_max - 1) + max(0.0, c["tau_rw_peak"] / self.tau_max - 1)
-        return c["criterion"] + PENALTY * viol, c["criterion"], viol == 0.0
+        return c["criterion"] + PENALTY * viol, c["criterion"], viol == 0.0, c
 
     def __call__(self, u) -> float:
         f, c, feas = self.evaluate(u)
@@ -678,11 +758,31 @@ class _BlackBox:
         return f
 
 
-def run_blackbox(method: str, cfg: BenchConfig, prob_bb, prob, spec, t0, t1, u0,
-                 margin: float = 0.0) -> dict[str, Any]:  # fmt: skip
+def fine_check(prob, spec, gains: dict[str, float], t0: float, t1: float, dt: float) -> dict[str, Any]:
+    """The criterion and the peak |beta'|, |tau_rw| over [t0, t1] on an output grid of dt
+    (the continuous-time peaks to ~1e-7 relative at 1e-5 s, measured), at the problem's
+    tolerance."""
+    from .tune import _resimulate, criterion_of_run, criterion_values
+
+    res = _resimulate(_with_dt(prob, dt), gains | criterion_values(spec), t1)
+    if not res.ok:
+        return {"ok": False, "stop_reason": res.run.stop_reason}
+    c = criterion_of_run(res, t0, t1)
+    return {
+        "ok": True, "dt": dt, **c,
+        "tau_rw_rel": c["tau_rw_peak"] / spec.tau_max, "dbeta_rel": c["dbeta_peak"] / spec.omega_max,
+        "within_stated_limits": bool(c["tau_rw_peak"] <= spec.tau_max * (1 + 1e-6)
+                                     and c["dbeta_peak"] <= spec.omega_max * (1 + 1e-6)),
+    }  # fmt: skip
+
+
+def run_blackbox(method: str, cfg: BenchConfig, prob_bb, prob_chk, spec, t0, t1, u0,
+                 limits: tuple[float, float], limit_set: str, label: str) -> dict[str, Any]:  # fmt: skip
+    """One scipy.optimize search on the criterion with the limits as a penalty; its best
+    point is re-evaluated at the problem's tolerance (prob_chk) and on the fine grid."""
     from scipy.optimize import differential_evolution, minimize
 
-    bb = _BlackBox(prob_bb, spec, t0, t1, margin)
+    bb = _BlackBox(prob_bb, spec, t0, t1, limits)
     n = len(u0)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
@@ -694,27 +794,31 @@ def run_blackbox(method: str, cfg: BenchConfig, prob_bb, prob, spec, t0, t1, u0,
                                        maxiter=cfg.de_maxiter, polish=cfg.de_polish, x0=u0)  # fmt: skip
     total = time.perf_counter() - bb.t_start
     best_c, best_u, best_t = bb.best
-    check = None
-    if best_u is not None:  # the best point at the problem's own tolerance
-        _, check, _ = bb.evaluate(best_u, prob)
+    check, fine = None, None
+    if best_u is not None:  # the best point at the problem's own tolerance, and on the fine grid
+        _, check, _ = bb.evaluate(best_u, prob_chk)
+        fine = fine_check(prob_chk, spec, bb.gains(best_u), t0, t1, cfg.check_dt)
+        fine["within_its_limits"] = bool(fine.get("ok") and fine["tau_rw_peak"] <= limits[1] * (1 + 1e-6)
+                                         and fine["dbeta_peak"] <= limits[0] * (1 + 1e-6))  # fmt: skip
     improvements = []
     cur = math.inf
     for t, _f, c, feas in bb.trace:
         if feas and c < cur:
             cur = c
             improvements.append([t, c])
-    label = "differential_evolution" if method != "Nelder-Mead" else "Nelder-Mead"
-    if margin:
-        label += f" (limits -{100 * margin:g} %, as the NLP)"
     return {
         "method": label,
-        "limit_margin": margin,
+        "algorithm": "Nelder-Mead" if method == "Nelder-Mead" else "differential_evolution",
+        "limit_set": limit_set,
+        "limits": {"omega_max": limits[0], "tau_max": limits[1]},
+        "limit_margin": 1 - limits[1] / spec.tau_max,  # of the torque limit, relative
         "options": ({"maxfev": cfg.nm_maxfev, "bounds": "[0, 1] scaled"} if method == "Nelder-Mead"
                     else {"seed": 0, "popsize": cfg.de_popsize, "maxiter": cfg.de_maxiter,
                           "polish": cfg.de_polish, "x0": "start values"}),
         "best_criterion": best_c if best_u is not None else None,
         "best_criterion_at_problem_tol": check,
         "best_gains": bb.gains(best_u) if best_u is not None else None,
+        "fine_check": fine,
         "time_s": best_t,
         "total_s": total,
         "evaluations": len(bb.trace),
@@ -742,48 +846,59 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
     base = simulate_problem(prob, overrides=start | crit)
     t0, _, _ = _start_state(prob, base, spec)
     _, t1 = phase_plan(base, spec, t0)
-    prob_bb = _with_tol(prob, cfg.blackbox_tol)
-    # what the black box's looser tolerance costs and changes, at the start point
+    hopper_fine = fine_check(prob, spec, h["params"], t0, t1, cfg.check_dt)
+    say(f"  re-simulated on a {cfg.check_dt:g} s grid: |tau_rw| peak {hopper_fine.get('tau_rw_peak')}, "
+        f"|dbeta| peak {hopper_fine.get('dbeta_peak')}")  # fmt: skip
+    prob_bb = _with_dt(_with_tol(prob, cfg.blackbox_tol), cfg.blackbox_dt)
+    prob_chk = _with_dt(prob, cfg.blackbox_dt)
+    # what the black box's looser tolerance and finer grid cost and change, at the start point
     probe = _BlackBox(prob, spec, t0, t1)
     u0 = (np.array([start[n] for n in probe.names]) - probe.lo) / (probe.hi - probe.lo)
     tt = {}
-    for name, pr in (("problem", prob), ("blackbox", prob_bb)):
+    for name, pr in (("problem", prob), ("problem_fine", prob_chk), ("blackbox", prob_bb),
+                     ("blackbox_coarse", _with_tol(prob, cfg.blackbox_tol))):  # fmt: skip
         ts, cs = [], []
         for _ in range(3):
             t = time.perf_counter()
-            _, c, _ = probe.evaluate(u0, pr)
+            _, c, _, full = probe.evaluate_full(u0, pr)
             ts.append(time.perf_counter() - t)
             cs.append(c)
-        tt[name] = (_median(ts), cs[0])
+        tt[name] = (_median(ts), cs[0], full)
     bb_tol = {
         "blackbox_tol": cfg.blackbox_tol, "problem_tol": prob.simulation.reltol,
+        "blackbox_dt": cfg.blackbox_dt, "problem_dt": prob.simulation.dt, "check_dt": cfg.check_dt,
         "evaluation_s_at_problem_tol": tt["problem"][0], "evaluation_s_at_blackbox_tol": tt["blackbox"][0],
+        "evaluation_s_at_blackbox_tol_problem_dt": tt["blackbox_coarse"][0],
         "criterion_at_start_problem_tol": tt["problem"][1], "criterion_at_start_blackbox_tol": tt["blackbox"][1],
-        "criterion_rel_diff": abs(tt["problem"][1] / tt["blackbox"][1] - 1),
+        "criterion_rel_diff": abs(tt["problem_fine"][1] / tt["blackbox"][1] - 1),
     }  # fmt: skip
-    rows = []
     margin = OcpOptions().limit_margin
-    for method, marg in [(m, x) for x in (0.0, margin) for m in ("Nelder-Mead", "differential_evolution")]:
-        say(f"tuning: {method}" + (f", limits backed off {100 * marg:g} %" if marg else ""))
-        r = run_blackbox(method, cfg, prob_bb, prob, spec, t0, t1, u0, marg)
-        if r["best_criterion"] is not None:
-            r["hopper_time_to_match_s"] = hopper_time_to(h, r["best_criterion"])
-        else:
-            r["hopper_time_to_match_s"] = None
-        tm = r["hopper_time_to_match_s"]
-        r["speedup"] = (r["time_s"] / tm) if (tm and r["time_s"] is not None) else None
-        say(f"  best {r['best_criterion']} after {_fmt(r['time_s'])} s ({r['evaluations']} evaluations, "
-            f"{r['total_s']:.1f} s); hopper-opt reaches it after {_fmt(tm)} s")  # fmt: skip
-        rows.append(r)
-    say("tuning: diagnostic, hopper-opt tune with the NLP's limit back-off set to 0")
-    diag = _tune_without_margin(pf, spec, tmp / "ipopt_nomargin.log")
-    if diag.get("criterion_sim") is not None:
-        for r in rows:
-            if r["best_criterion"] is not None and not r["limit_margin"]:
-                tm = hopper_time_to(diag["_h"], r["best_criterion"])
-                diag.setdefault("time_to_match_s", {})[r["method"]] = tm
-                diag.setdefault("speedup", {})[r["method"]] = (r["time_s"] / tm) if tm else None
-    diag.pop("_h", None)
+    # the limits the tuner's optimum actually uses: its re-simulated peak where it is within
+    # 10 back-offs of a limit (an active limit), the stated limit elsewhere
+    used = []
+    for key, lim in (("dbeta_peak", spec.omega_max), ("tau_rw_peak", spec.tau_max)):
+        p = hopper_fine.get(key)
+        used.append(min(lim, p) if p is not None and p >= lim * (1 - 10 * margin) else lim)
+    limit_sets = [
+        ("stated", (spec.omega_max, spec.tau_max), "limits as stated"),
+        ("nlp_backoff", (spec.omega_max * (1 - margin), spec.tau_max * (1 - margin)),
+         f"limits -{100 * margin:g} %, the NLP's bound"),
+        ("hopper_used", tuple(used), "limits at hopper-opt's re-simulated peaks"),
+    ]  # fmt: skip
+    rows = []
+    for key, limits, desc in limit_sets:
+        for method in ("Nelder-Mead", "differential_evolution"):
+            label = method if key == "stated" else f"{method} ({desc})"
+            say(f"tuning: {label}")
+            r = run_blackbox(method, cfg, prob_bb, prob_chk, spec, t0, t1, u0, limits, key, label)
+            r["hopper_time_to_match_s"] = (hopper_time_to(h, r["best_criterion"])
+                                           if r["best_criterion"] is not None else None)  # fmt: skip
+            tm = r["hopper_time_to_match_s"]
+            r["speedup"] = (r["time_s"] / tm) if (tm and r["time_s"] is not None) else None
+            say(f"  best {r['best_criterion']} after {_fmt(r['time_s'])} s ({r['evaluations']} evaluations, "
+                f"{r['total_s']:.1f} s); hopper-opt reaches it after {_fmt(tm)} s")  # fmt: skip
+            rows.append(r)
+    diagnostics = _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin)
     hopper_trace = [[t, f, inf] for t, f, inf in zip(h["iter_time_s"], h["objective"], h["infeasibility"])]
     empirical = criterion_of_run(base, t0, t1)["criterion"]
     return {
@@ -792,6 +907,8 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
         "strides": spec.strides,
         "horizon_s": [t0, t1],
         "variables": {n: list(v) for n, v in spec.variables.items()},
+        "limits": {"omega_max": spec.omega_max, "tau_max": spec.tau_max},
+        "nlp_limit_margin": margin,
         "criterion_start": empirical,
         "hopper_s": h["total_s"],
         "hopper_ipopt_s": h["ipopt_s"],
@@ -800,22 +917,24 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
         "hopper_iterations": h["iterations"],
         "hopper_status": h["status"],
         "hopper_ok": h["ok"],
+        "hopper_message": h["outcome"].message,
         "hopper_criterion": h["criterion_sim"],
         "hopper_objective_ocp": h["objective_ocp"],
         "hopper_params": h["params"],
+        "hopper_grid_peaks": {k: h["outcome"].resim.get(k) for k in ("dbeta_peak", "tau_rw_peak")},
+        "hopper_fine_check": hopper_fine,
         "hopper_ipopt_timing": h["ipopt_timing"],
         "hopper_trace": hopper_trace,
         "blackbox_tolerance": bb_tol,
-        "penalty": f"criterion + {PENALTY:g} * (max(0, |dbeta|_max/omega_max - 1) + max(0, |tau_rw|_max/tau_max - 1)); {FAILED:g} for a run that does not complete",
+        "penalty": f"criterion + {PENALTY:g} * (max(0, |dbeta|_max/omega_lim - 1) + max(0, |tau_rw|_max/tau_lim - 1)); {FAILED:g} for a run that does not complete",
         "blackbox": rows,
-        "diagnostic_no_limit_margin": diag,
+        "diagnostics": diagnostics,
     }
 
 
-def _tune_without_margin(pf, spec, log: Path) -> dict[str, Any]:
-    """hopper-opt tune with OcpOptions.limit_margin = 0 (patched in this process only, for
-    the duration of the call): does IPOPT reach the black box's optimum when it may use
-    the whole limit?  Not a configuration hopper-opt offers; a diagnostic."""
+def _tune_with_margin(pf, spec, log: Path, margin: float) -> dict[str, Any]:
+    """hopper-opt tune with OcpOptions.limit_margin replaced (in this process only, for
+    the duration of the call).  Not a configuration hopper-opt offers; a diagnostic."""
     import functools
 
     from . import ocp
@@ -823,20 +942,53 @@ def _tune_without_margin(pf, spec, log: Path) -> dict[str, Any]:
 
     orig = tune_mod.OcpOptions
     try:
-        tune_mod.OcpOptions = functools.partial(ocp.OcpOptions, limit_margin=0.0)
-        h = run_hopper_tune(pf, spec, log)
-    except Exception as e:  # a diagnostic only: report, never fail the bench
-        return {"error": f"{type(e).__name__}: {e}"}
+        tune_mod.OcpOptions = functools.partial(ocp.OcpOptions, limit_margin=margin)
+        return run_hopper_tune(pf, spec, log)
     finally:
         tune_mod.OcpOptions = orig
-    out = h["outcome"]
-    return {
-        "_h": h, "ok": h["ok"], "message": out.message, "status": h["status"],
-        "iterations": h["iterations"], "ipopt_s": h["ipopt_s"], "total_s": h["total_s"],
-        "criterion_sim": h["criterion_sim"], "objective_ocp": h["objective_ocp"], "params": h["params"],
-        "tau_rw_peak_resimulated": out.resim.get("tau_rw_peak"),
-        "dbeta_peak_resimulated": out.resim.get("dbeta_peak"),
-    }  # fmt: skip
+
+
+def _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin) -> list[dict]:
+    """Why the tuner's optimum differs from the black boxes' (not hopper-opt configurations):
+    IPOPT restarted from a black-box optimum; the back-off set to the tuner's measured
+    overshoot between its check points (so that its re-simulated peak meets the stated
+    limit); no back-off."""
+    out = []
+    runs = []
+    bb = next((r for r in rows if r["limit_set"] == "hopper_used" and r["best_gains"]), None)
+    if bb is not None:
+        g = bb["best_gains"]
+        sp = dataclasses.replace(spec, variables={n: (v[0], v[1], g[n]) for n, v in spec.variables.items()})
+        runs.append(("restart", f"IPOPT started from {bb['method']}'s optimum", sp, margin))
+    p, lim = hopper_fine.get("tau_rw_peak"), spec.tau_max
+    if p:
+        # node bound (1 - m) lim gave the peak p; the bound that gives lim: (1 - m) lim * lim / p
+        m_fit = 1 - (1 - margin) * lim / p
+        runs.append(("fitted_margin", f"back-off {m_fit:.3g} (the overshoot measured between check points)",
+                     spec, m_fit))  # fmt: skip
+    runs.append(("no_margin", "no back-off", spec, 0.0))
+    for key, desc, sp, m in runs:
+        say(f"tuning: diagnostic, {desc}")
+        try:
+            d = _tune_with_margin(pf, sp, tmp / f"ipopt_{key}.log", m)
+        except Exception as e:  # a diagnostic only: report, never fail the bench
+            out.append({"key": key, "description": desc, "error": f"{type(e).__name__}: {e}"})
+            continue
+        fine = fine_check(prob, spec, d["params"], t0, t1, cfg.check_dt)
+        rec = {
+            "key": key, "description": desc, "limit_margin": m, "start": {n: v[2] for n, v in sp.variables.items()},
+            "ok": d["ok"], "message": d["outcome"].message, "status": d["status"], "iterations": d["iterations"],
+            "ipopt_s": d["ipopt_s"], "total_s": d["total_s"], "criterion_sim": d["criterion_sim"],
+            "objective_ocp": d["objective_ocp"], "params": d["params"], "fine_check": fine,
+            "time_to_match_s": {}, "speedup": {},
+        }  # fmt: skip
+        for r in rows:
+            if r["limit_set"] == "stated" and r["best_criterion"] is not None:
+                tm = hopper_time_to(d, r["best_criterion"])
+                rec["time_to_match_s"][r["method"]] = tm
+                rec["speedup"][r["method"]] = (r["time_s"] / tm) if tm else None
+        out.append(rec)
+    return out
 
 
 # ---------------------------------------------------------------------------- scaling
@@ -870,43 +1022,49 @@ def bench_scaling(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
 
 def assess(sim, tun, sca) -> list[dict[str, Any]]:
     out = []
+    best_rows = [r for r in sim["rows"] if r.get("best_config", True)]
     by_case: dict[str, list] = {}
-    for r in sim["rows"]:
+    for r in best_rows:
         by_case.setdefault(r["case"], []).append(r)
     worst = {c: min(rs, key=lambda r: r["speedup"] or 0.0) for c, rs in by_case.items()}
-    met = all((r["speedup"] or 0.0) >= TARGET_SIM_SPEEDUP for r in sim["rows"])
+    met = all((r["speedup"] or 0.0) >= TARGET_SIM_SPEEDUP for r in best_rows)
     out.append({
         "target": f"simulation >= {TARGET_SIM_SPEEDUP:g}x faster than the best solve_ivp configuration at equal or smaller error, every case",
         "met": met,
         "numbers": "; ".join(
             f"{c}: {min(r['speedup'] or 0.0 for r in rs):.2f}x to {max(r['speedup'] or 0.0 for r in rs):.2f}x "
-            f"(worst at tolerance {worst[c]['tolerance']:g} against {worst[c]['peer'] or '-'})"
+            f"(hopper-opt's best configuration per tolerance; worst at tolerance {worst[c]['tolerance']:g}, "
+            f"{worst[c]['config']}, against {worst[c]['peer'] or '-'})"
             for c, rs in by_case.items()),
     })  # fmt: skip
-    met = all((r["realtime_factor"] or 0) >= TARGET_REALTIME for r in sim["rows"])
+    met = all((r["realtime_factor"] or 0) >= TARGET_REALTIME for r in best_rows)
+    fast = {c: max(rs, key=lambda r: r["realtime_factor"] or 0) for c, rs in by_case.items()}
     out.append({
         "target": f"simulation >= {TARGET_REALTIME:g}x faster than real time",
         "met": met,
         "numbers": "; ".join(
-            f"{c}: {min(r['realtime_factor'] for r in rs):.0f}x to {max(r['realtime_factor'] for r in rs):.0f}x"
+            f"{c}: {min(r['realtime_factor'] or 0 for r in rs):.0f}x to {max(r['realtime_factor'] or 0 for r in rs):.0f}x "
+            f"(fastest: {fast[c]['config']} at {fast[c]['tolerance']:g})"
             for c, rs in by_case.items()),
     })  # fmt: skip
-    primary = [r for r in tun["blackbox"] if not r["limit_margin"]]
+    primary = [r for r in tun["blackbox"] if r["limit_set"] == "stated"]
     sp = [r["speedup"] for r in primary]
     met = all(s is not None and s >= TARGET_TUNE_SPEEDUP for s in sp)
+    hf = tun["hopper_fine_check"]
     out.append({
         "target": f"tuning reaches the black-box methods' best criterion >= {TARGET_TUNE_SPEEDUP:g}x sooner",
         "met": met,
-        "numbers": "; ".join(
+        "numbers": "limits as stated, checked for every optimum on the same fine grid: " + "; ".join(
             f"{r['method']}: best {_fmt(r['best_criterion'], '.5g')} after {_fmt(r['time_s'])} s, "
             f"hopper-opt after {_fmt(r['hopper_time_to_match_s'])} s -> "
             f"{_fmt(r['speedup'], '.1f')}x" for r in primary)
         + f" (hopper-opt's optimum {tun['hopper_criterion']:.5g} after {tun['hopper_s']:.1f} s total, "
-          f"{tun['hopper_ipopt_s']:.1f} s in IPOPT)"
+          f"{tun['hopper_ipopt_s']:.1f} s in IPOPT, |tau_rw| peak {_fmt(hf.get('tau_rw_rel'), '.5f')} of "
+          "tau_max)"
         + "".join(
             f"; {r['method']}: best {_fmt(r['best_criterion'], '.5g')} after {_fmt(r['time_s'])} s, "
             f"hopper-opt after {_fmt(r['hopper_time_to_match_s'])} s -> {_fmt(r['speedup'], '.1f')}x"
-            for r in tun["blackbox"] if r["limit_margin"]),
+            for r in tun["blackbox"] if r["limit_set"] != "stated"),
     })  # fmt: skip
     slope = sca["loglog_slope"]
     rows = sca["rows"]
@@ -955,34 +1113,54 @@ def report_md(data: dict[str, Any]) -> str:
         "and write the same output grid (`simulation.dt`, with `t_eval` for solve_ivp).  "
         "`hopper_s`, `peer_s`: wall time of the simulation alone, median of the runs.  Error: the "
         "largest |x - x_ref|/max(1, |x_ref|) over the 14 states at the final time against the event "
-        "simulator at 1e-12.  For each hopper-opt tolerance, the fastest solve_ivp configuration "
-        "whose error is at most max(hopper-opt's error, the error floor), the floor being how far the "
-        "two 1e-12 references are apart.",
+        "simulator (erk) at 1e-12.  For each hopper-opt configuration and tolerance, the fastest "
+        "solve_ivp configuration whose error is at most max(hopper-opt's error, the error floor), the "
+        "floor being how far the two 1e-12 references are apart.  hopper-opt's configurations: "
+        + "; ".join(f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'})"
+                    for lab, st, w in data["config"]["hopper_configs"])
+        + ".  Like solve_ivp's methods, each is a user's choice (`SimulationOptions`); the targets "
+        "take, at each tolerance, the configuration with the largest speedup.",
         "",
-        "Validation at 1e-12 (the peer's own model against the event simulator):",
+        "Validation at 1e-12 (the peer's own model against the event simulator; and the event "
+        "simulator with rosenbrock in stance against its erk):",
         "",
     ]
     L += _table(
         ["case", "events (hopper-opt / peer)", "same sequence", "max event-time difference [s]",
          "final-state agreement", "max deviation over the output grid",
-         "same with RK45 at 1e-12: final state / grid"],
+         "same with RK45 at 1e-12: final state / grid", "rosenbrock in stance: same events / final state"],
         [[v["case"], f"{v['events_hopper']} / {v['events_peer']}", str(v["event_sequence_same"]),
           _fmt(v["max_event_time_diff_s"], ".2e"), _fmt(v["final_state_agreement"], ".2e"),
           _fmt(v["grid_max_deviation"], ".2e"),
-          f"{_fmt(v['final_state_agreement_rk45'], '.2e')} / {_fmt(v['grid_max_deviation_rk45'], '.2e')}"]
+          f"{_fmt(v['final_state_agreement_rk45'], '.2e')} / {_fmt(v['grid_max_deviation_rk45'], '.2e')}",
+          f"{v.get('rosenbrock_stance_events_same')} / {_fmt(v.get('rosenbrock_stance_final_state_agreement'), '.2e')}"]
          for v in sim["validation"]],
     )  # fmt: skip
     L += ["", "(The grid deviation with DOP853 comes from its interpolant between long steps, evaluated "
           "at `t_eval`: with RK45 at the same tolerance the whole output grid agrees to the final-state "
           "level.)"]  # fmt: skip
-    L += ["", "At matched error:", ""]
+    case_order = {c: k for k, c in enumerate(dict.fromkeys(r["case"] for r in sim["rows"]))}
+    L += ["", "At matched error, hopper-opt's best configuration at each tolerance (every configuration: "
+          "`simulation.rows` in bench.json):", ""]  # fmt: skip
+
+    def peer_s(r):
+        if r["peer_s"] is None:
+            return "-"
+        return ("> " if r["peer_s_lower_bound"] else "") + f"{r['peer_s']:.4f}"
+
+    def speedup(r):
+        if r["speedup"] is None:
+            return "-"
+        return ("> " if r["peer_s_lower_bound"] else "") + f"{r['speedup']:.2f}"
+
     L += _table(
-        ["case", "tolerance", "hopper_s", "hopper_err", "peer (fastest at <= error)", "peer_s",
-         "peer_err", "speedup", "realtime_factor"],
-        [[r["case"], f"{r['tolerance']:g}", f"{r['hopper_s']:.4f}", _fmt(r["hopper_err"], ".1e"),
-          r["peer"] or "-", ("> " if r["peer_s_lower_bound"] else "") + f"{r['peer_s']:.4f}",
-          _fmt(r["peer_err"], ".1e"), ("> " if r["peer_s_lower_bound"] else "") + f"{r['speedup']:.2f}",
-          f"{r['realtime_factor']:.0f}"] for r in sim["rows"]],
+        ["case", "tolerance", "hopper-opt configuration", "hopper_s", "hopper_err",
+         "peer (fastest at <= error)", "peer_s", "peer_err", "speedup", "realtime_factor"],
+        [[r["case"], f"{r['tolerance']:g}", r.get("config", "erk"), f"{r['hopper_s']:.4f}",
+          _fmt(r["hopper_err"], ".1e"), r["peer"] or "-", peer_s(r), _fmt(r["peer_err"], ".1e"),
+          speedup(r), _fmt(r["realtime_factor"], ".0f")]
+         for r in sorted((r for r in sim["rows"] if r.get("best_config", True)),
+                         key=lambda r: (case_order[r["case"]], -r["tolerance"]))],
     )  # fmt: skip
     L += ["", "Every configuration run (wall time median [s] / error; `x`: did not reach the horizon or "
           "not run because a looser tolerance of the method was already slower than the cap "
@@ -1009,15 +1187,19 @@ def report_md(data: dict[str, Any]) -> str:
     prof = sim["profile"]
     L += ["### Where the simulation time goes" + ("" if sim_missed else " (for reference)"), ""]
     L += [
-        "One run per case at the problem's own tolerance; the integrator's own statistics give the "
-        "share of the right-hand side and of the event functions inside the CasADi calls; the Python "
-        "loop is the rest of `Simulator.run` (argument packing, converting the 44 x 100 output window "
-        "to numpy, appending rows, event bookkeeping).  Output evaluation (torques and forces per row, "
-        "`SimulationResult.outputs`) is outside `wall_time_s`.",
+        "One run per case and configuration at the problem's own tolerance.  The integrator's own "
+        "statistics give the share of the right-hand side, of the event functions (guards, their "
+        "slopes, transitions) and of rosenbrock's Jacobian inside the CasADi calls (their timers add "
+        "to what they time); `integrator, other` is the rest of the calls: the integrator's own work per "
+        "step (stages, error control, dense output at the output times, event location, rosenbrock's "
+        "linear solves).  The Python loop is the rest of `Simulator.run` (argument packing, copying the "
+        "output window into the rows, event bookkeeping); the gait planner is the apex handler "
+        "(`gait_loop.GaitLoop.on_apex`, shared with the peer).  Output evaluation (torques and forces "
+        "per row, `SimulationResult.outputs`) is outside `wall_time_s`.",
         "",
     ]
     rows = []
-    for case, s in prof.items():
+    for s in prof.values():
         if not isinstance(s, dict) or "wall_s" not in s:
             continue
         w = s["wall_s"]
@@ -1025,27 +1207,34 @@ def report_md(data: dict[str, Any]) -> str:
         def pct(x, w=w):
             return f"{x:.4f} ({100 * x / w:.0f} %)"
 
-        rows.append([case, f"{w:.4f}", f"{s['integrator_calls']}", pct(s["integrator_rhs_s"]),
-                     pct(s["integrator_events_s"]), pct(s["integrator_other_s"]),
+        peer = s.get("peer")
+        rows.append([s["case"], s["config"], f"{w:.4f}", f"{s['tolerance_horizon_s'] / w:.0f}",
+                     f"{s['integrator_calls']}",
+                     " / ".join(f"{v}" for v in s["integrated_entries"].values()),
+                     pct(s["integrator_rhs_s"]), pct(s["integrator_events_s"]),
+                     pct(s["integrator_jacobian_s"]), pct(s["integrator_other_s"]),
                      pct(s["gait_planner_s"]), pct(s["python_loop_s"]), f"{s['outputs_eval_s']:.4f}",
                      f"{s['steps']}", f"{1e6 * s['integrator_s'] / max(1, s['steps']):.1f}",
-                     f"{1e6 * s['peer']['wall_s'] / max(1, s['peer']['nfev']) * 6:.1f}"])  # fmt: skip
-    L += _table(["case", "wall [s]", "integrator calls", "rhs evaluations [s]", "event functions [s]",
-                 "integrator, other (steps, dense output, event location) [s]", "gait planner [s]",
-                 "Python loop [s]", "outputs (after) [s]", "steps", "us per step (hopper-opt)",
+                     "-" if not peer else f"{1e6 * peer['wall_s'] / max(1, peer['nfev']) * 6:.1f}"])  # fmt: skip
+    L += _table(["case", "configuration", "wall [s]", "x real time", "integrator calls",
+                 "integrated entries (per mode)", "rhs evaluations [s]", "event functions [s]",
+                 "Jacobian [s]", "integrator, other [s]", "gait planner [s]", "Python loop [s]",
+                 "outputs (after) [s]", "steps", "us per step (hopper-opt)",
                  "us per step (solve_ivp RK45, 6 rhs)"], rows)  # fmt: skip
     rows = []
-    for case, s in prof.items():
-        if isinstance(s, dict) and "lambda_max_per_s" in s:
+    for s in prof.values():
+        if isinstance(s, dict) and "wall_s" in s:
             lo, hi = s["steps_at_loosest_tol"], s["steps_at_tightest_tol"]
-            rows.append([case, f"{s['lambda_max_per_s']:.0f}", _fmt(1e3 * (s["rk45_stable_step_s"] or math.nan), ".2f"),
+            rows.append([s["case"], s["config"], _fmt(s.get("lambda_max_per_s"), ".0f"),
+                         _fmt(1e3 * s["rk45_stable_step_s"], ".2f") if s.get("rk45_stable_step_s") else "-",
                          f"{lo[1]} at {lo[0]:g}", f"{hi[1]} at {hi[0]:g}",
-                         f"{1e3 * s['tolerance_horizon_s'] / max(1, s['steps']):.2f}" if "tolerance_horizon_s" in s else "-"])  # fmt: skip
+                         f"{1e3 * s['tolerance_horizon_s'] / max(1, s['steps']):.2f}"])  # fmt: skip
     L += ["", "Stiffness: the largest eigenvalue modulus of the closed loop's Jacobian along the run, "
-          "the step the explicit 5(4) pair can take stably (|h lambda| <= 3.3), and the event "
+          "the step an explicit 5(4) pair can take stably (|h lambda| <= 3.3), and the event "
           "simulator's step counts at its loosest and tightest tolerance:", ""]  # fmt: skip
-    L += _table(["case", "max |lambda| [1/s]", "stable rk45 step [ms]", "steps (loosest tol)",
-                 "steps (tightest tol)", "mean step [ms]"], rows)  # fmt: skip
+    L += _table(["case", "configuration", "max |lambda| [1/s]", "stable rk45 step [ms]",
+                 "steps (loosest tol)", "steps (tightest tol)", "mean step at the problem's tol [ms]"],
+                rows)  # fmt: skip
     L += ["", "Reading: " + _sim_reading(data), ""]
     L += ["", f"cProfile of one event-simulator run ({prof.get('cprofile_case')}), top entries by own time:", ""]
     L += _table(["function", "calls", "own time [s]", "cumulative [s]"],
@@ -1054,34 +1243,55 @@ def report_md(data: dict[str, Any]) -> str:
     # tuning
     L += ["", "## 2. Tuning: hopper-opt tune against black-box search", ""]
     bt = tun["blackbox_tolerance"]
+    hf = tun["hopper_fine_check"]
+    hg = tun["hopper_grid_peaks"]
+    lim = tun["limits"]
     L += [
         f"Problem `{tun['problem']}`, case `{tun['case']}`, {tun['strides']} strides "
         f"(t = {tun['horizon_s'][0]:.4f} to {tun['horizon_s'][1]:.4f} s), variables "
         + ", ".join(f"{k} in [{v[0]:g}, {v[1]:g}] from {v[2]:g}" for k, v in tun["variables"].items())
-        + f".  Criterion at the start values: {tun['criterion_start']:.5g}.",
+        + f"; limits |dbeta| <= {lim['omega_max']:g} rad/s, |tau_rw| <= {lim['tau_max']:g} N m.  "
+        f"Criterion at the start values: {tun['criterion_start']:.5g}.",
         "",
         f"hopper-opt: {tun['hopper_status']} in {tun['hopper_iterations']} iterations; IPOPT "
         f"{tun['hopper_ipopt_s']:.2f} s, total {tun['hopper_s']:.2f} s (set-up before IPOPT "
         f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; after "
         f"IPOPT {tun['hopper_after_ipopt_s']:.2f} s: re-simulation and check); criterion "
         f"{tun['hopper_criterion']:.6g} re-simulated ({tun['hopper_objective_ocp']:.6g} in the NLP); "
-        "gains " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items()) + ".",
+        "gains " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items())
+        + f"; verdict: {tun['hopper_message']}.  The NLP holds the limits at its nodes and inner RK4 "
+        f"steps with a {100 * tun['nlp_limit_margin']:g} % back-off; re-simulated, |tau_rw| peaks at "
+        f"{_fmt(hg.get('tau_rw_peak'), '.6g')} N m on the {1e3 * bt['problem_dt']:g} ms output grid and at "
+        f"{_fmt(hf.get('tau_rw_peak'), '.6g')} N m on a {bt['check_dt']:g} s grid "
+        f"({_fmt(100 * (1 - hf.get('tau_rw_rel', math.nan)), '.4f')} % below tau_max), |dbeta| at "
+        f"{_fmt(hf.get('dbeta_peak'), '.5g')} rad/s.",
         "",
-        f"Black box: each evaluation is an event simulation over the tuning horizon at "
-        f"rtol = atol = {bt['blackbox_tol']:g} ({bt['evaluation_s_at_blackbox_tol']:.3f} s per evaluation, "
-        f"against {bt['evaluation_s_at_problem_tol']:.3f} s at the problem's {bt['problem_tol']:g}; the "
-        f"criterion differs by {bt['criterion_rel_diff']:.1e} relative), objective {tun['penalty']}.  "
-        "Best criterion: the best feasible evaluation; re-simulated at the problem's tolerance in the "
-        "next column.  time_s: when the method found its best; total: when it stopped.  The tuner "
-        "holds the motor limits at its shooting nodes with a back-off (`ocp.OcpOptions.limit_margin`, "
-        "1 %); the black-box methods run twice, with the limits as the problem states them (the "
-        "target is assessed on these) and backed off as the NLP does.",
+        "Black box: each evaluation is an event simulation over the tuning horizon at "
+        f"rtol = atol = {bt['blackbox_tol']:g} on a {bt['blackbox_dt']:g} s output grid "
+        f"({bt['evaluation_s_at_blackbox_tol']:.3f} s per evaluation; {bt['evaluation_s_at_blackbox_tol_problem_dt']:.3f} s "
+        f"on the problem's {1e3 * bt['problem_dt']:g} ms grid, {bt['evaluation_s_at_problem_tol']:.3f} s at the "
+        f"problem's {bt['problem_tol']:g}; the criterion differs by {bt['criterion_rel_diff']:.1e} relative), "
+        f"objective {tun['penalty']}.  The limits are checked on the fine grid because the torque "
+        f"peaks between the samples of the {1e3 * bt['problem_dt']:g} ms grid (hopper-opt's optimum: "
+        f"{_fmt(hg.get('tau_rw_peak'), '.6g')} on it, {_fmt(hf.get('tau_rw_peak'), '.6g')} in continuous time), "
+        "and a search that sees only the samples learns to place the peak between them, a use of the "
+        "limit the tuner is not allowed.  On the "
+        "fine grid the peak is the continuous-time peak to ~1e-7 relative (against a "
+        f"{bt['check_dt']:g} s grid, where every optimum is checked again: `fine check`).  Best "
+        "criterion: the best feasible evaluation, then re-simulated at the problem's tolerance.  time_s: "
+        "when the method found its best; total: when it stopped.  Three sets of limits: as stated (the "
+        "target), backed off as the NLP's bound, and at the peaks hopper-opt's optimum reaches "
+        "(the same use of the limits as the tuner: the optimisers compared on one problem).",
         "",
     ]
     L += _table(
-        ["method", "best_criterion", "at problem tol", "time_s", "total [s]", "evaluations",
-         "hopper_time_to_match_s", "speedup"],
-        [[r["method"], _fmt(r["best_criterion"], ".6g"), _fmt(r["best_criterion_at_problem_tol"], ".6g"),
+        ["method", "limits (omega, tau)", "best_criterion", "at problem tol", "fine check: criterion / "
+         "tau_rw peak", "time_s", "total [s]", "evaluations", "hopper_time_to_match_s", "speedup"],
+        [[r["method"], f"{r['limits']['omega_max']:.6g}, {r['limits']['tau_max']:.6g}",
+          _fmt(r["best_criterion"], ".6g"), _fmt(r["best_criterion_at_problem_tol"], ".6g"),
+          (f"{_fmt((r['fine_check'] or {}).get('criterion'), '.6g')} / "
+           f"{_fmt((r['fine_check'] or {}).get('tau_rw_peak'), '.6g')}"
+           + ("" if (r["fine_check"] or {}).get("within_its_limits") else " (over its limit)")),
           _fmt(r["time_s"], ".2f"), f"{r['total_s']:.1f}", str(r["evaluations"]),
           _fmt(r["hopper_time_to_match_s"], ".2f") if r["hopper_time_to_match_s"] is not None
           else f"never (its optimum {tun['hopper_criterion']:.6g} is higher)",
@@ -1090,21 +1300,22 @@ def report_md(data: dict[str, Any]) -> str:
     L += ["", "Criterion against wall time: `bench_tuning.png`; the traces are in bench.json "
           "(`tuning.hopper_trace`: time, NLP objective, infeasibility per iteration; "
           "`tuning.blackbox[].trace`: time, best feasible criterion so far).", ""]  # fmt: skip
-    dg = tun.get("diagnostic_no_limit_margin") or {}
-    if dg.get("criterion_sim") is not None:
-        tms = dg.get("time_to_match_s") or {}
-        sps = dg.get("speedup") or {}
-        L += [
-            "Diagnostic (not a hopper-opt configuration): the same tuning with the NLP's back-off "
-            f"set to 0 in-process reaches {dg['criterion_sim']:.6g} ({dg['status']}, {dg['iterations']} "
-            f"iterations, {dg['total_s']:.1f} s total), re-simulated |tau_rw| peak "
-            f"{_fmt(dg.get('tau_rw_peak_resimulated'), '.5g')} N m; tune's verdict: "
-            f"{'ok' if dg['ok'] else dg['message']}.  Its time to reach the black boxes' values: "
-            + ", ".join(f"{k} {_fmt(v, '.2f')} s ({_fmt(sps.get(k), '.1f')}x)" for k, v in tms.items()) + ".",
-            "",
-        ]
-    elif dg.get("error"):
-        L += [f"Diagnostic without the back-off failed: {dg['error']}.", ""]
+    diags = tun.get("diagnostics") or []
+    if diags:
+        L += ["Diagnostics (not hopper-opt configurations: `tune` with one thing changed in-process):", ""]
+        L += _table(
+            ["run", "back-off", "verdict", "iterations", "total [s]", "criterion (re-simulated)",
+             "gains", "fine check: tau_rw peak", "within the stated limits", "time to reach the black boxes (speedup)"],
+            [[d["description"], _fmt(d.get("limit_margin"), ".3g"), d.get("message", d.get("error", "")),
+              str(d.get("iterations", "-")), _fmt(d.get("total_s"), ".1f"), _fmt(d.get("criterion_sim"), ".6g"),
+              ", ".join(f"{k.split('.')[-1]} = {v:.5g}" for k, v in (d.get("params") or {}).items()),
+              _fmt((d.get("fine_check") or {}).get("tau_rw_peak"), ".6g"),
+              str((d.get("fine_check") or {}).get("within_stated_limits")),
+              ", ".join(f"{k} {_fmt(v, '.2f')} s ({_fmt((d.get('speedup') or {}).get(k), '.1f')}x)"
+                        for k, v in (d.get("time_to_match_s") or {}).items())]
+             for d in diags],
+        )  # fmt: skip
+        L += [""]
     L += ["Reading: " + _tune_reading(tun), ""]
     it = tun["hopper_ipopt_timing"]
     if it:
@@ -1141,79 +1352,110 @@ def _sim_reading(data: dict[str, Any]) -> str:
     sim = data["simulation_detail"]
     prof = sim["profile"]
     parts = []
-    per = [(c, s) for c, s in prof.items() if isinstance(s, dict) and "wall_s" in s]
-    if per:
-        us_h = [1e6 * s["integrator_s"] / max(1, s["steps"]) for _, s in per]
-        us_p = [1e6 * s["peer"]["wall_s"] / max(1, s["peer"]["nfev"]) * 6 for _, s in per]
+    per = [s for s in prof.values() if isinstance(s, dict) and "wall_s" in s]
+    erk = [s for s in per if s.get("peer")]
+    if erk:
+        us_h = [1e6 * s["integrator_s"] / max(1, s["steps"]) for s in erk]
+        us_p = [1e6 * s["peer"]["wall_s"] / max(1, s["peer"]["nfev"]) * 6 for s in erk]
         parts.append(
-            f"per integrator step the event simulator costs {min(us_h):.0f}-{max(us_h):.0f} us "
+            f"per integrator step the event simulator's erk costs {min(us_h):.0f}-{max(us_h):.0f} us "
             f"(inside CasADi), solve_ivp's RK45 {min(us_p):.0f}-{max(us_p):.0f} us (Python), so on "
-            "equal steps hopper-opt would be ~" + f"{np.median(us_p) / np.median(us_h):.0f}x faster")
-        rhs = [100 * s["integrator_rhs_s"] / s["wall_s"] for _, s in per]
-        oth = [100 * (s["integrator_other_s"] + s["integrator_events_s"]) / s["wall_s"] for _, s in per]
-        py = [100 * s["python_loop_s"] / s["wall_s"] for _, s in per]
+            f"equal steps hopper-opt is ~{np.median(us_p) / np.median(us_h):.0f}x faster")
+        rhs = [100 * s["integrator_rhs_s"] / s["wall_s"] for s in erk]
+        oth = [100 * (s["integrator_other_s"] + s["integrator_events_s"]) / s["wall_s"] for s in erk]
+        py = [100 * s["python_loop_s"] / s["wall_s"] for s in erk]
         parts.append(
-            f"inside the event simulator the right-hand side is only {min(rhs):.0f}-{max(rhs):.0f} % of "
-            f"the wall time; the erk's own per-step work (error control, dense output and event "
-            f"functions over the 44-entry augmented state: 20 states, the mode/run/event/time flags "
-            f"and the 20-entry copy of the state before the event) {min(oth):.0f}-{max(oth):.0f} %, "
-            f"and the Python window loop {min(py):.0f}-{max(py):.0f} %")
-        # accuracy-limited steps of a 5(4) pair grow like tol^(-1/5); much slower growth means
-        # the steps are set by stability
+            f"inside an erk run the right-hand side is {min(rhs):.0f}-{max(rhs):.0f} % of the wall "
+            f"time, the integrator's own per-step work and the event functions {min(oth):.0f}-{max(oth):.0f} % "
+            f"and the Python loop {min(py):.0f}-{max(py):.0f} %: the time is in CasADi's steps, so "
+            "what remains is the number of steps")
         stiff = []
-        for c, s in per:
-            if "steps_at_loosest_tol" not in s:
-                continue
+        for s in erk:
             (t_lo, n_lo), (t_hi, n_hi) = s["steps_at_loosest_tol"], s["steps_at_tightest_tol"]
-            expect = (t_lo / t_hi) ** 0.2
+            expect = (t_lo / t_hi) ** 0.2  # accuracy-limited steps of a 5(4) pair grow like tol^(-1/5)
             if n_hi / max(1, n_lo) < 0.25 * expect:
-                stiff.append(f"{c} ({n_lo} -> {n_hi} steps from {t_lo:g} to {t_hi:g}, where accuracy "
-                             f"alone would ask ~{expect:.0f}x more)")  # fmt: skip
+                ros = [r for r in per if r["case"] == s["case"] and not r.get("peer")]
+                cut = min(ros, key=lambda r: r["steps_at_loosest_tol"][1]) if ros else None
+                stiff.append(
+                    f"{s['case']} ({n_lo} -> {n_hi} erk steps from {t_lo:g} to {t_hi:g}, where accuracy "
+                    f"alone would ask ~{expect:.0f}x more"
+                    + (f"; {cut['steps_at_loosest_tol'][1]} steps with {cut['config']} at {t_lo:g}" if cut else "")
+                    + ")")  # fmt: skip
         if stiff:
             parts.append(
-                "the step count hardly changes with the tolerance on " + ", ".join(stiff) + ": the "
-                "explicit pair's steps are set by stability (the stiff stance loops, max |lambda| "
-                "in the table), not accuracy, whereas LSODA switches to BDF there and takes a fraction "
-                "of the steps; this is why LSODA is the matched peer on these cases and is faster "
-                "than hopper-opt outright at loose tolerances")
-        parts.append(
-            "at tight tolerances DOP853 (order 8) and LSODA need fewer steps than the 5(4) pair, which "
-            "eats most of the per-step advantage")
-        need = ", ".join(
-            f"{c}: {1e3 * s['tolerance_horizon_s'] / TARGET_REALTIME:.1f} ms allowed, its {s['steps']} "
-            f"steps take {1e3 * s['integrator_s']:.0f} ms in the integrator alone "
-            f"({1e3 * s['integrator_rhs_s']:.0f} ms of them right-hand side)"
-            for c, s in per if "tolerance_horizon_s" in s)
-        parts.append(f"{TARGET_REALTIME:g}x real time at the problems' own tolerance: {need}")
+                "the explicit pair's steps are set by stability, not accuracy, on " + "; ".join(stiff)
+                + ": the stance loops are stiff (max |lambda| in the table); rosenbrock there takes "
+                "steps set by accuracy, as LSODA does when it switches to BDF")
+        planner = [s for s in erk if s["gait_planner_s"] > 0]
+        for s in planner:
+            budget = s["tolerance_horizon_s"] / TARGET_REALTIME
+            parts.append(
+                f"{s['case']}: {TARGET_REALTIME:g}x real time allows {1e3 * budget:.1f} ms; the gait "
+                f"planner alone (the apex handler, {s['gait_planner_calls']} calls, the same code in "
+                f"the peer) takes {1e3 * s['gait_planner_s']:.1f} ms of the run's "
+                f"{1e3 * s['wall_s']:.1f} ms, and its {s['events']} events restart the integrator "
+                f"{s['integrator_calls']} times")
+        rows = [r for r in sim["rows"] if r.get("best_config", True) and r["speedup"] is not None]
+        for case in dict.fromkeys(r["case"] for r in rows):
+            rs = [r for r in rows if r["case"] == case]
+            b = max(rs, key=lambda r: r["realtime_factor"] or 0)
+            peers = {r["peer_method"] for r in rs if r["peer_method"]}
+            parts.append(
+                f"{case}: at best {b['realtime_factor']:.0f}x real time ({b['config']} at {b['tolerance']:g}, "
+                f"{1e3 * b['hopper_s']:.1f} ms); its matched peers are {', '.join(sorted(peers)) or '-'}, "
+                f"and {TARGET_SIM_SPEEDUP:g}x faster than them would mean "
+                f"{1e3 * min(r['peer_s'] for r in rs) / TARGET_SIM_SPEEDUP:.2f} ms or less for the whole "
+                "run")
     return "; ".join(parts) + "."
 
 
 def _tune_reading(tun: dict[str, Any]) -> str:
-    rows = tun["blackbox"]
-    exact = [r for r in rows if not r["limit_margin"] and r["best_criterion"] is not None]
-    marg = [r for r in rows if r["limit_margin"] and r["best_criterion"] is not None]
-    parts = []
+    rows = [r for r in tun["blackbox"] if r["best_criterion"] is not None]
     hc = tun["hopper_criterion"]
-    if exact:
-        bb = min(r["best_criterion"] for r in exact)
-        if bb < hc:
-            parts.append(
-                f"with the limits as stated the black boxes find {bb:.5g}, below hopper-opt's "
-                f"{hc:.5g}: the tuner keeps its 1 % back-off from the motor limits (its optimum "
-                "sits on the backed-off torque limit), and the criterion is steep in that limit")
-        else:
-            parts.append(f"the black boxes' best {bb:.5g} is not below hopper-opt's {hc:.5g}")
-    if marg:
-        bm = min(r["best_criterion"] for r in marg)
+    hf = tun["hopper_fine_check"]
+    parts = []
+
+    def best(limit_set):
+        rs = [r for r in rows if r["limit_set"] == limit_set]
+        return min(rs, key=lambda r: r["best_criterion"]) if rs else None
+
+    stated, backoff, used = best("stated"), best("nlp_backoff"), best("hopper_used")
+    if stated is not None:
+        rel = (hc - stated["best_criterion"]) / hc
         parts.append(
-            f"held to the same back-off (checked on the 1 ms output grid, stricter than the NLP's "
-            f"nodes) they find {bm:.5g}, " + ("above" if bm > hc else "below") + f" hopper-opt's {hc:.5g}")
+            f"with the limits as stated the black boxes reach {stated['best_criterion']:.6g} "
+            f"({stated['method']}), {100 * abs(rel):.2f} % " + ("below" if rel > 0 else "above")
+            + f" hopper-opt's {hc:.6g}; hopper-opt's optimum keeps its torque peak "
+            f"{100 * (1 - hf.get('tau_rw_rel', math.nan)):.3f} % below tau_max (the NLP's back-off, less "
+            "what the continuous peak overshoots its check points), where the criterion is steep")
+    if used is not None:
+        rel = (hc - used["best_criterion"]) / hc
+        parts.append(
+            f"given the same limits as hopper-opt's optimum reaches, they find {used['best_criterion']:.6g}, "
+            f"{100 * abs(rel):.2f} % " + ("below" if rel > 0 else "above") + " it: "
+            + ("what is left is the NLP's own discretisation (its limits are held at its nodes and RK4 "
+               "steps, which move with the phase durations, so its feasible set is not a level set of "
+               "the continuous peak); a local optimum would show in the restarted IPOPT below"
+               if rel > 0 else "at equal use of the limits the tuner's optimum is the better one"))
+    if backoff is not None:
+        parts.append(
+            f"held to the NLP's bound in continuous time they find {backoff['best_criterion']:.6g}, "
+            + ("above" if backoff["best_criterion"] > hc else "below") + f" hopper-opt's {hc:.6g}")
+    for d in tun.get("diagnostics") or []:
+        if d.get("criterion_sim") is None:
+            continue
+        fc = d.get("fine_check") or {}
+        parts.append(
+            f"{d['description']}: {d['criterion_sim']:.6g} with the torque peak at "
+            f"{_fmt(fc.get('tau_rw_peak'), '.6g')} N m"
+            + ("" if fc.get("within_stated_limits") else " (over tau_max in continuous time)")
+            + f", tune's verdict '{d['message']}'")
     feas = [t for t, f, inf in tun["hopper_trace"][1:] if inf <= FEASIBLE]
     if feas:
         parts.append(
             f"IPOPT's iterates are feasible (<= {FEASIBLE:g}) only from {feas[0]:.1f} s of its "
-            f"{tun['hopper_s']:.1f} s (the initial guess aside), so any value is reached late; "
-            "the black boxes' evaluations are cheap (one event simulation, "
+            f"{tun['hopper_s']:.1f} s (the initial guess aside), so any value is reached late, whereas "
+            "a black-box evaluation is one event simulation ("
             + ", ".join(f"{r['per_evaluation_s']:.3f} s" for r in rows[:2]) + ")")
     return "; ".join(parts) + "."
 

@@ -124,3 +124,39 @@ def test_peer_locomotion_events_at_tight_tolerance():
         f, fv = m.rhs(mode), m.rhs_vectorized(mode)
         cols = np.column_stack([f(0.0, X[:, j]) for j in range(X.shape[1])])
         np.testing.assert_allclose(fv(0.0, X), cols, rtol=1e-13, atol=1e-12)
+
+
+def test_bench_takes_the_best_configuration_per_tolerance(bench):
+    _, data = bench
+    rows = data["simulation"]
+    configs = {r["config"] for r in rows}
+    assert len(configs) == len(data["config"]["hopper_configs"]) >= 2
+    for case in {r["case"] for r in rows}:
+        for tol in {r["tolerance"] for r in rows}:
+            at = [r for r in rows if r["case"] == case and r["tolerance"] == tol]
+            assert len(at) == len(configs)
+            best = [r for r in at if r["best_config"]]
+            assert len(best) == 1
+            assert (best[0]["speedup"] or 0) == max(r["speedup"] or 0 for r in at)
+
+
+def test_bench_checks_every_optimum_on_the_same_fine_grid(bench):
+    _, data = bench
+    tun = data["tuning"]
+    lim = tun["limits"]
+    assert {r["limit_set"] for r in tun["blackbox"]} == {"stated", "nlp_backoff", "hopper_used"}
+    for r in tun["blackbox"]:
+        if r["best_gains"] is None:
+            continue
+        fc = r["fine_check"]
+        assert fc["ok"] and fc["dt"] == data["config"]["check_dt"]
+        # the search checks its limits on a 1e-4 s grid, where the peak is within ~1e-7 of the
+        # continuous one (measured); the 1e-5 s check must agree to that
+        assert fc["tau_rw_peak"] <= r["limits"]["tau_max"] * (1 + 1e-5), r
+        assert fc["dbeta_peak"] <= r["limits"]["omega_max"] * (1 + 1e-5), r
+    hf = tun["hopper_fine_check"]
+    # the tuner's own optimum: within the stated limits in continuous time, and the 1 ms grid
+    # peak it was accepted on is never above the continuous one
+    assert hf["within_stated_limits"], hf
+    assert tun["hopper_grid_peaks"]["tau_rw_peak"] <= hf["tau_rw_peak"] * (1 + 1e-9)
+    assert hf["tau_rw_peak"] <= lim["tau_max"] * (1 + 1e-6)
