@@ -5,21 +5,21 @@ integrator per mode: the explicit 5(4) pair ``erk``, or the linearly implicit
 ``rosenbrock`` in the modes listed in ``SimulationOptions.stiff_modes``.  The
 integrator's own zero-crossing events locate each guard (touchdown, liftoff,
 apex, falls) on the dense output of the step in which it becomes negative; the
-transition applies the reset and *freezes* the state (the event index, -1
-while running, switches the right-hand side off), so that every event ends the
-integrator call.  Python then records the event, lets the event handlers act
-(the gait controller at apex) and restarts from the event.  Time is scaled per
+transition *freezes* the state (the event index, -1 while running, switches
+the right-hand side off), so that every event ends the integrator call with
+the state before the event.  Python then applies the guard's reset, records
+the event, lets the event handlers act (the gait controller at apex) and
+restarts from the event.  Time is scaled per
 output interval (a piecewise-constant control ``u``), so one integrator
 Function serves any start time: the first interval runs from the event to the
 next grid point, the others are one grid step each.
 
 What a call costs is mostly the integrator's own work per step on its state, so
 that state holds only what can change: the entries of X whose right-hand side
-is not structurally zero in the mode or that a reset of the mode changes (the
-others, e.g. the pinned toe in stance, are parameters of the call and stay
-exactly constant), the event index and time, and the pre-event values of the
-entries a reset changes.  Each call writes into preallocated arrays
-(``Function.buffer``).
+is not structurally zero in the mode (the others, e.g. the pinned toe in
+stance, are parameters of the call and stay exactly constant), then the event
+index and time.  Each call writes into
+preallocated arrays (``Function.buffer``).
 """
 
 from __future__ import annotations
@@ -182,19 +182,19 @@ class _ModeIntegrator:
     """The integrator of one mode, evaluated in place on preallocated arrays.
 
     ``call`` returns the output window, one row per output time: the integrated
-    entries ``dyn`` of the state, then (with guards) the event index, the event
-    time and the pre-event values of ``changed``; the array is reused by the
-    next call.  The ``held`` entries are parameters of the call.
+    entries ``dyn`` of the state, then (with guards) the event index and the
+    event time within the call; the array is reused by the next call.  The
+    ``held`` entries are parameters of the call.  ``reset`` applies a guard's
+    reset map to the state before its event.
     """
 
-    def __init__(self, F: ca.Function, nX: int, guards: list, dyn: list[int], held: list[int],
-                 changed: list[int], window: int):  # fmt: skip
+    def __init__(self, F: ca.Function, X: SX, P: SX, guards: list, dyn: list[int],
+                 held: list[int], window: int):  # fmt: skip
         self.F = F
-        self.nX = nX
+        nX = self.nX = X.numel()
         self.guards = guards
         self.dyn = np.asarray(dyn, dtype=int)
         self.held = np.asarray(held, dtype=int)
-        self.changed = np.asarray(changed, dtype=int)
         self.nd = len(dyn)
         nZ = F.size1_in(F.index_in("x0"))
         self.z0 = np.zeros(nZ)
@@ -206,6 +206,15 @@ class _ModeIntegrator:
         self.buf.set_arg(F.index_in("p"), memoryview(self.p))
         self.buf.set_arg(F.index_in("u"), memoryview(self.u))
         self.buf.set_res(F.index_out("xf"), memoryview(self.out))
+        self._resets = []
+        for g in guards:
+            fn = ca.Function(f"reset_{g.name}", [X, P], [g.reset])
+            xa, pa, out = np.zeros(nX), np.zeros(P.numel()), np.zeros(nX)
+            buf, run = fn.buffer()
+            buf.set_arg(0, memoryview(xa))
+            buf.set_arg(1, memoryview(pa))
+            buf.set_res(0, memoryview(out))
+            self._resets.append((buf, run, xa, pa, out))
 
     def call(self, x: np.ndarray, pvec: np.ndarray, delta: float, dt: float) -> np.ndarray:
         nd, nP, nh = self.nd, pvec.size, self.held.size
@@ -213,7 +222,6 @@ class _ModeIntegrator:
         if self.guards:
             self.z0[nd] = -1.0  # running
             self.z0[nd + 1] = 0.0
-            self.z0[nd + 2 :] = x[self.changed]
         self.p[:nP] = pvec
         self.p[nP : nP + nh] = x[self.held]
         self.p[-2] = self.u[0] = delta
@@ -223,6 +231,14 @@ class _ModeIntegrator:
             self.F(x0=self.z0, p=self.p, u=self.u.reshape(1, 2))
             raise RuntimeError("integrator evaluation failed")
         return self.out
+
+    def reset(self, j: int, x: np.ndarray, pvec: np.ndarray) -> np.ndarray:
+        """The state right after guard j's event, from the state x before it."""
+        buf, run, xa, pa, out = self._resets[j]
+        xa[:] = x
+        pa[:] = pvec
+        run()
+        return out.copy()
 
     def state(self, row: np.ndarray, x: np.ndarray) -> np.ndarray:
         """The full state of an output row; the held entries from x."""
@@ -302,14 +318,12 @@ class Simulator:
         """One integrator per mode: the mode is constant between events.
 
         The integrated state of a mode is the part of X that can change in it:
-        an entry whose right-hand side is structurally 0 in the mode and that
-        no reset of the mode changes (the pinned toe and the virtual toe in
-        stance, for example) is held, passed as a parameter, so it stays
-        exactly constant.  In a mode with guards the state goes on with the
+        an entry whose right-hand side is structurally 0 in the mode (the pinned
+        toe in stance, the virtual toe and the impact loss in both modes) is
+        held, passed as a parameter, so it stays exactly constant until a reset
+        changes it.  In a mode with guards the state goes on with the
         event index (-1 while running; the guard's index, which freezes the
-        state, once it fires), the event time within the call, and the
-        pre-event values of the entries that a reset of this mode changes (the
-        others are the same before and after the event).
+        state, once it fires) and the event time within the call.
         """
         sys, opt = self.system, self.options
         X, P = sys.X, sys.P
@@ -337,26 +351,19 @@ class Simulator:
                 }  # fmt: skip
             rhs = sys.rhs[m]
             ids = [i for i, g in enumerate(sys.guards) if g.mode == m]
-            changed = sorted({
-                i for j in ids for i in range(nX) if not ca.is_equal(sys.guards[j].reset[i], X[i], 1)
-            })  # fmt: skip
-            held = [i for i in range(nX) if rhs[i].is_zero() and i not in changed]
+            held = [i for i in range(nX) if rhs[i].is_zero()]
             dyn = [i for i in range(nX) if i not in held]
             Xd = ca.vertcat(*[X[i] for i in dyn])
             Pa = ca.vertcat(P, *[X[i] for i in held], delta, dt)
             f = ca.vertcat(*[rhs[i] for i in dyn])
             if ids:
                 ev, tev = SX.sym("ev"), SX.sym("tev")
-                pre = SX.sym("pre", len(changed))
-                Z = ca.vertcat(Xd, ev, tev, pre)
+                Z = ca.vertcat(Xd, ev, tev)
                 running = ev < -0.5
-                ode = u * running * ca.vertcat(f, SX.zeros(2 + len(changed)))
-                x_changed = ca.vertcat(*[X[i] for i in changed])
-                post = None
-                for j in range(len(ids) - 1, -1, -1):
-                    reset = sys.guards[ids[j]].reset
-                    post_j = ca.vertcat(*[reset[i] for i in dyn], j, t_real, x_changed)
-                    post = post_j if post is None else ca.if_else(idx == j, post_j, post)
+                ode = u * running * ca.vertcat(f, SX.zeros(2))
+                # the transition only freezes the state: the reset is applied afterwards (in
+                # run), so the frozen state is the state before the event
+                post = ca.vertcat(Xd, idx, t_real)
                 zero = ca.vertcat(*[ca.if_else(running, sys.guards[i].expr, 1) for i in ids])
                 tr = ca.Function(
                     f"transition_{m}", [idx, t, Z, z, Pa, u], [post, z],
@@ -373,7 +380,7 @@ class Simulator:
             F = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
             self.F[k] = F
             self._modes[k] = _ModeIntegrator(
-                F, nX, [sys.guards[i] for i in ids], dyn, held, changed, opt.window
+                F, X, P, [sys.guards[i] for i in ids], dyn, held, opt.window
             )
         self.n_window = opt.window
         self.nX = nX
@@ -461,9 +468,8 @@ class Simulator:
                 zc = Zf[first]
                 guard = mi.guards[int(round(zc[nd]))]
                 t_ev = t + float(zc[nd + 1])
-                x_post = mi.state(zc, x)
-                x_pre = x_post.copy()
-                x_pre[mi.changed] = zc[nd + 2 :]
+                x_pre = mi.state(zc, x)
+                x_post = mi.reset(int(round(zc[nd])), x_pre, pvec)
                 new_mode = sys.modes.index(guard.target) if guard.target is not None else mode
                 evt = Event(
                     t=t_ev, name=guard.name, stride=builder.stride, x_pre=x_pre, x_post=x_post,
