@@ -130,7 +130,7 @@ class SimulationResult:
             rows = np.nonzero(self.mode == k)[0]
             if rows.size == 0:
                 continue
-            out[rows] = _eval_rows(self.system.output_function(mode), self.X[rows], self.P[rows])
+            out[rows] = _eval_rows(_output_function(self.system, mode), self.X[rows], self.P[rows])
         return {n: out[:, j] for j, n in enumerate(names)}
 
     def mode_names(self) -> list[str]:
@@ -138,26 +138,45 @@ class SimulationResult:
 
 
 OUTPUT_CHUNK = 1024  # rows per evaluation of the mapped output function
+# mapped output functions by id(system.outputs); the dict itself is kept (and compared) so
+# that an id cannot be reused by another system's outputs while its entry exists
+_OUTPUT_FUNCTIONS: dict[tuple[int, str], tuple[dict, ca.Function]] = {}
 
 
-def _eval_rows(f: ca.Function, X: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """f(x, p) for every row of X and P, in chunks of a mapped f evaluated in place."""
+def _output_function(system: HybridSystem, mode: str) -> ca.Function:
+    key = (id(system.outputs), mode)
+    hit = _OUTPUT_FUNCTIONS.get(key)
+    if hit is None or hit[0] is not system.outputs:
+        hit = (system.outputs, system.output_function(mode).map(OUTPUT_CHUNK))
+        _OUTPUT_FUNCTIONS[key] = hit
+    return hit[1]
+
+
+def _eval_rows(fm: ca.Function, X: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """The mapped output function fm for every row of X and P, chunk by chunk, in place
+    (C-order rows of a chunk are the column-major (entries, chunk) block fm reads)."""
     n = X.shape[0]
-    chunk = min(n, OUTPUT_CHUNK)
-    fm = f.map(chunk)
-    m = -(-n // chunk) * chunk
-    # padded with the last row (a zero row would put the toe on the body); C-order rows
-    # are the column-major (entries, chunk) blocks the mapped function reads and writes
-    Xp = np.pad(X, ((0, m - n), (0, 0)), mode="edge")
-    Pp = np.pad(P, ((0, m - n), (0, 0)), mode="edge")
-    out = np.zeros((m, f.size1_out(0)))
+    X, P = np.ascontiguousarray(X), np.ascontiguousarray(P)
+    out = np.zeros((n, fm.size1_out(0)))
     buf, run = fm.buffer()
-    for a in range(0, m, chunk):
-        buf.set_arg(0, memoryview(Xp[a : a + chunk]))
-        buf.set_arg(1, memoryview(Pp[a : a + chunk]))
-        buf.set_res(0, memoryview(out[a : a + chunk]))
+    full = n - n % OUTPUT_CHUNK
+    for a in range(0, full, OUTPUT_CHUNK):
+        buf.set_arg(0, memoryview(X[a : a + OUTPUT_CHUNK]))
+        buf.set_arg(1, memoryview(P[a : a + OUTPUT_CHUNK]))
+        buf.set_res(0, memoryview(out[a : a + OUTPUT_CHUNK]))
         run()
-    return out[:n]
+    if full < n:  # the last rows, padded with the last row (a zero row would put the toe on the body)
+        k = n - full
+        Xp = np.repeat(X[-1:], OUTPUT_CHUNK, axis=0)
+        Pp = np.repeat(P[-1:], OUTPUT_CHUNK, axis=0)
+        Xp[:k], Pp[:k] = X[full:], P[full:]
+        op = np.zeros((OUTPUT_CHUNK, out.shape[1]))
+        buf.set_arg(0, memoryview(Xp))
+        buf.set_arg(1, memoryview(Pp))
+        buf.set_res(0, memoryview(op))
+        run()
+        out[full:] = op[:k]
+    return out
 
 
 # (event handler) -> may return parameter overrides, or raise StopRun
