@@ -416,12 +416,15 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
                     matched=False, peer_s_lower_bound=True,
                 )  # fmt: skip
             case_rows.append(row)
-        # hopper-opt's best configuration at each tolerance: the one with the largest speedup
-        for tol in cfg.hopper_tols:
-            at = [r for r in case_rows if r["tolerance"] == tol]
-            best = max(at, key=lambda r: r["speedup"] or 0.0)
-            for r in at:
-                r["best_config"] = r is best
+        # hopper-opt's configuration for this case: the one with the largest median speedup over
+        # the sweep (one choice per case, as a user picks an integrator for a problem; picking per
+        # tolerance would favour whichever lands just below a cheap peer's error)
+        med = {c[0]: _median([r["speedup"] or 0.0 for r in case_rows if r["config"] == c[0]])
+               for c in cfg.hopper_configs}  # fmt: skip
+        chosen = max(med, key=med.get)
+        for r in case_rows:
+            r["best_config"] = r["config"] == chosen
+            r["config_median_speedup"] = med[r["config"]]
         rows += case_rows
     say("simulation: where the time goes")
     profile = simulation_profile(cfg)
@@ -1033,8 +1036,8 @@ def assess(sim, tun, sca) -> list[dict[str, Any]]:
         "met": met,
         "numbers": "; ".join(
             f"{c}: {min(r['speedup'] or 0.0 for r in rs):.2f}x to {max(r['speedup'] or 0.0 for r in rs):.2f}x "
-            f"(hopper-opt's best configuration per tolerance; worst at tolerance {worst[c]['tolerance']:g}, "
-            f"{worst[c]['config']}, against {worst[c]['peer'] or '-'})"
+            f"(hopper-opt {worst[c]['config']}; worst at tolerance {worst[c]['tolerance']:g} "
+            f"against {worst[c]['peer'] or '-'})"
             for c, rs in by_case.items()),
     })  # fmt: skip
     met = all((r["realtime_factor"] or 0) >= TARGET_REALTIME for r in best_rows)
@@ -1044,7 +1047,7 @@ def assess(sim, tun, sca) -> list[dict[str, Any]]:
         "met": met,
         "numbers": "; ".join(
             f"{c}: {min(r['realtime_factor'] or 0 for r in rs):.0f}x to {max(r['realtime_factor'] or 0 for r in rs):.0f}x "
-            f"(fastest: {fast[c]['config']} at {fast[c]['tolerance']:g})"
+            f"({fast[c]['config']}, fastest at {fast[c]['tolerance']:g})"
             for c, rs in by_case.items()),
     })  # fmt: skip
     primary = [r for r in tun["blackbox"] if r["limit_set"] == "stated"]
@@ -1077,6 +1080,13 @@ def assess(sim, tun, sca) -> list[dict[str, Any]]:
         + ("" if all(r["ok"] for r in rows) else "; a tuning failed: " + ", ".join(
             f"{r['strides']} strides {r['status']}" for r in rows if not r["ok"])),
     })  # fmt: skip
+    return out
+
+
+def _config_medians(rows: list[dict]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for r in rows:
+        out.setdefault(r["case"], {})[r.get("config", "erk")] = r.get("config_median_speedup") or 0.0
     return out
 
 
@@ -1119,7 +1129,8 @@ def report_md(data: dict[str, Any]) -> str:
         + "; ".join(f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'})"
                     for lab, st, w in data["config"]["hopper_configs"])
         + ".  Like solve_ivp's methods, each is a user's choice (`SimulationOptions`); the targets "
-        "take, at each tolerance, the configuration with the largest speedup.",
+        "take, per case, the configuration with the largest median speedup over the sweep (one "
+        "choice per case; the peer's side takes its fastest method and tolerance at each error).",
         "",
         "Validation at 1e-12 (the peer's own model against the event simulator; and the event "
         "simulator with rosenbrock in stance against its erk):",
@@ -1140,8 +1151,10 @@ def report_md(data: dict[str, Any]) -> str:
           "at `t_eval`: with RK45 at the same tolerance the whole output grid agrees to the final-state "
           "level.)"]  # fmt: skip
     case_order = {c: k for k, c in enumerate(dict.fromkeys(r["case"] for r in sim["rows"]))}
-    L += ["", "At matched error, hopper-opt's best configuration at each tolerance (every configuration: "
-          "`simulation.rows` in bench.json):", ""]  # fmt: skip
+    L += ["", "At matched error, hopper-opt's configuration for the case (every configuration: "
+          "`simulation.rows` in bench.json; the median speedup of each: "
+          + "; ".join(f"{c}: " + ", ".join(f"{k} {v:.2f}x" for k, v in meds.items()) for c, meds in
+                      _config_medians(sim["rows"]).items()) + "):", ""]  # fmt: skip
 
     def peer_s(r):
         if r["peer_s"] is None:

@@ -126,18 +126,19 @@ def test_peer_locomotion_events_at_tight_tolerance():
         np.testing.assert_allclose(fv(0.0, X), cols, rtol=1e-13, atol=1e-12)
 
 
-def test_bench_takes_the_best_configuration_per_tolerance(bench):
+def test_bench_takes_one_configuration_per_case(bench):
     _, data = bench
     rows = data["simulation"]
     configs = {r["config"] for r in rows}
     assert len(configs) == len(data["config"]["hopper_configs"]) >= 2
     for case in {r["case"] for r in rows}:
-        for tol in {r["tolerance"] for r in rows}:
-            at = [r for r in rows if r["case"] == case and r["tolerance"] == tol]
-            assert len(at) == len(configs)
-            best = [r for r in at if r["best_config"]]
-            assert len(best) == 1
-            assert (best[0]["speedup"] or 0) == max(r["speedup"] or 0 for r in at)
+        rs = [r for r in rows if r["case"] == case]
+        chosen = {r["config"] for r in rs if r["best_config"]}
+        assert len(chosen) == 1
+        med = {c: float(np.median([r["speedup"] or 0 for r in rs if r["config"] == c])) for c in configs}
+        assert med[chosen.pop()] == max(med.values())
+        for tol in {r["tolerance"] for r in rs}:
+            assert sum(r["best_config"] for r in rs if r["tolerance"] == tol) == 1
 
 
 def test_bench_checks_every_optimum_on_the_same_fine_grid(bench):
