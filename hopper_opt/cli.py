@@ -171,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("problem")
     t.add_argument("--case")
     t.add_argument("--out", type=Path)
+    t.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
+                   help="override a value, e.g. tune.stability.max_spectral_radius=0.6")  # fmt: skip
     t.add_argument("--quiet", action="store_true")
     t.add_argument("--json", action="store_true", help="print tune.json to stdout")
     t.set_defaults(func=cmd_tune)

@@ -43,6 +43,33 @@ class Phase:
 
 
 @dataclass(frozen=True)
+class OrbitBound:
+    """A bound on the spectral radius of the attitude part of the stride map at a periodic orbit.
+
+    One stride (``phases``, fixed durations: the gait's event times do not depend
+    on the wheel) from the apex state ``x0`` (OCP states; the entries of ``free``
+    are decision variables, periodic over the stride).  The stride's monodromy
+    over ``free`` is B = prod_k dF_k/dx (the shooting intervals' own Jacobians,
+    resets included); with the block-triangular map (the gait does not see the
+    attitude) its eigenvalues are the attitude's Floquet multipliers.  The smooth
+    constraint log ||(S^-1 B S / r)^q||_F / q <= 0 (q a power of two, S =
+    diag(scale)) implies rho(B) <= r, since rho(B)^q <= ||B^q|| for any norm;
+    it tends to rho(B) <= r as q grows (conservative by the eigenvector
+    condition number to the power 1/q).
+    """
+
+    phases: list[Phase]
+    x0: np.ndarray
+    free: tuple[str, ...]
+    max_radius: float
+    scale: np.ndarray  # per free state
+    power: int = 64
+    # shooting intervals per phase of the orbit stride (None: those of the main phases;
+    # fewer, longer intervals keep the RK4 step length but condition the NLP worse)
+    intervals: dict[str, int] | None = None
+
+
+@dataclass(frozen=True)
 class OcpOptions:
     intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
     steps: int = 4  # RK4 steps per interval
@@ -74,6 +101,8 @@ class OcpSolution:
     jac_nnz: int
     hess_nnz: int
     log: str = ""
+    # the orbit bound at the solution: ||.||-power bound and RK4 monodromy's radius
+    orbit: dict = field(default_factory=dict)
 
 
 def rk4_interval(f: ca.Function, nx: int, npar: int, steps: int) -> ca.Function:
@@ -114,6 +143,7 @@ class MultiPhaseOcp:
         options: OcpOptions = OcpOptions(),
         mode_path: dict[str, SX] | None = None,
         horizon: float | None = None,
+        orbit: OrbitBound | None = None,
     ):
         self.system, self.phases, self.options = system, phases, options
         self.state_names = state_names
@@ -174,6 +204,26 @@ class MultiPhaseOcp:
         self.x0 = np.asarray(x0, float)
         self.periodic = [state_names.index(n) for n in periodic]
         self.horizon = horizon
+        self.orbit = orbit
+        if orbit is not None:
+            free = [state_names.index(n) for n in orbit.free]
+            self.orbit_free = free
+            xa, Pa, ha = SX.sym("xa", self.nx), SX.sym("Pa", P.numel()), SX.sym("ha")
+            self.step_jac, self.orbit_step = {}, {}
+            self.orbit_intervals = orbit.intervals or dict(options.intervals)
+            for m in system.modes:
+                k = int(np.ceil(options.intervals[m] * options.steps / self.orbit_intervals[m]))
+                self.orbit_step[m] = rk4_interval(
+                    ca.Function(f"fo_{m}", [xa, Pa], [self.f[m](xa[:nx], Pa)]), self.nx, P.numel(), k
+                )  # fmt: skip
+                xe = self.orbit_step[m](xa, Pa, ha)[0]
+                self.step_jac[m] = ca.Function(
+                    f"jstep_{m}", [xa, Pa, ha], [ca.jacobian(xe[free], xa)[:, free]]
+                )
+            self.reset_jac = {
+                n: ca.Function(f"jr_{n}", [x, P], [ca.jacobian(restrict(g.reset)[sel][free], x)[:, free]])
+                for n, g in guards.items()
+            }  # fmt: skip
         self._build()
 
     def _build(self) -> None:
@@ -197,9 +247,7 @@ class MultiPhaseOcp:
         nx = self.nx
         for k, ph in enumerate(phases):
             N = opt.intervals[ph.mode]
-            Pk = MX(ca.DM(ph.params))
-            for j, n in enumerate(names):
-                Pk[self.pnames.index(n)] = p_dec[j]
+            Pk = self._params(ph, names, p_dec)
             Tk = MX.sym(f"T{k}")
             w.append(Tk)
             if ph.fixed_duration is not None:
@@ -243,18 +291,7 @@ class MultiPhaseOcp:
                 g.append(ca.vec(mp))
                 lbg += [0.0] * n_in
                 ubg += [np.inf] * n_in
-            n_in = Sn.shape[1]
-            for name, fn in self.path.items():
-                b = self.path_bounds[name] * (1 - opt.limit_margin)
-                v = fn.map(N + 1)(xs, ca.repmat(Pk, 1, N + 1))
-                g.append(ca.vec(v))
-                lbg += [-b] * (N + 1)
-                ubg += [b] * (N + 1)
-                if n_in:  # and after every inner RK4 step
-                    v = fn.map(n_in)(Sn[: nx - 1, :], ca.repmat(Pk, 1, n_in))
-                    g.append(ca.vec(v))
-                    lbg += [-b] * n_in
-                    ubg += [b] * n_in
+            self._hold_limits(xs, Sn, Pk, g, lbg, ubg)
             xe = Xk[: nx - 1, N]
             if ph.end_guard is not None:
                 g.append(self.guard_fn[ph.end_guard](xe, Pk))
@@ -266,9 +303,7 @@ class MultiPhaseOcp:
                 x_next = self.reset_fn[ph.end_guard](xe, Pk)
                 # the next phase's parameters apply after the event (stride commands)
                 if k + 1 < len(phases):
-                    Pn = MX(ca.DM(phases[k + 1].params))
-                    for j, n in enumerate(names):
-                        Pn[self.pnames.index(n)] = p_dec[j]
+                    Pn = self._params(phases[k + 1], names, p_dec)
                     x_next = self.reset_fn[ph.end_guard](xe, Pn)
                 x_prev_end = ca.vertcat(x_next, Xk[nx - 1, N])
             else:
@@ -284,6 +319,9 @@ class MultiPhaseOcp:
             g.append(total_T - self.horizon)  # the last phase ends at the horizon
             lbg.append(0.0)
             ubg.append(0.0)
+        self.orbit_radius = None
+        if self.orbit is not None:
+            self.orbit_radius = self._orbit_block(names, p_dec, w, lbw, ubw, g, lbg, ubg)
         J = node_vars[-1][nx - 1, -1] / total_T
         self.w, self.g = ca.vertcat(*w), ca.vertcat(*g)
         self.lbw, self.ubw = np.array(lbw), np.array(ubw)
@@ -292,6 +330,8 @@ class MultiPhaseOcp:
         self.T_vars, self.node_vars, self.p_dec = T_vars, node_vars, p_dec
         self.names = names
         self._unpack = ca.Function("unpack", [self.w], [p_dec, ca.vertcat(*T_vars)] + node_vars)
+        if self.orbit is not None:
+            self._orbit_eval = ca.Function("orbit", [self.w], [self.orbit_radius, self.orbit_B])
         self._limits = {}
         for name, fn in self.path.items():
             vals = []
@@ -304,6 +344,115 @@ class MultiPhaseOcp:
             self._limits[name] = ca.Function(
                 f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))]
             )
+
+    def _params(self, ph: Phase, names: list[str], p_dec) -> MX:
+        Pk = MX(ca.DM(ph.params))
+        for j, n in enumerate(names):
+            Pk[self.pnames.index(n)] = p_dec[j]
+        return Pk
+
+    def _hold_limits(self, xs, Sn, Pk, g, lbg, ubg) -> None:
+        """|limit| <= bound*(1 - margin) at the nodes xs and after every inner RK4 step Sn."""
+        N1, n_in = xs.shape[1], Sn.shape[1]
+        for name, fn in self.path.items():
+            b = self.path_bounds[name] * (1 - self.options.limit_margin)
+            g.append(ca.vec(fn.map(N1)(xs, ca.repmat(Pk, 1, N1))))
+            lbg += [-b] * N1
+            ubg += [b] * N1
+            if n_in:
+                g.append(ca.vec(fn.map(n_in)(Sn[: self.nx - 1, :], ca.repmat(Pk, 1, n_in))))
+                lbg += [-b] * n_in
+                ubg += [b] * n_in
+
+    def _orbit_rollout(self) -> list[np.ndarray]:
+        """RK4 nodes (nx x N+1 per phase) of the orbit stride at the start values.
+
+        Their gait part (translation, toe) is the same for every gain: the orbit
+        block keeps it as numbers and makes only the free (attitude) rows variables.
+        """
+        ob, names = self.orbit, list(self.decision)
+        p0 = np.array([self.decision[n][2] for n in names])
+        x = np.concatenate([ob.x0, [0.0]])
+        nodes = []
+        for ph in ob.phases:
+            N = self.orbit_intervals[ph.mode]
+            Pk = ph.params.copy()
+            for j, n in enumerate(names):
+                Pk[self.pnames.index(n)] = p0[j]
+            cols = [x]
+            for _ in range(N):
+                x = np.asarray(self.orbit_step[ph.mode](x, Pk, ph.fixed_duration / N)[0]).ravel()
+                cols.append(x)
+            nodes.append(np.array(cols).T)
+            xr = np.asarray(self.reset_fn[ph.end_guard](x[:-1], Pk)).ravel()
+            x = np.concatenate([xr, [x[-1]]])
+        return nodes
+
+    def _orbit_block(self, names, p_dec, w, lbw, ubw, g, lbg, ubg) -> MX:
+        """The periodic stride of :class:`OrbitBound`; returns its smooth radius bound (<= 0)."""
+        ob, nx, free = self.orbit, self.nx, self.orbit_free
+        nf = len(free)
+        self._orbit_nodes0 = self._orbit_rollout()
+        Esel = np.zeros((nx, nf))
+        Esel[free, np.arange(nf)] = 1.0
+        factors = []  # dF/dx of every interval and reset, in order
+        x_free, first = None, None
+        for ph, nodes in zip(ob.phases, self._orbit_nodes0):
+            N = self.orbit_intervals[ph.mode]
+            Pk = self._params(ph, names, p_dec)
+            Xr = MX.sym("Xo", nf, N + 1)
+            w.append(ca.vec(Xr))
+            lbw += [-np.inf] * (nf * (N + 1))
+            ubw += [np.inf] * (nf * (N + 1))
+            C = nodes.copy()
+            C[free, :] = 0.0
+            Xk = ca.DM(C) + ca.mtimes(ca.DM(Esel), Xr)  # gait rows fixed, attitude rows free
+            if first is None:
+                first = Xr[:, 0]
+            else:
+                g.append(Xr[:, 0] - x_free)
+                lbg += [0.0] * nf
+                ubg += [0.0] * nf
+            h = ph.fixed_duration / N
+            Xn, Sn = self.orbit_step[ph.mode].map(N)(Xk[:, :N], ca.repmat(Pk, 1, N), h)
+            g.append(ca.vec(Xn[free, :] - Xr[:, 1:]))
+            lbg += [0.0] * (nf * N)
+            ubg += [0.0] * (nf * N)
+            self._hold_limits(Xk[: nx - 1, :], Sn, Pk, g, lbg, ubg)
+            factors.append(self.step_jac[ph.mode].map(N)(Xk[:, :N], ca.repmat(Pk, 1, N), h))
+            xe = Xk[: nx - 1, N]
+            factors.append(self.reset_jac[ph.end_guard](xe, Pk))
+            x_free = self.reset_fn[ph.end_guard](xe, Pk)[free]
+        g.append(x_free - first)  # periodic in the free states
+        lbg += [0.0] * nf
+        ubg += [0.0] * nf
+        F = ca.horzcat(*factors)
+        bound, B = self._radius_bound(F.shape[1] // nf)(F)
+        g.append(bound)
+        lbg.append(-np.inf)
+        ubg.append(0.0)
+        self.orbit_B = B
+        return bound
+
+    def orbit_guess(self, p0: np.ndarray) -> list[np.ndarray]:
+        """The orbit block's part of the initial guess: the free rows of the start roll-out."""
+        return [n[self.orbit_free, :].T.ravel() for n in self._orbit_nodes0]
+
+    def _radius_bound(self, n_factors: int) -> ca.Function:
+        """[F_1 .. F_K] -> (log ||(S^-1 B S / r)^q||_F / q, B), B = F_K ... F_1 (one SX graph)."""
+        ob, nf = self.orbit, len(self.orbit_free)
+        F = SX.sym("F", nf, nf * n_factors)
+        B = SX.eye(nf)
+        for j in range(n_factors):
+            B = ca.mtimes(F[:, j * nf : (j + 1) * nf], B)
+        S = ca.DM(ob.scale)
+        M = (B * ca.repmat(S.T, nf, 1)) / ca.repmat(S, 1, nf) / ob.max_radius
+        q = 1
+        while q < ob.power:
+            M = ca.mtimes(M, M)
+            q *= 2
+        bound = ca.log(ca.sumsqr(M) + 1e-300) / (2 * q)
+        return ca.Function("radius_bound", [F], [bound, B])
 
     def guess(self, durations: list[float]) -> np.ndarray:
         """Initial guess by forward RK4 roll-out of the plan with the start gains."""
@@ -328,6 +477,8 @@ class MultiPhaseOcp:
                     Pn[self.pnames.index(n)] = p0[j]
                 xr = np.asarray(self.reset_fn[ph.end_guard](x[:-1], Pn)).ravel()
                 x = np.concatenate([xr, [x[-1]]])
+        if self.orbit is not None:
+            parts += self.orbit_guess(p0)
         return np.concatenate(parts)
 
     def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None) -> OcpSolution:
@@ -361,6 +512,14 @@ class MultiPhaseOcp:
         viol = np.maximum(self.lbg - gval, 0) + np.maximum(gval - self.ubg, 0)
         bviol = np.maximum(self.lbw - wopt, 0) + np.maximum(wopt - self.ubw, 0)
         limits = {k: float(fn(wopt)) / self.path_bounds[k] for k, fn in self._limits.items()}
+        orbit = {}
+        if self.orbit is not None:
+            bound, B = self._orbit_eval(wopt)
+            orbit = {
+                "radius_bound": float(self.orbit.max_radius * np.exp(float(bound))),
+                "radius_rk4": float(np.max(np.abs(np.linalg.eigvals(np.asarray(B))))),
+                "monodromy": np.asarray(B).tolist(),
+            }
         return OcpSolution(
             status=st.get("return_status", "unknown"),
             success=bool(st.get("success", False)),
@@ -380,6 +539,7 @@ class MultiPhaseOcp:
             if _has(solver, "nlp_jac_g")
             else -1,
             hess_nnz=-1,
+            orbit=orbit,
         )
 
 

@@ -50,6 +50,9 @@ MAP_STATES = (  # int_alpha only under the PID law
     "z_b", "y_t - y_b", "z_t", "alpha", "dy_b", "dy_t", "dz_t",
     "dbeta", "dalpha", "int_alpha", "loss_bias",
 )  # fmt: skip
+# the gait (translation + planner) does not see the attitude: dP/ds is block-triangular
+GAIT_STATES = ("z_b", "y_t - y_b", "z_t", "dy_b", "dy_t", "dz_t", "loss_bias")
+ATTITUDE_STATES = ("alpha", "dalpha", "int_alpha", "dbeta")
 LEFT_OUT = {
     "y_b": "forward position: grows by design (the dynamics are invariant to a shift of y_b, y_t, y_v)",
     "beta": "wheel angle: grows by design (nothing depends on it)",
@@ -104,16 +107,21 @@ class ReturnMap:
     """The apex-to-apex map of a gait-controlled monopod case, with its exact Jacobian.
 
     ``problem``: a validated case (hip law gait); the wheel law, gains and K_drag
-    are the case's.  ``reltol``/``abstol``: tolerances of the stride simulations
+    are the case's, or ``overrides`` (parameter values by name, e.g. wheel.k_p).  ``reltol``/``abstol``: tolerances of the stride simulations
     and of the sensitivity integration.
     """
 
-    def __init__(self, problem: Problem, reltol: float = 1e-12, abstol: float = 1e-12):
+    def __init__(self, problem: Problem, reltol: float = 1e-12, abstol: float = 1e-12,
+                 overrides: dict[str, float] | None = None):  # fmt: skip
         from .runner import _system, laws_of, parameter_values
 
         check_gait_problem(problem)
         self.problem = problem
         values = parameter_values(problem)
+        unknown = [k for k in overrides or {} if k not in values]
+        if unknown:
+            raise SimulationError(f"unknown parameter {unknown[0]!r}; known: {', '.join(values)}")
+        values.update(overrides or {})
         self.system = replace(_system(problem.model, laws_of(problem)), values=values)
         dt = problem.simulation.dt
         self.options = SimulationOptions(
@@ -328,6 +336,13 @@ class StabilityReport:
     data: dict[str, Any]
     jacobian: np.ndarray
     multipliers: np.ndarray
+    stride: Stride | None = None  # the orbit's stride
+    map: ReturnMap | None = None
+
+    def block_radius(self, names: tuple[str, ...]) -> float:
+        """Spectral radius of the Jacobian's block over the named coordinates."""
+        idx = [self.map.states.index(n) for n in names if n in self.map.states]
+        return float(np.max(np.abs(np.linalg.eigvals(self.jacobian[np.ix_(idx, idx)]))))
 
 
 def scaled_rel_err(J: np.ndarray, J_ref: np.ndarray, scale: np.ndarray) -> float:
@@ -385,7 +400,8 @@ def initial_apex(rmap: ReturnMap) -> tuple[np.ndarray, int, float]:
 
 
 def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
-            fd_step: float = 1e-4) -> StabilityReport:  # fmt: skip
+            fd_step: float = 1e-4, overrides: dict[str, float] | None = None,
+            fd_check: bool = True) -> StabilityReport:  # fmt: skip
     """Periodic orbit of the apex map, its Floquet multipliers and a finite-difference check.
 
     Newton on P(s)_k = s_k over the coordinates that can repeat: a cyclic
@@ -395,7 +411,7 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
     each contributes a multiplier 1).
     """
     wall0 = time.perf_counter()
-    rmap = ReturnMap(problem)
+    rmap = ReturnMap(problem, overrides=overrides)
     s, n_apex, t_apex = initial_apex(rmap)
     st = rmap.stride(s, keep_rows=True)
     scale = rmap.scale(st)
@@ -432,8 +448,9 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
         J = rmap.jacobian(st)
     st = rmap.stride(st.s, keep_rows=True)
     J = rmap.jacobian(st)
-    J_fd = rmap.fd_jacobian(st.s, scale, fd_step)
-    fd_err = scaled_rel_err(J, J_fd, scale)
+    fd_err = None
+    if fd_check:
+        fd_err = scaled_rel_err(J, rmap.fd_jacobian(st.s, scale, fd_step), scale)
     mult, part, vecs = modes(J, scale)
     directions = [names[int(np.argmax(part[:, k]))] for k in range(len(mult))]
     drift = {}
@@ -489,10 +506,24 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
             "commands": {"theta_td": float(st.commands[0]), "psi_td": float(st.commands[1])},
         },
         "multiplier_details": details,
+        "blocks": _blocks(J, scale, names),
         "jacobian": J.tolist(),
         "wall_time_s": time.perf_counter() - wall0,
     }
-    return StabilityReport(data=data, jacobian=J, multipliers=mult)
+    return StabilityReport(data=data, jacobian=J, multipliers=mult, stride=st, map=rmap)
+
+
+def _blocks(J: np.ndarray, scale: np.ndarray, names: tuple[str, ...]) -> dict[str, float]:
+    """Spectral radii of the gait and attitude blocks and the (scaled) coupling attitude -> gait."""
+    g = [names.index(n) for n in GAIT_STATES if n in names]
+    a = [names.index(n) for n in ATTITUDE_STATES if n in names]
+    A = J * scale[None, :] / scale[:, None]
+    rad = lambda idx: float(np.max(np.abs(np.linalg.eigvals(J[np.ix_(idx, idx)]))))  # noqa: E731
+    return {
+        "gait_spectral_radius": rad(g),
+        "attitude_spectral_radius": rad(a),
+        "attitude_to_gait_coupling": float(np.max(np.abs(A[np.ix_(g, a)]))),
+    }
 
 
 def _figure(report: StabilityReport, path: Path) -> None:

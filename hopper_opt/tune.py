@@ -36,7 +36,7 @@ import yaml
 
 from .closed_loop import HybridSystem, monopod_system
 from .errors import ProblemFileError, TuningError
-from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, Phase
+from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, OrbitBound, Phase
 from .problem import Problem, _err, _number, load_problem, read_input
 from .results import atomic_savefig, atomic_write_text, json_text
 from .runner import CaseResult, laws_of, parameter_values, simulate_problem
@@ -75,6 +75,8 @@ class TuneSpec:
     ipopt: dict[str, Any]
     state_tol: float
     duration_tol: float
+    max_spectral_radius: float | None = None  # bound on the tuned loop's Floquet multipliers
+    stability_power: int = 64
 
 
 def parse_tune(problem_file, src: str) -> TuneSpec:
@@ -94,6 +96,7 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         "discretisation",
         "ipopt",
         "resimulation",
+        "stability",
     )
     bad = [k for k in raw if k not in allowed]
     if bad:
@@ -215,13 +218,44 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         raise _err(src, "tune.resimulation", "expected a mapping with state_tol and duration_tol")
     state_tol = _number(src, "tune.resimulation.state_tol", rs.get("state_tol", 1e-3), "1")
     duration_tol = _number(src, "tune.resimulation.duration_tol", rs.get("duration_tol", 1e-4), "s")
+    max_rho, power = _parse_stability(src, raw.get("stability"), prob, variables)
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
         w_tau=cv["w_tau"], w_drag=cv["w_drag"], omega_max=cv["omega_max"], tau_max=cv["tau_max"],
         strides=strides, time=time, periodic=periodic,
         intervals={"flight": dv["flight"], "stance": dv["stance"]}, steps=dv["steps"],
         ipopt=dict(ipopt), state_tol=state_tol, duration_tol=duration_tol,
+        max_spectral_radius=max_rho, stability_power=power,
     )  # fmt: skip
+
+
+def _parse_stability(src: str, st: Any, prob: Problem, variables: dict) -> tuple[float | None, int]:
+    """``tune.stability: {max_spectral_radius: r, power: q}`` -> (r or None, q)."""
+    path = "tune.stability"
+    if st is None:
+        return None, 64
+    if not isinstance(st, dict) or [k for k in st if k not in ("max_spectral_radius", "power")]:
+        raise _err(src, path, "expected a mapping {max_spectral_radius: r, power: q}")
+    if "max_spectral_radius" not in st:
+        raise _err(src, path + ".max_spectral_radius", "missing value (a number in (0, 1])")
+    r = _number(src, path + ".max_spectral_radius", st["max_spectral_radius"], "1")
+    if not 0 < r <= 1:
+        raise _err(src, path + ".max_spectral_radius", f"must be in (0, 1], got {r}")
+    power = st.get("power", 64)
+    if isinstance(power, bool) or not isinstance(power, int) or power < 2 or power > 1024 or (
+        power & (power - 1)
+    ):
+        raise _err(src, path + ".power", "expected a power of two from 2 to 1024")
+    if prob.controllers["hip"]["law"] != "gait":
+        raise _err(src, path, "a stride map needs the gait controller (controllers.hip.law gait)")
+    if prob.controllers["wheel"]["law"] == "none":
+        raise _err(src, path, f"case {prob.case} has no wheel controller")
+    k_lo = variables["K_drag"][0] if "K_drag" in variables else prob.parameters["K_drag"]
+    if k_lo <= 0:
+        raise _err(src, path, "with K_drag = 0 the wheel speed has the multiplier 1 whatever the "
+                   "gains (it drifts by a fixed amount each stride): bound the spectral radius with "
+                   "the drag wheel (K_drag > 0, or tune K_drag with a positive lower bound)")  # fmt: skip
+    return r, power
 
 
 def criterion_values(spec: TuneSpec) -> dict[str, float]:
@@ -324,6 +358,7 @@ class TuneOutcome:
     t1: float
     ok: bool
     message: str
+    stability: dict[str, Any] | None = None  # spectral radii at the empirical and tuned gains
 
 
 def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
@@ -389,9 +424,13 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
         periodic = ("alpha", "dalpha", "dbeta")
     steps, lam = rk4_steps(system, spec, base, phases)
     opts = OcpOptions(intervals=spec.intervals, steps=steps)
+    gait = prob.controllers["hip"]["law"] == "gait" and prob.controllers["wheel"]["law"] != "none"
+    stab0 = _stability(prob, start) if gait else None
+    orbit = _orbit_bound(prob, spec, stab0) if spec.max_spectral_radius is not None else None
     ocp = MultiPhaseOcp(system, OCP_STATES, L, phases, spec.variables, x0,
                         path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
-                        horizon=(t1 - t0) if spec.time is not None else None)  # fmt: skip
+                        horizon=(t1 - t0) if spec.time is not None else None,
+                        orbit=orbit)  # fmt: skip
     w0 = ocp.guess([p.duration_guess for p in phases])
     ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
     sol = ocp.solve(w0, ip, callback=progress)
@@ -418,11 +457,84 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
         )
     if not resim["ok"]:
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
+    stability = None
+    if stab0 is not None:
+        stab1 = _stability(prob, sol.params)
+        stability = {
+            "max_spectral_radius": spec.max_spectral_radius,
+            "spectral_radius_empirical": stab0.data["spectral_radius"],
+            "spectral_radius_tuned": stab1.data["spectral_radius"],
+            "periodic_empirical": stab0.data["periodic"],
+            "periodic_tuned": stab1.data["periodic"],
+            "gait_spectral_radius": stab1.data["blocks"]["gait_spectral_radius"],
+            "attitude_spectral_radius_empirical": stab0.data["blocks"]["attitude_spectral_radius"],
+            "attitude_spectral_radius_tuned": stab1.data["blocks"]["attitude_spectral_radius"],
+            "multipliers_tuned": stab1.data["multipliers"],
+            "directions_tuned": stab1.data["directions"],
+            "drift_per_stride_tuned": stab1.data["drift_per_stride"],
+            "note": "exact return map (hopper-opt stability) at the empirical and the tuned gains",
+        }  # fmt: skip
+        if orbit is not None:
+            stability.update({
+                "power": spec.stability_power,
+                "ocp_radius_bound": sol.orbit.get("radius_bound"),
+                "ocp_radius_rk4": sol.orbit.get("radius_rk4"),
+            })  # fmt: skip
+            r = spec.max_spectral_radius
+            if not stab1.data["periodic"]:
+                msgs.append("the tuned closed loop has no periodic orbit (the spectral radius bound "
+                            "assumes one)")  # fmt: skip
+            elif stab1.data["spectral_radius"] > r * (1 + 1e-6):
+                msgs.append(f"the tuned closed loop's spectral radius "
+                            f"{stab1.data['spectral_radius']:.6g} exceeds max_spectral_radius = {r:g} "
+                            "(exact return map)")  # fmt: skip
     ok = not msgs
     resim["rk4_steps"] = steps
     resim["lambda_max"] = lam
     return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
-                       "; ".join(msgs) if msgs else "ok")  # fmt: skip
+                       "; ".join(msgs) if msgs else "ok", stability)  # fmt: skip
+
+
+def _stability(prob: Problem, gains: dict[str, float]):
+    """The exact return-map analysis (stability.analyse) of the case with these gains."""
+    from .stability import analyse
+
+    return analyse(prob, overrides=gains, fd_check=False)
+
+
+def _orbit_bound(prob: Problem, spec: TuneSpec, stab0) -> OrbitBound:
+    """The periodic stride of the empirical gains as an OrbitBound of the OCP.
+
+    The gait's part of the orbit (translation, planner, event times) does not
+    depend on the wheel, so the empirical orbit's stride serves every gain;
+    the attitude states are free and periodic.
+    """
+    from .stability import ATTITUDE_STATES
+
+    d = stab0.data
+    r = spec.max_spectral_radius
+    if not d["periodic"]:
+        raise TuningError("the case at the start gains has no periodic orbit to bound: "
+                          f"{d['drift_per_stride']}")  # fmt: skip
+    gait_r = d["blocks"]["gait_spectral_radius"]
+    if r <= gait_r * (1 + 1e-9):
+        raise ProblemFileError(prob.source, "tune.stability.max_spectral_radius",
+                               f"must exceed {gait_r:.6g}, the spectral radius of the gait's own "
+                               "multipliers (they do not depend on the wheel gains)")  # fmt: skip
+    st, rmap = stab0.stride, stab0.map
+    names = rmap.names
+    x0 = np.array([st.x0[names.index(n)] for n in OCP_STATES])
+    pvec = rmap.system.param_vector(rmap.values | criterion_values(spec) | {
+        "gait.theta_td": float(st.commands[0]), "gait.psi_td": float(st.commands[1])})  # fmt: skip
+    phases = [
+        Phase(mode=m, end_guard=rmap.system.guards[gi].name, params=pvec, duration_guess=dur,
+              fixed_duration=dur)
+        for m, gi, dur in st.segments
+    ]  # fmt: skip
+    free = tuple(n for n in ATTITUDE_STATES if n in rmap.states)
+    scale = np.array([d["scale"][n] for n in free])
+    return OrbitBound(phases=phases, x0=x0, free=free, max_radius=r, scale=scale,
+                      power=spec.stability_power)  # fmt: skip
 
 
 def check_resimulation(ocp: MultiPhaseOcp, sol: OcpSolution, res: CaseResult, spec: TuneSpec,
@@ -588,7 +700,7 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
 
 def run_tune(args) -> int:
     path = Path(args.problem)
-    pf = load_problem(path)
+    pf = load_problem(path, getattr(args, "set", None))
     spec = parse_tune(pf, str(path))
     if args.case:
         if args.case not in pf.cases:
@@ -648,6 +760,7 @@ def run_tune(args) -> int:
             "jacobian_nonzeros": sol.jac_nnz,
         },
         "ipopt_log": log_path.name,
+        "stability": out.stability,
     }
     _figures(out, outdir)
     atomic_write_text(outdir / "tune.json", json_text(report))
