@@ -34,9 +34,9 @@ each whole, plus ``bench_tuning.png`` (criterion against wall time).
    the criterion differs by ~1e-7 relative, measured and reported) on an
    output grid of ``blackbox_dt`` (1e-4 s), where the limits are checked: on
    the problem's 1 ms grid a search places the torque peak between samples
-   and so uses more of the limit than it is given.  Every optimum, the
-   tuner's too, is checked again on a ``check_dt`` grid (1e-5 s: the
-   continuous-time peak to ~1e-7).  Three sets of limits: as stated (the
+   and so uses more of the limit than it is given (2e-4 relative, measured;
+   ~2e-6 on the 1e-4 s grid).  Every optimum, the tuner's too, is checked
+   again on a ``check_dt`` grid (1e-5 s: the continuous-time peak to ~1e-8).  Three sets of limits: as stated (the
    target), backed off as the NLP's bound, and at the peaks the tuner's
    optimum reaches.  hopper-opt's time to reach a black-box value is the
    set-up time (the initial simulation, phase plan, NLP construction) plus
@@ -1288,9 +1288,9 @@ def report_md(data: dict[str, Any]) -> str:
         f"peaks between the samples of the {1e3 * bt['problem_dt']:g} ms grid (hopper-opt's optimum: "
         f"{_fmt(hg.get('tau_rw_peak'), '.6g')} on it, {_fmt(hf.get('tau_rw_peak'), '.6g')} in continuous time), "
         "and a search that sees only the samples learns to place the peak between them, a use of the "
-        "limit the tuner is not allowed.  On the "
-        "fine grid the peak is the continuous-time peak to ~1e-7 relative (against a "
-        f"{bt['check_dt']:g} s grid, where every optimum is checked again: `fine check`).  Best "
+        "limit the tuner is not allowed.  On the fine grid a search can still gain ~2e-6 of the "
+        f"limit between samples: the `fine check` column gives every optimum's peak on a {bt['check_dt']:g} s "
+        "grid (the continuous-time peak to ~1e-8) relative to the limit the optimum was given.  Best "
         "criterion: the best feasible evaluation, then re-simulated at the problem's tolerance.  time_s: "
         "when the method found its best; total: when it stopped.  Three sets of limits: as stated (the "
         "target), backed off as the NLP's bound, and at the peaks hopper-opt's optimum reaches "
@@ -1299,12 +1299,10 @@ def report_md(data: dict[str, Any]) -> str:
     ]
     L += _table(
         ["method", "limits (omega, tau)", "best_criterion", "at problem tol", "fine check: criterion / "
-         "tau_rw peak", "time_s", "total [s]", "evaluations", "hopper_time_to_match_s", "speedup"],
+         "tau_rw peak (relative to its limit)", "time_s", "total [s]", "evaluations", "hopper_time_to_match_s", "speedup"],
         [[r["method"], f"{r['limits']['omega_max']:.6g}, {r['limits']['tau_max']:.6g}",
           _fmt(r["best_criterion"], ".6g"), _fmt(r["best_criterion_at_problem_tol"], ".6g"),
-          (f"{_fmt((r['fine_check'] or {}).get('criterion'), '.6g')} / "
-           f"{_fmt((r['fine_check'] or {}).get('tau_rw_peak'), '.6g')}"
-           + ("" if (r["fine_check"] or {}).get("within_its_limits") else " (over its limit)")),
+          _fine_cell(r),
           _fmt(r["time_s"], ".2f"), f"{r['total_s']:.1f}", str(r["evaluations"]),
           _fmt(r["hopper_time_to_match_s"], ".2f") if r["hopper_time_to_match_s"] is not None
           else f"never (its optimum {tun['hopper_criterion']:.6g} is higher)",
@@ -1422,6 +1420,14 @@ def _sim_reading(data: dict[str, Any]) -> str:
     return "; ".join(parts) + "."
 
 
+def _fine_cell(r: dict[str, Any]) -> str:
+    fc = r.get("fine_check") or {}
+    if not fc.get("ok"):
+        return "-"
+    rel = fc["tau_rw_peak"] / r["limits"]["tau_max"] - 1
+    return f"{fc['criterion']:.6g} / {fc['tau_rw_peak']:.6g} ({rel:+.1e})"
+
+
 def _tune_reading(tun: dict[str, Any]) -> str:
     rows = [r for r in tun["blackbox"] if r["best_criterion"] is not None]
     hc = tun["hopper_criterion"]
@@ -1441,21 +1447,29 @@ def _tune_reading(tun: dict[str, Any]) -> str:
             + f" hopper-opt's {hc:.6g}; hopper-opt's optimum keeps its torque peak "
             f"{100 * (1 - hf.get('tau_rw_rel', math.nan)):.3f} % below tau_max (the NLP's back-off, less "
             "what the continuous peak overshoots its check points), where the criterion is steep")
+    restart = next((d for d in tun.get("diagnostics") or [] if d.get("key") == "restart"
+                    and d.get("criterion_sim") is not None), None)  # fmt: skip
     if used is not None:
         rel = (hc - used["best_criterion"]) / hc
-        parts.append(
-            f"given the same limits as hopper-opt's optimum reaches, they find {used['best_criterion']:.6g}, "
-            f"{100 * abs(rel):.2f} % " + ("below" if rel > 0 else "above") + " it: "
-            + ("what is left is the NLP's own discretisation (its limits are held at its nodes and RK4 "
-               "steps, which move with the phase durations, so its feasible set is not a level set of "
-               "the continuous peak); a local optimum would show in the restarted IPOPT below"
-               if rel > 0 else "at equal use of the limits the tuner's optimum is the better one"))
+        txt = (f"given the limits hopper-opt's optimum itself reaches, they find "
+               f"{used['best_criterion']:.6g} ({used['method']}), {100 * abs(rel):.2f} % "
+               + ("below" if rel > 0 else "above") + " it")  # fmt: skip
+        if rel > 0 and restart is not None:
+            back = abs(restart["criterion_sim"] / hc - 1) < 1e-6
+            txt += (
+                "; IPOPT started from that optimum "
+                + (f"returns to its own ({restart['criterion_sim']:.6g}, {restart['iterations']} iterations)"
+                   if back else f"ends at {restart['criterion_sim']:.6g}")
+                + (": not a local optimum of the NLP but the NLP's problem itself, whose limits are held "
+                   "at its nodes and RK4 steps, points that move with the phase durations, so that its "
+                   "feasible set is not a level set of the continuous-time peak" if back else ""))
+        parts.append(txt)
     if backoff is not None:
         parts.append(
             f"held to the NLP's bound in continuous time they find {backoff['best_criterion']:.6g}, "
             + ("above" if backoff["best_criterion"] > hc else "below") + f" hopper-opt's {hc:.6g}")
     for d in tun.get("diagnostics") or []:
-        if d.get("criterion_sim") is None:
+        if d.get("criterion_sim") is None or d.get("key") == "restart":
             continue
         fc = d.get("fine_check") or {}
         parts.append(
