@@ -120,6 +120,7 @@ class BenchConfig:
     blackbox_tol: float = 1e-6
     blackbox_dt: float = 1e-4  # output grid on which the black box checks the limits [s]
     check_dt: float = 1e-5  # output grid of the final check of every optimum's limits [s]
+    tune_diagnostics: tuple[str, ...] = ("restart", "fitted_margin", "no_margin")
     scaling_strides: tuple[int, ...] = (1, 2, 4, 8, 16)
     cases: tuple[tuple[str, str], ...] = CASES
 
@@ -140,7 +141,8 @@ CONFIGS = {
     ),
     "tiny": BenchConfig(
         name="tiny", sim_horizon=0.5, hopper_tols=(1e-6, 1e-10), peer_tols=(1e-6, 1e-10),
-        hopper_configs=HOPPER_CONFIGS[::2], peer_methods=("RK45", "DOP853", "LSODA"), repeats=3, slow_s=0.3, slow_repeats=1,
+        hopper_configs=HOPPER_CONFIGS[::2], peer_methods=("RK45", "DOP853", "LSODA"), repeats=3,
+        tune_diagnostics=("fitted_margin",), slow_s=0.3, slow_repeats=1,
         peer_cap_s=2.0, tune_strides=1, tune_horizon=1.0, nm_maxfev=10, de_popsize=2,
         de_maxiter=1, de_polish=False, scaling_strides=(1, 2),
     ),
@@ -970,7 +972,7 @@ def _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t
         runs.append(("fitted_margin", f"back-off {m_fit:.3g} (the overshoot measured between check points)",
                      spec, m_fit))  # fmt: skip
     runs.append(("no_margin", "no back-off", spec, 0.0))
-    for key, desc, sp, m in runs:
+    for key, desc, sp, m in [r for r in runs if r[0] in cfg.tune_diagnostics]:
         say(f"tuning: diagnostic, {desc}")
         try:
             d = _tune_with_margin(pf, sp, tmp / f"ipopt_{key}.log", m)

@@ -1,7 +1,7 @@
 """`hopper-opt bench` end to end, and the SciPy peer as a cross-check of the simulator.
 
 The bench runs in its ``tiny`` configuration (HOPPER_OPT_BENCH_CONFIG=tiny: 0.5 s
-simulations, two tolerances, a one-stride tuning, 1/2-stride scaling; ~20 s)
+simulations, two tolerances, a one-stride tuning, 1/2-stride scaling; ~1 min)
 through the same code path as ``hopper-opt bench --quick``.  The peer is an
 independent implementation of the closed loop (numpy right-hand side, its own
 event functions and resets), so its agreement with the event simulator at
