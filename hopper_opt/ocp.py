@@ -47,15 +47,18 @@ class OrbitBound:
     """A bound on the spectral radius of the attitude part of the stride map at a periodic orbit.
 
     One stride (``phases``, fixed durations: the gait's event times do not depend
-    on the wheel) from the apex state ``x0`` (OCP states; the entries of ``free``
-    are decision variables, periodic over the stride).  The stride's monodromy
-    over ``free`` is B = prod_k dF_k/dx (the shooting intervals' own Jacobians,
-    resets included); with the block-triangular map (the gait does not see the
-    attitude) its eigenvalues are the attitude's Floquet multipliers.  The smooth
-    constraint log ||(S^-1 B S / r)^q||_F / q <= 0 (q a power of two, S =
-    diag(scale)) implies rho(B) <= r, since rho(B)^q <= ||B^q|| for any norm;
-    it tends to rho(B) <= r as q grows (conservative by the eigenvector
-    condition number to the power 1/q).
+    on the wheel) from the orbit's apex state ``x0`` (OCP states), rolled out once
+    by RK4 at the start values.  Its monodromy over the attitude states ``free``
+    is B = prod_k dF_k/dx (the intervals' own Jacobians, resets included).  The
+    attitude dynamics are linear in those states along a given gait motion (the
+    wheel torque is linear in them and the hip torque depends on the gait alone),
+    so B depends on the decision parameters only and its eigenvalues are the
+    attitude's Floquet multipliers.  The smooth constraint
+    log ||(S^-1 B S / r)^q||_F / q <= 0 (q a power of two, S = diag(scale))
+    implies rho(B) <= r, since rho(B)^q <= ||B^q|| for any norm; it tends to
+    rho(B) <= r as q grows (conservative by the eigenvector condition number to
+    the power 1/q).  The wheel speed is not in B: with drag its multiplier is
+    ~exp(-2 K_drag |beta'| T / I_rw), checked on the exact map after the solve.
     """
 
     phases: list[Phase]
@@ -64,8 +67,7 @@ class OrbitBound:
     max_radius: float
     scale: np.ndarray  # per free state
     power: int = 64
-    # shooting intervals per phase of the orbit stride (None: those of the main phases;
-    # fewer, longer intervals keep the RK4 step length but condition the NLP worse)
+    # shooting intervals per phase of the orbit stride (None: those of the main phases)
     intervals: dict[str, int] | None = None
 
 
@@ -389,54 +391,29 @@ class MultiPhaseOcp:
         return nodes
 
     def _orbit_block(self, names, p_dec, w, lbw, ubw, g, lbg, ubg) -> MX:
-        """The periodic stride of :class:`OrbitBound`; returns its smooth radius bound (<= 0)."""
+        """The bound of :class:`OrbitBound` on the orbit stride; returns it (<= 0 is feasible).
+
+        The attitude dynamics are linear in the attitude states along a given gait
+        motion, so the intervals' Jacobians over them do not depend on where the
+        attitude is: evaluated at the start roll-out, B is a function of the decision
+        parameters alone (no extra shooting variables, no periodicity to solve).
+        """
         ob, nx, free = self.orbit, self.nx, self.orbit_free
-        nf = len(free)
         self._orbit_nodes0 = self._orbit_rollout()
-        Esel = np.zeros((nx, nf))
-        Esel[free, np.arange(nf)] = 1.0
         factors = []  # dF/dx of every interval and reset, in order
-        x_free, first = None, None
         for ph, nodes in zip(ob.phases, self._orbit_nodes0):
             N = self.orbit_intervals[ph.mode]
             Pk = self._params(ph, names, p_dec)
-            Xr = MX.sym("Xo", nf, N + 1)
-            w.append(ca.vec(Xr))
-            lbw += [-np.inf] * (nf * (N + 1))
-            ubw += [np.inf] * (nf * (N + 1))
-            C = nodes.copy()
-            C[free, :] = 0.0
-            Xk = ca.DM(C) + ca.mtimes(ca.DM(Esel), Xr)  # gait rows fixed, attitude rows free
-            if first is None:
-                first = Xr[:, 0]
-            else:
-                g.append(Xr[:, 0] - x_free)
-                lbg += [0.0] * nf
-                ubg += [0.0] * nf
             h = ph.fixed_duration / N
-            Xn, Sn = self.orbit_step[ph.mode].map(N)(Xk[:, :N], ca.repmat(Pk, 1, N), h)
-            g.append(ca.vec(Xn[free, :] - Xr[:, 1:]))
-            lbg += [0.0] * (nf * N)
-            ubg += [0.0] * (nf * N)
-            self._hold_limits(Xk[: nx - 1, :], Sn, Pk, g, lbg, ubg)
-            factors.append(self.step_jac[ph.mode].map(N)(Xk[:, :N], ca.repmat(Pk, 1, N), h))
-            xe = Xk[: nx - 1, N]
-            factors.append(self.reset_jac[ph.end_guard](xe, Pk))
-            x_free = self.reset_fn[ph.end_guard](xe, Pk)[free]
-        g.append(x_free - first)  # periodic in the free states
-        lbg += [0.0] * nf
-        ubg += [0.0] * nf
+            factors.append(self.step_jac[ph.mode].map(N)(ca.DM(nodes[:, :N]), ca.repmat(Pk, 1, N), h))
+            factors.append(self.reset_jac[ph.end_guard](ca.DM(nodes[: nx - 1, N]), Pk))
         F = ca.horzcat(*factors)
-        bound, B = self._radius_bound(F.shape[1] // nf)(F)
+        bound, B = self._radius_bound(F.shape[1] // len(free))(F)
         g.append(bound)
         lbg.append(-np.inf)
         ubg.append(0.0)
         self.orbit_B = B
         return bound
-
-    def orbit_guess(self, p0: np.ndarray) -> list[np.ndarray]:
-        """The orbit block's part of the initial guess: the free rows of the start roll-out."""
-        return [n[self.orbit_free, :].T.ravel() for n in self._orbit_nodes0]
 
     def _radius_bound(self, n_factors: int) -> ca.Function:
         """[F_1 .. F_K] -> (log ||(S^-1 B S / r)^q||_F / q, B), B = F_K ... F_1 (one SX graph)."""
@@ -477,8 +454,6 @@ class MultiPhaseOcp:
                     Pn[self.pnames.index(n)] = p0[j]
                 xr = np.asarray(self.reset_fn[ph.end_guard](x[:-1], Pn)).ravel()
                 x = np.concatenate([xr, [x[-1]]])
-        if self.orbit is not None:
-            parts += self.orbit_guess(p0)
         return np.concatenate(parts)
 
     def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None) -> OcpSolution:

@@ -506,10 +506,8 @@ def _orbit_bound(prob: Problem, spec: TuneSpec, stab0) -> OrbitBound:
     """The periodic stride of the empirical gains as an OrbitBound of the OCP.
 
     The gait's part of the orbit (translation, planner, event times) does not
-    depend on the wheel, so the empirical orbit's stride serves every gain;
-    the attitude states are free and periodic.
+    depend on the wheel, so the empirical orbit's stride serves every gain.
     """
-    from .stability import ATTITUDE_STATES
 
     d = stab0.data
     r = spec.max_spectral_radius
@@ -531,7 +529,7 @@ def _orbit_bound(prob: Problem, spec: TuneSpec, stab0) -> OrbitBound:
               fixed_duration=dur)
         for m, gi, dur in st.segments
     ]  # fmt: skip
-    free = tuple(n for n in ATTITUDE_STATES if n in rmap.states)
+    free = tuple(n for n in ("alpha", "dalpha", "int_alpha") if n in rmap.states)
     scale = np.array([d["scale"][n] for n in free])
     return OrbitBound(phases=phases, x0=x0, free=free, max_radius=r, scale=scale,
                       power=spec.stability_power)  # fmt: skip
