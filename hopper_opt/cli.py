@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", metavar="ADDRESS",
                     help="run the points on a Dask cluster (needs dask.distributed)")  # fmt: skip
     sw.add_argument("--omega-max", metavar="SPEED",
-                    help="wheel-speed limit of wheel_speed_bounded (default tune.criterion.omega_max; none: no limit)")  # fmt: skip
+                    help="a motor limit on the peak wheel speed for wheel_speed_bounded (default: none, as the thesis)")  # fmt: skip
     sw.add_argument("--out", type=Path, help="output folder (default results/<problem>/sweep/)")
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=cmd_sweep)

@@ -21,19 +21,19 @@ a ``sweep.csv`` of other columns or other values is an error, never mixed.
 When every point is done ``sweep.csv`` is rewritten in grid order,
 ``sweep.json`` gets the summary and ``sweep.png`` the trade-off figure.
 
-``wheel_speed_bounded`` (the drag wheel's purpose, Sec. 5.4) is true when the
-run reached its horizon, the wheel speed has settled and its peak stays within
-the motor limit:
+``wheel_speed_bounded`` (the drag wheel's purpose, Sec. 5.4: the wheel speed
+does not grow without bound) is true when the run reached its horizon and the
+wheel speed has settled, and, only when a limit is given, its peak stays within
+that motor limit:
 
 * settled: with the gait controller, the wheel speed at the last
   ``SETTLED_STRIDES`` apexes (the same phase of every stride) spans at most
   ``SETTLED_REL`` of its mean magnitude (at least ``SETTLED_FLOOR``); without
   strides, the least-squares drift over the last second (``dbeta_drift``)
   changes the speed by at most that much in that second;
-* within the limit: ``dbeta_peak <= omega_max``, the ``--omega-max`` option or
-  else the problem's ``tune.criterion.omega_max``; without either (or with
-  ``--omega-max none``) no limit is applied (``wheel_speed_within_limit`` is
-  empty).
+* within the limit: ``dbeta_peak <= omega_max`` with ``--omega-max`` (the thesis
+  gives no motor limit; without the option, or with ``--omega-max none``, no
+  limit is applied and ``wheel_speed_within_limit`` is empty).
 
 The Pareto front is the set of points (that reached their horizon) not
 dominated in (``alpha_rms``, ``dbeta_peak``, ``drag_power_mean``), all to be
@@ -865,13 +865,6 @@ def plan_sweep(args) -> SweepPlan:
         if not (math.isfinite(omega_max) and omega_max > 0):
             raise _bad("--omega-max", "must be a positive speed")
         origin = "--omega-max"
-    elif isinstance(prob.tune, dict) and isinstance(prob.tune.get("criterion"), dict):
-        if "omega_max" in prob.tune["criterion"]:
-            try:
-                omega_max = to_si(prob.tune["criterion"]["omega_max"], "rad/s")
-            except UnitError as e:
-                raise _bad(src, f"tune.criterion.omega_max: {e}") from None
-            origin = "tune.criterion.omega_max"
     jobs = getattr(args, "jobs", None)
     if jobs is not None and jobs < 1:
         raise _bad("--jobs", f"{jobs}: at least one process is needed")

@@ -69,12 +69,14 @@ def test_rows_are_the_simulate_runs_and_the_drag_wheel_bounds_the_speed(referenc
     # more drag, lower peak speed (the drag torque grows with the speed squared)
     peaks = [float(r["dbeta_peak"]) for r in rows]
     assert all(np.diff(peaks) < 0)
-    # omega_max = 300 rad/s (tune.criterion): 5e-5 and 1e-4 exceed it, 2e-4 and up do not
+    # no motor limit by default (the thesis gives none): bounded = settled; the peaks of
+    # 5e-5 and 1e-4 are above the 300 rad/s of tune.criterion, 2e-4 and up below
     bounded = [r["wheel_speed_bounded"] == "true" for r in rows]
-    assert bounded == [False, False, False] + [True] * 9
+    assert bounded == [False] + [True] * 11
+    assert all(r["wheel_speed_within_limit"] == "" for r in rows)
     assert float(rows[2]["dbeta_peak"]) > 300 > float(rows[3]["dbeta_peak"])
     summary = json.loads((reference / "sweep.json").read_text())
-    assert summary["complete"] and summary["bounded"]["ranges"] == [[2e-4, 1e-3]]
+    assert summary["complete"] and summary["bounded"]["ranges"] == [[5e-5, 1e-3]]
     # the plain wheel costs no drag power, the largest K_drag least peak speed and power
     assert summary["pareto"]["indices"] == [0, 11] and summary["pareto"]["bounded_indices"] == [11]
     assert (reference / "sweep.png").stat().st_size > 10_000

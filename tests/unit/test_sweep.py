@@ -303,7 +303,7 @@ def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
     assert "case 'drag_pid', not 'rw_pid'" in capsys.readouterr().err
 
 
-def test_the_speed_limit_is_the_tune_criterion_unless_given():
+def test_no_speed_limit_unless_given():
     from hopper_opt.sweep import plan_sweep
 
     def plan(tmp_path, omega_max):
@@ -315,8 +315,8 @@ def test_the_speed_limit_is_the_tune_criterion_unless_given():
         Args.omega_max = omega_max
         return plan_sweep(Args)
 
-    p = plan(Path("unused"), None)
-    assert p.omega_max == 300.0 and p.omega_max_origin == "tune.criterion.omega_max"
+    p = plan(Path("unused"), None)  # the thesis gives none; tune.criterion's is not used
+    assert p.omega_max is None and p.omega_max_origin == "none"
     assert plan(Path("unused"), "none").omega_max is None
     assert plan(Path("unused"), "3000 rpm").omega_max == pytest.approx(100 * math.pi, rel=1e-15)
     assert not Path("unused").exists()  # planning writes nothing
