@@ -87,6 +87,9 @@ TARGET_SIM_SPEEDUP = 50.0
 TARGET_REALTIME = 1000.0
 TARGET_TUNE_SPEEDUP = 10.0
 FEASIBLE = 1e-6  # IPOPT iterates with infeasibility <= this count
+# a criterion "reaches" another within this relative margin: the criterion moves ~100x
+# the relative torque limit, and the limits are checked to ~1e-6 of it
+MATCH_RTOL = 1e-4
 PENALTY = 100.0  # black-box objective: criterion + PENALTY * relative limit violation
 FAILED = 1e3  # black-box objective of a simulation that did not complete
 # hopper-opt's configurations: label, modes on rosenbrock (SimulationOptions.stiff_modes),
@@ -120,7 +123,7 @@ class BenchConfig:
     blackbox_tol: float = 1e-6
     blackbox_dt: float = 1e-4  # output grid on which the black box checks the limits [s]
     check_dt: float = 1e-5  # output grid of the final check of every optimum's limits [s]
-    tune_diagnostics: tuple[str, ...] = ("restart", "fitted_margin", "no_margin")
+    tune_diagnostics: tuple[str, ...] = ("restart", "no_margin")
     scaling_strides: tuple[int, ...] = (1, 2, 4, 8, 16)
     cases: tuple[tuple[str, str], ...] = CASES
 
@@ -142,7 +145,7 @@ CONFIGS = {
     "tiny": BenchConfig(
         name="tiny", sim_horizon=0.5, hopper_tols=(1e-6, 1e-10), peer_tols=(1e-6, 1e-10),
         hopper_configs=HOPPER_CONFIGS[::2], peer_methods=("RK45", "DOP853", "LSODA"), repeats=3,
-        tune_diagnostics=("fitted_margin",), slow_s=0.3, slow_repeats=1,
+        tune_diagnostics=("no_margin",), slow_s=0.3, slow_repeats=1,
         peer_cap_s=2.0, tune_strides=1, tune_horizon=1.0, nm_maxfev=10, de_popsize=2,
         de_maxiter=1, de_polish=False, scaling_strides=(1, 2),
     ),
@@ -172,8 +175,9 @@ def _with_config(prob, stiff_modes: tuple[str, ...], window: int | None):
 
 def _with_dt(prob, dt: float):
     """The same run on a finer output grid, each integrator call as long as before."""
-    s = prob.simulation
-    return _with_sim(prob, dt=dt, window=max(2, int(round(s.window * s.dt / dt))))
+    from .tune import with_output_dt
+
+    return with_output_dt(prob, dt)
 
 
 def _median(xs) -> float:
@@ -675,10 +679,18 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
     total = time.perf_counter() - t_start
     sol = out.solution
     hist = sol.history
-    n = len(hist["objective"])
     t_end = stamps[-1] if stamps else total
-    setup = max(0.0, t_end - sol.wall_time_s)
-    iter_t = [setup + sol.wall_time_s * (i + 1) / n for i in range(n)]
+    # the wall time of every iterate, as it happened (the solves that fit the limit
+    # back-off, and the fine-grid checks between them, included)
+    iter_t = list(stamps) if len(stamps) == len(hist["objective"]) else [t_end] * len(hist["objective"])
+    setup = stamps[0] if stamps else total
+    # when each solve's answer was known: its last iterate plus its fine-grid check,
+    # i.e. the first iterate of the next solve (conservatively), or the end
+    ends, n = [], 0
+    for r in out.resim.get("limit_refinements", []):
+        n += r["iterations"]
+        ends.append(iter_t[n] if n < len(iter_t) else total)
+    solves = [{**r, "known_at_s": t} for r, t in zip(out.resim.get("limit_refinements", []), ends)]
     try:
         timing = parse_ipopt_timing(log.read_text())
     except OSError:
@@ -700,7 +712,7 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
         "constraints": sol.n_constraints,
         "jac_nnz": sol.jac_nnz,
         "iter_time_s": iter_t,
-        "iter_callback_time_s": stamps,
+        "solves": solves,
         "objective": list(hist["objective"]),
         "infeasibility": list(hist["infeasibility"]),
         "ipopt_timing": timing,
@@ -708,13 +720,13 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
 
 
 def hopper_time_to(h: dict[str, Any], value: float) -> float | None:
-    """When hopper-opt's tuning first reaches ``value``: the first feasible iterate
-    at or below it (iterations mapped linearly over IPOPT's wall time, after the
-    set-up), else its total time if the re-simulated optimum is at or below it."""
-    for t, f, inf in zip(h["iter_time_s"], h["objective"], h["infeasibility"]):
-        if inf <= FEASIBLE and f <= value:
-            return t
-    if h["criterion_sim"] <= value:
+    """When hopper-opt's tuning first reaches ``value`` (to MATCH_RTOL): the time its
+    first solve whose re-simulation is within the stated limits (fine grid) and at
+    or below the value was known, else its total time if its answer is."""
+    for r in h.get("solves", []):
+        if r["within_limits"] and r["criterion_sim"] is not None and r["criterion_sim"] <= value * (1 + MATCH_RTOL):
+            return r["known_at_s"]
+    if h["criterion_sim"] <= value * (1 + MATCH_RTOL):
         return h["total_s"]
     return None
 
@@ -766,18 +778,16 @@ class _BlackBox:
 def fine_check(prob, spec, gains: dict[str, float], t0: float, t1: float, dt: float) -> dict[str, Any]:
     """The criterion and the peak |beta'|, |tau_rw| over [t0, t1] on an output grid of dt
     (the continuous-time peaks to ~1e-7 relative at 1e-5 s, measured), at the problem's
-    tolerance."""
-    from .tune import _resimulate, criterion_of_run, criterion_values
+    tolerance: tune.limit_peaks, the tuner's own check."""
+    from .tune import limit_peaks
 
-    res = _resimulate(_with_dt(prob, dt), gains | criterion_values(spec), t1)
-    if not res.ok:
-        return {"ok": False, "stop_reason": res.run.stop_reason}
-    c = criterion_of_run(res, t0, t1)
+    c = limit_peaks(prob, spec, gains, t0, t1, dt)
+    if not c["ok"]:
+        return {"ok": False, "stop_reason": c["stop_reason"]}
     return {
-        "ok": True, "dt": dt, **c,
-        "tau_rw_rel": c["tau_rw_peak"] / spec.tau_max, "dbeta_rel": c["dbeta_peak"] / spec.omega_max,
-        "within_stated_limits": bool(c["tau_rw_peak"] <= spec.tau_max * (1 + 1e-6)
-                                     and c["dbeta_peak"] <= spec.omega_max * (1 + 1e-6)),
+        "ok": True, "dt": dt, "criterion": c["criterion"], "dbeta_peak": c["dbeta_peak"],
+        "tau_rw_peak": c["tau_rw_peak"], "tau_rw_rel": c["tau_max"], "dbeta_rel": c["omega_max"],
+        "within_stated_limits": bool(c["tau_max"] <= 1 + 1e-6 and c["omega_max"] <= 1 + 1e-6),
     }  # fmt: skip
 
 
@@ -878,18 +888,9 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
         "criterion_rel_diff": abs(tt["problem_fine"][1] / tt["blackbox"][1] - 1),
     }  # fmt: skip
     margin = OcpOptions().limit_margin
-    # the limits the tuner's optimum actually uses: its re-simulated peak where it is within
-    # 10 back-offs of a limit (an active limit), the stated limit elsewhere
-    used = []
-    for key, lim in (("dbeta_peak", spec.omega_max), ("tau_rw_peak", spec.tau_max)):
-        p = hopper_fine.get(key)
-        used.append(min(lim, p) if p is not None and p >= lim * (1 - 10 * margin) else lim)
-    limit_sets = [
-        ("stated", (spec.omega_max, spec.tau_max), "limits as stated"),
-        ("nlp_backoff", (spec.omega_max * (1 - margin), spec.tau_max * (1 - margin)),
-         f"limits -{100 * margin:g} %, the NLP's bound"),
-        ("hopper_used", tuple(used), "limits at hopper-opt's re-simulated peaks"),
-    ]  # fmt: skip
+    # the black boxes get the limits as stated, the tuner's own (it fits its back-off to
+    # its re-simulated peaks, so that it uses them as stated too)
+    limit_sets = [("stated", (spec.omega_max, spec.tau_max), "limits as stated")]
     rows = []
     for key, limits, desc in limit_sets:
         for method in ("Nelder-Mead", "differential_evolution"):
@@ -913,7 +914,7 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
         "horizon_s": [t0, t1],
         "variables": {n: list(v) for n, v in spec.variables.items()},
         "limits": {"omega_max": spec.omega_max, "tau_max": spec.tau_max},
-        "nlp_limit_margin": margin,
+        "nlp_limit_margin": margin,  # the initial back-off, before the fit to the peaks
         "criterion_start": empirical,
         "hopper_s": h["total_s"],
         "hopper_ipopt_s": h["ipopt_s"],
@@ -930,6 +931,7 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
         "hopper_fine_check": hopper_fine,
         "hopper_ipopt_timing": h["ipopt_timing"],
         "hopper_trace": hopper_trace,
+        "hopper_solves": h["solves"],
         "blackbox_tolerance": bb_tol,
         "penalty": f"criterion + {PENALTY:g} * (max(0, |dbeta|_max/omega_lim - 1) + max(0, |tau_rw|_max/tau_lim - 1)); {FAILED:g} for a run that does not complete",
         "blackbox": rows,
@@ -954,24 +956,18 @@ def _tune_with_margin(pf, spec, log: Path, margin: float) -> dict[str, Any]:
 
 
 def _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin) -> list[dict]:
-    """Why the tuner's optimum differs from the black boxes' (not hopper-opt configurations):
-    IPOPT restarted from a black-box optimum; the back-off set to the tuner's measured
-    overshoot between its check points (so that its re-simulated peak meets the stated
-    limit); no back-off."""
+    """How the tuner's optimum depends on where it starts (not hopper-opt configurations):
+    IPOPT restarted from the best black-box optimum; no initial back-off below the
+    limits (the fitted one then comes from above)."""
     out = []
     runs = []
-    bb = next((r for r in rows if r["limit_set"] == "hopper_used" and r["best_gains"]), None)
-    if bb is not None:
+    ok = [r for r in rows if r["limit_set"] == "stated" and r["best_gains"]]
+    if ok:
+        bb = min(ok, key=lambda r: r["best_criterion"])
         g = bb["best_gains"]
         sp = dataclasses.replace(spec, variables={n: (v[0], v[1], g[n]) for n, v in spec.variables.items()})
         runs.append(("restart", f"IPOPT started from {bb['method']}'s optimum", sp, margin))
-    p, lim = hopper_fine.get("tau_rw_peak"), spec.tau_max
-    if p:
-        # node bound (1 - m) lim gave the peak p; the bound that gives lim: (1 - m) lim * lim / p
-        m_fit = 1 - (1 - margin) * lim / p
-        runs.append(("fitted_margin", f"back-off {m_fit:.3g} (the overshoot measured between check points)",
-                     spec, m_fit))  # fmt: skip
-    runs.append(("no_margin", "no back-off", spec, 0.0))
+    runs.append(("no_margin", "no initial back-off (the fit starts above the limits)", spec, 0.0))
     for key, desc, sp, m in [r for r in runs if r[0] in cfg.tune_diagnostics]:
         say(f"tuning: diagnostic, {desc}")
         try:
@@ -1063,13 +1059,10 @@ def assess(sim, tun, sca) -> list[dict[str, Any]]:
             f"{r['method']}: best {_fmt(r['best_criterion'], '.5g')} after {_fmt(r['time_s'])} s, "
             f"hopper-opt after {_fmt(r['hopper_time_to_match_s'])} s -> "
             f"{_fmt(r['speedup'], '.1f')}x" for r in primary)
-        + f" (hopper-opt's optimum {tun['hopper_criterion']:.5g} after {tun['hopper_s']:.1f} s total, "
-          f"{tun['hopper_ipopt_s']:.1f} s in IPOPT, |tau_rw| peak {_fmt(hf.get('tau_rw_rel'), '.5f')} of "
-          "tau_max)"
-        + "".join(
-            f"; {r['method']}: best {_fmt(r['best_criterion'], '.5g')} after {_fmt(r['time_s'])} s, "
-            f"hopper-opt after {_fmt(r['hopper_time_to_match_s'])} s -> {_fmt(r['speedup'], '.1f')}x"
-            for r in tun["blackbox"] if r["limit_set"] != "stated"),
+        + f" (reached: to {MATCH_RTOL:g} relative; hopper-opt's optimum {tun['hopper_criterion']:.5g} "
+          f"after {tun['hopper_s']:.1f} s total, {tun['hopper_ipopt_s']:.1f} s in IPOPT over "
+          f"{len(tun.get('hopper_solves') or [1])} solves, |tau_rw| peak {_fmt(hf.get('tau_rw_rel'), '.7f')} of "
+          "tau_max)",
     })  # fmt: skip
     slope = sca["loglog_slope"]
     rows = sca["rows"]
@@ -1099,6 +1092,8 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def report_md(data: dict[str, Any]) -> str:
+    from .tune import LIMIT_GAP
+
     m, sim, tun, sca = data["machine"], data["simulation_detail"], data["tuning"], data["scaling_detail"]
     L = [
         "# hopper-opt benchmarks",
@@ -1275,11 +1270,15 @@ def report_md(data: dict[str, Any]) -> str:
         f"{tun['hopper_criterion']:.6g} re-simulated ({tun['hopper_objective_ocp']:.6g} in the NLP); "
         "gains " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items())
         + f"; verdict: {tun['hopper_message']}.  The NLP holds the limits at its nodes and inner RK4 "
-        f"steps with a {100 * tun['nlp_limit_margin']:g} % back-off; re-simulated, |tau_rw| peaks at "
-        f"{_fmt(hg.get('tau_rw_peak'), '.6g')} N m on the {1e3 * bt['problem_dt']:g} ms output grid and at "
-        f"{_fmt(hf.get('tau_rw_peak'), '.6g')} N m on a {bt['check_dt']:g} s grid "
-        f"({_fmt(100 * (1 - hf.get('tau_rw_rel', math.nan)), '.4f')} % below tau_max), |dbeta| at "
-        f"{_fmt(hf.get('dbeta_peak'), '.5g')} rad/s.",
+        f"steps, first {100 * tun['nlp_limit_margin']:g} % below them; each solve is re-simulated on a "
+        "fine grid and, while an active limit's peak is over it or more than "
+        f"{LIMIT_GAP:g} below, re-solved warm with the bound scaled by limit/peak (solves: "
+        + "; ".join(f"{r['iterations']} iterations, tau bound {r['bound_factors'].get('tau_max', math.nan):.7f} "
+                    f"-> peak {_fmt((r['peak_ratios'] or {}).get('tau_max'), '.7f')}, criterion "
+                    f"{_fmt(r['criterion_sim'], '.6g')}" for r in tun.get("hopper_solves") or [])
+        + f"); the answer's |tau_rw| peaks at {_fmt(hg.get('tau_rw_peak'), '.6g')} N m on the "
+        f"{1e3 * bt['problem_dt']:g} ms output grid and at {_fmt(hf.get('tau_rw_peak'), '.7g')} N m on a "
+        f"{bt['check_dt']:g} s grid, |dbeta| at {_fmt(hf.get('dbeta_peak'), '.5g')} rad/s.",
         "",
         "Black box: each evaluation is an event simulation over the tuning horizon at "
         f"rtol = atol = {bt['blackbox_tol']:g} on a {bt['blackbox_dt']:g} s output grid "
@@ -1294,9 +1293,9 @@ def report_md(data: dict[str, Any]) -> str:
         f"limit between samples: the `fine check` column gives every optimum's peak on a {bt['check_dt']:g} s "
         "grid (the continuous-time peak to ~1e-8) relative to the limit the optimum was given.  Best "
         "criterion: the best feasible evaluation, then re-simulated at the problem's tolerance.  time_s: "
-        "when the method found its best; total: when it stopped.  Three sets of limits: as stated (the "
-        "target), backed off as the NLP's bound, and at the peaks hopper-opt's optimum reaches "
-        "(the same use of the limits as the tuner: the optimisers compared on one problem).",
+        "when the method found its best; total: when it stopped.  hopper_time_to_match_s: when hopper-opt "
+        f"had a solve within the limits whose criterion is at most the black box's best (+{MATCH_RTOL:g} "
+        "relative, what the 1e-6 resolution of the limit check is worth in criterion).",
         "",
     ]
     L += _table(
@@ -1440,36 +1439,18 @@ def _tune_reading(tun: dict[str, Any]) -> str:
         rs = [r for r in rows if r["limit_set"] == limit_set]
         return min(rs, key=lambda r: r["best_criterion"]) if rs else None
 
-    stated, backoff, used = best("stated"), best("nlp_backoff"), best("hopper_used")
+    stated = best("stated")
     if stated is not None:
-        rel = (hc - stated["best_criterion"]) / hc
+        rel = (hc - stated["best_criterion"]) / stated["best_criterion"]
         parts.append(
-            f"with the limits as stated the black boxes reach {stated['best_criterion']:.6g} "
-            f"({stated['method']}), {100 * abs(rel):.2f} % " + ("below" if rel > 0 else "above")
-            + f" hopper-opt's {hc:.6g}; hopper-opt's optimum keeps its torque peak "
-            f"{100 * (1 - hf.get('tau_rw_rel', math.nan)):.3f} % below tau_max (the NLP's back-off, less "
-            "what the continuous peak overshoots its check points), where the criterion is steep")
+            f"with the limits as stated the black boxes' best is {stated['best_criterion']:.6g} "
+            f"({stated['method']}); hopper-opt's is {hc:.6g} ({rel:+.1e} relative), its torque peak "
+            f"{_fmt(hf.get('tau_rw_rel'), '.7f')} of tau_max on the fine grid")
     restart = next((d for d in tun.get("diagnostics") or [] if d.get("key") == "restart"
                     and d.get("criterion_sim") is not None), None)  # fmt: skip
-    if used is not None:
-        rel = (hc - used["best_criterion"]) / hc
-        txt = (f"given the limits hopper-opt's optimum itself reaches, they find "
-               f"{used['best_criterion']:.6g} ({used['method']}), {100 * abs(rel):.2f} % "
-               + ("below" if rel > 0 else "above") + " it")  # fmt: skip
-        if rel > 0 and restart is not None:
-            back = abs(restart["criterion_sim"] / hc - 1) < 1e-6
-            txt += (
-                "; IPOPT started from that optimum "
-                + (f"returns to its own ({restart['criterion_sim']:.6g}, {restart['iterations']} iterations)"
-                   if back else f"ends at {restart['criterion_sim']:.6g}")
-                + (": not a local optimum of the NLP but the NLP's problem itself, whose limits are held "
-                   "at its nodes and RK4 steps, points that move with the phase durations, so that its "
-                   "feasible set is not a level set of the continuous-time peak" if back else ""))
-        parts.append(txt)
-    if backoff is not None:
-        parts.append(
-            f"held to the NLP's bound in continuous time they find {backoff['best_criterion']:.6g}, "
-            + ("above" if backoff["best_criterion"] > hc else "below") + f" hopper-opt's {hc:.6g}")
+    if restart is not None:
+        parts.append(f"IPOPT started from that optimum ends at {restart['criterion_sim']:.6g} "
+                     f"({restart['iterations']} iterations)")  # fmt: skip
     for d in tun.get("diagnostics") or []:
         if d.get("criterion_sim") is None or d.get("key") == "restart":
             continue

@@ -105,6 +105,10 @@ class OcpSolution:
     log: str = ""
     # the orbit bound at the solution: ||.||-power bound and RK4 monodromy's radius
     orbit: dict = field(default_factory=dict)
+    limit_factors: dict[str, float] = field(default_factory=dict)  # |limit| <= f * bound held
+    w: np.ndarray | None = None  # the primal and dual optimum (for a warm start)
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
 
 
 def rk4_interval(f: ca.Function, nx: int, npar: int, steps: int) -> ca.Function:
@@ -231,6 +235,8 @@ class MultiPhaseOcp:
     def _build(self) -> None:
         opt, phases = self.options, self.phases
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+        self._limit_rows: dict[str, list[int]] = {}  # rows of g that hold each path limit
+        self._solvers: dict[str, ca.Function] = {}  # IPOPT solvers by their options
         self.idx: dict[str, object] = {}
         names = list(self.decision)
         # decision parameters scaled to [0, 1] between their bounds (K_drag ~ 1e-4
@@ -358,6 +364,8 @@ class MultiPhaseOcp:
         N1, n_in = xs.shape[1], Sn.shape[1]
         for name, fn in self.path.items():
             b = self.path_bounds[name] * (1 - self.options.limit_margin)
+            rows = self._limit_rows.setdefault(name, [])
+            rows.extend(range(len(lbg), len(lbg) + N1 + n_in))
             g.append(ca.vec(fn.map(N1)(xs, ca.repmat(Pk, 1, N1))))
             lbg += [-b] * N1
             ubg += [b] * N1
@@ -456,8 +464,16 @@ class MultiPhaseOcp:
                 x = np.concatenate([xr, [x[-1]]])
         return np.concatenate(parts)
 
-    def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None) -> OcpSolution:
-        """Solve with IPOPT (exact Hessian, MUMPS); never raises on a failed solve."""
+    def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None,
+              limit_factors: dict[str, float] | None = None,
+              warm: OcpSolution | None = None) -> OcpSolution:  # fmt: skip
+        """Solve with IPOPT (exact Hessian, MUMPS); never raises on a failed solve.
+
+        ``limit_factors``: name -> f, hold |limit| <= f * bound at the nodes and inner
+        steps instead of (1 - limit_margin) * bound.  ``warm``: an earlier solution
+        of this NLP to start from (its primal and dual values, IPOPT's warm start).
+        The solver is built once per set of options and kept.
+        """
         history: dict[str, list[float]] = {"objective": [], "infeasibility": []}
         opts = {
             "ipopt.print_level": 5,
@@ -467,12 +483,23 @@ class MultiPhaseOcp:
             "print_time": False,
         }
         opts.update(ipopt or {})
-        cb = _Recorder(history, callback, self)
-        opts["iteration_callback"] = cb
-        nlp = {"x": self.w, "f": self.J, "g": self.g}
-        solver = ca.nlpsol("tune", "ipopt", nlp, opts)
+        if warm is not None:
+            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+                         "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
+                         "ipopt.warm_start_slack_bound_push": 1e-9})  # fmt: skip
+        key = repr(sorted(opts.items()))
+        if key not in self._solvers:  # the callback is kept alive with its solver
+            cb = _Recorder(history, callback, self)
+            nlp = {"x": self.w, "f": self.J, "g": self.g}
+            self._solvers[key] = (ca.nlpsol("tune", "ipopt", nlp, opts | {"iteration_callback": cb}), cb)
+        solver, cb = self._solvers[key]
+        lbg, ubg = self.limit_bounds(limit_factors)
+        cb.history, cb.user, cb.lbg, cb.ubg = history, callback, lbg, ubg
         t0 = time.perf_counter()
-        res = solver(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+        args = {"x0": w0, "lbx": self.lbw, "ubx": self.ubw, "lbg": lbg, "ubg": ubg}
+        if warm is not None:
+            args.update({"x0": warm.w, "lam_x0": warm.lam_x, "lam_g0": warm.lam_g})
+        res = solver(**args)
         wall = time.perf_counter() - t0
         st = solver.stats()
         wopt = np.asarray(res["x"]).ravel()
@@ -484,7 +511,7 @@ class MultiPhaseOcp:
         # d J / d p = -lam_u / (upper - lower) for the scaled parameters u
         lam = np.asarray(res["lam_x"]).ravel()[: len(self.names)] / self.p_span
         gval = np.asarray(res["g"]).ravel()
-        viol = np.maximum(self.lbg - gval, 0) + np.maximum(gval - self.ubg, 0)
+        viol = np.maximum(lbg - gval, 0) + np.maximum(gval - ubg, 0)
         bviol = np.maximum(self.lbw - wopt, 0) + np.maximum(wopt - self.ubw, 0)
         limits = {k: float(fn(wopt)) / self.path_bounds[k] for k, fn in self._limits.items()}
         orbit = {}
@@ -515,7 +542,24 @@ class MultiPhaseOcp:
             else -1,
             hess_nnz=-1,
             orbit=orbit,
+            limit_factors={k: (limit_factors or {}).get(k, 1 - self.options.limit_margin)
+                           for k in self.path_bounds},  # fmt: skip
+            w=wopt,
+            lam_x=np.asarray(res["lam_x"]).ravel(),
+            lam_g=np.asarray(res["lam_g"]).ravel(),
         )
+
+    def limit_bounds(self, factors: dict[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """lbg, ubg with the path limits held at factor * bound (others unchanged)."""
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        for name, f in (factors or {}).items():
+            if name not in self._limit_rows:
+                raise KeyError(f"no path limit {name!r}; the limits are {', '.join(self._limit_rows)}")
+            if not 0 < f <= 1.01:
+                raise ValueError(f"limit factor {name} = {f:g} must be in (0, 1.01]")
+            rows = np.asarray(self._limit_rows[name], int)
+            lbg[rows], ubg[rows] = -f * self.path_bounds[name], f * self.path_bounds[name]
+        return lbg, ubg
 
 
 def _has(solver, name: str) -> bool:
@@ -532,6 +576,7 @@ class _Recorder(ca.Callback):
     def __init__(self, history, user, ocp):
         ca.Callback.__init__(self)
         self.history, self.user, self.ocp = history, user, ocp
+        self.lbg, self.ubg = ocp.lbg, ocp.ubg  # the bounds of the solve under way
         self.nx, self.ng = ocp.w.numel(), ocp.g.numel()
         self.construct("recorder", {})
 
@@ -563,7 +608,7 @@ class _Recorder(ca.Callback):
         gv = np.asarray(d["g"]).ravel()
         inf = float(
             max(
-                (np.maximum(self.ocp.lbg - gv, 0) + np.maximum(gv - self.ocp.ubg, 0)).max(
+                (np.maximum(self.lbg - gv, 0) + np.maximum(gv - self.ubg, 0)).max(
                     initial=0
                 ),
                 0,

@@ -77,6 +77,8 @@ class TuneSpec:
     duration_tol: float
     max_spectral_radius: float | None = None  # bound on the tuned loop's Floquet multipliers
     stability_power: int = 64
+    limit_check_dt: float = 1e-5  # s: output grid on which the re-simulated limits are checked
+    limit_refinements: int = 3  # re-solves that fit the limit back-off to the measured peaks
 
 
 def parse_tune(problem_file, src: str) -> TuneSpec:
@@ -214,10 +216,18 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
     ):
         raise _err(src, "tune.ipopt", "expected a mapping of IPOPT option names to values")
     rs = raw.get("resimulation") or {}
-    if not isinstance(rs, dict) or [k for k in rs if k not in ("state_tol", "duration_tol")]:
-        raise _err(src, "tune.resimulation", "expected a mapping with state_tol and duration_tol")
+    rk = ("state_tol", "duration_tol", "limit_check_dt", "limit_refinements")
+    if not isinstance(rs, dict) or [k for k in rs if k not in rk]:
+        raise _err(src, "tune.resimulation", f"expected a mapping with {', '.join(rk)}")
     state_tol = _number(src, "tune.resimulation.state_tol", rs.get("state_tol", 1e-3), "1")
     duration_tol = _number(src, "tune.resimulation.duration_tol", rs.get("duration_tol", 1e-4), "s")
+    check_dt = _number(src, "tune.resimulation.limit_check_dt", rs.get("limit_check_dt", 1e-5), "s")
+    if not 1e-7 <= check_dt <= prob.simulation.dt:
+        raise _err(src, "tune.resimulation.limit_check_dt",
+                   f"must be in [1e-7, {prob.simulation.dt:g}] s (at most the case's output step)")  # fmt: skip
+    refinements = rs.get("limit_refinements", 3)
+    if isinstance(refinements, bool) or not isinstance(refinements, int) or not 0 <= refinements <= 10:
+        raise _err(src, "tune.resimulation.limit_refinements", "expected a whole number from 0 to 10")
     max_rho, power = _parse_stability(src, raw.get("stability"), prob, variables)
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
@@ -225,7 +235,8 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         strides=strides, time=time, periodic=periodic,
         intervals={"flight": dv["flight"], "stance": dv["stance"]}, steps=dv["steps"],
         ipopt=dict(ipopt), state_tol=state_tol, duration_tol=duration_tol,
-        max_spectral_radius=max_rho, stability_power=power,
+        max_spectral_radius=max_rho, stability_power=power, limit_check_dt=check_dt,
+        limit_refinements=refinements,
     )  # fmt: skip
 
 
@@ -373,6 +384,88 @@ def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult
     return simulate_problem(prob, overrides=gains)
 
 
+def with_output_dt(prob: Problem, dt: float) -> Problem:
+    """The same case on an output grid of dt [s], each integrator call as long as before
+    (the integration itself, and so every state, is unchanged: only what is sampled)."""
+    s = prob.simulation
+    sim = dataclasses.replace(s, dt=dt, window=max(2, int(round(s.window * s.dt / dt))))
+    return dataclasses.replace(prob, simulation=sim)
+
+
+def limit_peaks(prob: Problem, spec: TuneSpec, gains: dict[str, float], t0: float, t1: float,
+                dt: float | None = None) -> dict[str, Any]:  # fmt: skip
+    """The criterion and the peaks of |beta'| [rad/s] and |tau_rw| [N m] over [t0, t1]
+    of the event simulation with these gains, sampled every dt (default
+    ``spec.limit_check_dt``; at 1e-5 s the sampled peaks are within ~1e-7 of the
+    continuous ones on the locomotion case, while the 1 ms output grid misses ~1.5e-4)."""
+    dt = spec.limit_check_dt if dt is None else dt
+    res = _resimulate(with_output_dt(prob, dt), gains | criterion_values(spec), t1)
+    if not res.ok:
+        return {"ok": False, "dt": dt, "stop_reason": res.run.stop_reason}
+    c = criterion_of_run(res, t0, t1)
+    return {"ok": True, "dt": dt, **c, "omega_max": c["dbeta_peak"] / spec.omega_max,
+            "tau_max": c["tau_rw_peak"] / spec.tau_max}  # fmt: skip
+
+
+LIMIT_AIM = 3e-7  # a re-solve aims the re-simulated peak of an active limit this far below it
+LIMIT_GAP = 3e-6  # and accepts a peak within this much below it
+
+
+def _refined_bounds(sol: OcpSolution, peaks: dict[str, Any]) -> dict[str, float]:
+    """New bound factors for the limits that are active at the nodes but whose
+    re-simulated peak (relative to the limit) is above it or more than LIMIT_GAP
+    below it: f' = f (1 - LIMIT_AIM) / peak (the overshoot between the check points
+    measured, then taken off)."""
+    new = {}
+    for name, f in sol.limit_factors.items():
+        active = sol.limits[name] > f * (1 - 1e-4)
+        p = peaks[name]
+        if active and not 1 - LIMIT_GAP <= p <= 1:
+            new[name] = min(1.0, f * (1 - LIMIT_AIM) / p)
+    return new
+
+
+def _solve_within_limits(ocp: MultiPhaseOcp, w0, ip: dict, progress, prob: Problem,
+                         spec: TuneSpec, t0: float, t1: float):  # fmt: skip
+    """IPOPT, then up to ``spec.limit_refinements`` warm-started re-solves whose bound
+    factors are fitted to the re-simulated peaks (fine grid), so that the stated
+    limits are met, not a fixed back-off below them.  Returns the best solution
+    whose re-simulation stays within the limits (else the last), with the
+    iteration history and IPOPT time of all the solves, and a record per solve."""
+    sols, records = [], []
+    sol = ocp.solve(w0, ip, callback=progress)
+    for k in range(spec.limit_refinements + 1):
+        peaks = limit_peaks(prob, spec, sol.params, t0, t1)
+        within = bool(peaks["ok"] and peaks["omega_max"] <= 1 + 1e-6 and peaks["tau_max"] <= 1 + 1e-6)
+        records.append({
+            "solve": k, "status": sol.status, "iterations": sol.iterations, "ipopt_s": sol.wall_time_s,
+            "bound_factors": dict(sol.limit_factors), "node_ratios": dict(sol.limits),
+            "objective_ocp": sol.objective, "criterion_sim": peaks.get("criterion"),
+            "peak_ratios": {n: peaks.get(n) for n in sol.limit_factors}, "within_limits": within,
+            "gains": {_short(n) if n != "K_drag" else n: v for n, v in sol.params.items()},
+        })  # fmt: skip
+        sols.append((sol, peaks, within and sol.success))
+        new = _refined_bounds(sol, peaks) if sol.success and peaks["ok"] else {}
+        if not new or k == spec.limit_refinements:
+            break
+        ipk = dict(ip)
+        if "ipopt.output_file" in ipk:  # one log per solve: ipopt.log, ipopt.1.log, ...
+            f = Path(ipk["ipopt.output_file"])
+            ipk["ipopt.output_file"] = str(f.with_name(f"{f.stem}.{k + 1}{f.suffix}"))
+        sol = ocp.solve(w0, ipk, callback=progress, limit_factors=sol.limit_factors | new, warm=sol)
+    good = [i for i, x in enumerate(sols) if x[2]]
+    best = min(good, key=lambda i: sols[i][1]["criterion"]) if good else len(sols) - 1
+    chosen, peaks, _ = sols[best]
+    history = {key: [v for s, _, _ in sols for v in s.history[key]] for key in chosen.history}
+    chosen = dataclasses.replace(
+        chosen, history=history, iterations=sum(s.iterations for s, _, _ in sols),
+        wall_time_s=sum(s.wall_time_s for s, _, _ in sols),
+    )  # fmt: skip
+    for i, r in enumerate(records):
+        r["chosen"] = i == best
+    return chosen, peaks, records
+
+
 def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: list[Phase],
               h_lambda: float = 1.0) -> tuple[int, float]:  # fmt: skip
     """RK4 steps per shooting interval that resolve the stiffest closed loop the
@@ -433,11 +526,17 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
                         orbit=orbit)  # fmt: skip
     w0 = ocp.guess([p.duration_guess for p in phases])
     ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
-    sol = ocp.solve(w0, ip, callback=progress)
+    sol, peaks, refinements = _solve_within_limits(ocp, w0, ip, progress, prob, spec, t0, t1)
     empirical = criterion_of_run(base, t0, t1)
     tuned_res = _resimulate(prob, sol.params | criterion_values(spec), t1)
     resim = check_resimulation(ocp, sol, tuned_res, spec, t0, t1 - t0)
+    resim["limit_check_dt"] = spec.limit_check_dt
+    resim["limit_refinements"] = refinements
     msgs = []
+    if peaks["ok"]:  # the peaks on the fine grid (the output grid's miss the ones between)
+        resim["dbeta_peak"], resim["tau_rw_peak"] = peaks["dbeta_peak"], peaks["tau_rw_peak"]
+    else:
+        msgs.append(f"the fine-grid limit check did not complete: {peaks['stop_reason']}")
     if not sol.success:
         msgs.append(f"IPOPT ended with {sol.status}")
     for name, ratio in sol.limits.items():
@@ -724,11 +823,15 @@ def run_tune(args) -> int:
             active.append(f"{_short(n) if n != 'K_drag' else n} = lower bound {lo:g}")
         if abs(v - hi) <= tol:
             active.append(f"{_short(n) if n != 'K_drag' else n} = upper bound {hi:g}")
-    margin = OcpOptions().limit_margin
     for name, ratio in sol.limits.items():
-        if ratio > 1 - margin - 1e-4:  # held there with the back-off
+        f = sol.limit_factors.get(name, 1.0)
+        if ratio > f * (1 - 1e-4):  # held at its bound there
             what = "dbeta" if name == "omega_max" else "tau_rw"
-            active.append(f"{name} (|{what}| reaches {ratio:.6f} of the limit at the nodes and inner RK4 steps, {1 - margin:g} allowed there)")
+            peak = out.resim["dbeta_peak" if name == "omega_max" else "tau_rw_peak"]
+            lim = spec.omega_max if name == "omega_max" else spec.tau_max
+            active.append(f"{name} (|{what}| reaches {ratio:.6f} of the limit at the nodes and inner RK4 "
+                          f"steps, {f:.6f} allowed there; {peak / lim:.6f} re-simulated on a "
+                          f"{spec.limit_check_dt:g} s grid)")  # fmt: skip
     report = {
         "status": sol.status,
         "ok": out.ok,

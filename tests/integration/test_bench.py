@@ -145,7 +145,11 @@ def test_bench_checks_every_optimum_on_the_same_fine_grid(bench):
     _, data = bench
     tun = data["tuning"]
     lim = tun["limits"]
-    assert {r["limit_set"] for r in tun["blackbox"]} == {"stated", "nlp_backoff", "hopper_used"}
+    assert {r["limit_set"] for r in tun["blackbox"]} == {"stated"}
+    solves = tun["hopper_solves"]
+    assert solves and sum(r["chosen"] for r in solves) == 1
+    assert sum(r["iterations"] for r in solves) == tun["hopper_iterations"]
+    assert all(0 < r["known_at_s"] <= tun["hopper_s"] for r in solves)
     for r in tun["blackbox"]:
         if r["best_gains"] is None:
             continue

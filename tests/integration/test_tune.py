@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 from hopper_opt.cli import main
+from hopper_opt.problem import load_problem
+from hopper_opt.tune import LIMIT_GAP, limit_peaks, parse_tune
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,6 +30,22 @@ def test_tune_then_compare(tmp_path, short_locomotion):
     # the OCP's criterion and the event simulator's agree (RK4 against erk at 1e-10)
     assert rs["criterion_ocp"] == pytest.approx(rs["criterion_sim"], rel=1e-3)
     assert rep["criterion_tuned_resimulated"] < 0.8 * rep["criterion_empirical"]
+    # the back-off below the motor limits is fitted to the re-simulated peaks: the answer
+    # uses the active torque limit to within LIMIT_GAP, below the first solve's criterion
+    ref = rs["limit_refinements"]
+    assert sum(r["chosen"] for r in ref) == 1 and len(ref) <= 4
+    ch = next(r for r in ref if r["chosen"])
+    assert ch["within_limits"] and ch["gains"] == rep["tuned"]
+    assert 1 - LIMIT_GAP <= ch["peak_ratios"]["tau_max"] <= 1 + 1e-6
+    assert ch["criterion_sim"] < ref[0]["criterion_sim"]
+    # and the limits hold on a grid finer than the one they were fitted on
+    pf = load_problem(prob)
+    spec = parse_tune(pf, str(prob))
+    g = {"wheel." + k if k != "K_drag" else k: v for k, v in rep["tuned"].items()}
+    h = rep["horizon"]
+    fine = limit_peaks(pf.cases[spec.case], spec, g, h["t0"], h["t1"], dt=4e-6)
+    assert fine["ok"] and fine["tau_max"] <= 1 + 1e-6 and fine["omega_max"] <= 1 + 1e-6
+    assert fine["tau_rw_peak"] == pytest.approx(rs["tau_rw_peak"], rel=1e-6)
     assert (out / "ipopt.log").stat().st_size > 0
     assert (out / "convergence.png").exists() and (out / "ocp_vs_resimulation.png").exists()
     # the fragment loads back into simulate
