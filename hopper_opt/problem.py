@@ -302,7 +302,13 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
         raise _err(
             src, pfx + "disturbance.tau_d", "a disturbance torque is only defined for the pendulum"
         )
-    sim = _section(src, pfx + "simulation", top.get("simulation"), SIMULATION)
+    sim_raw = top.get("simulation")
+    stiff: tuple[str, ...] = ()
+    if isinstance(sim_raw, dict) and "stiff_modes" in sim_raw:
+        sim_raw = dict(sim_raw)
+        stiff = _stiff_modes(src, pfx + "simulation.stiff_modes", sim_raw.pop("stiff_modes"), model)
+    sim = _section(src, pfx + "simulation", sim_raw, SIMULATION)
+    sim["stiff_modes"] = stiff
     if sim["horizon"] > MAX_HORIZON:
         raise _err(
             src,
@@ -335,6 +341,22 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
         disturbance=dist, simulation=SimulationOptions(**sim), outputs=outputs,
         tune=top.get("tune"), raw=top,
     )  # fmt: skip
+
+
+MODES = {"monopod": ("flight", "stance"), "pendulum": ("free",)}
+
+
+def _stiff_modes(src: str, path: str, v: Any, model: str) -> tuple[str, ...]:
+    """``simulation.stiff_modes``: the modes integrated by rosenbrock (a list of names)."""
+    modes = MODES[model]
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list) or not all(isinstance(m, str) for m in v):
+        raise _err(src, path, f"expected a list of mode names from {', '.join(modes)}")
+    bad = [m for m in v if m not in modes]
+    if bad:
+        raise _err(src, path, f"{bad[0]!r} is not a mode of the {model}; its modes are {', '.join(modes)}")
+    return tuple(dict.fromkeys(v))
 
 
 def _check_initial_monopod(src: str, path: str, s: dict, phase: str, params: dict) -> None:

@@ -148,6 +148,7 @@ def _rows(prob, spec) -> list[tuple[str, Any, str]]:
             add(f"controllers.{name}", schema, prob.controllers[name])
     add("disturbance", DISTURBANCE, prob.disturbance)
     add("simulation", SIMULATION, {k: getattr(prob.simulation, k) for k in SIMULATION})
+    rows.append(("simulation.stiff_modes", list(prob.simulation.stiff_modes), "-"))
     add("outputs", OUTPUTS, prob.outputs)
     if spec is not None:
         from .tune import SHORT, UNITS
@@ -174,6 +175,8 @@ def _rows(prob, spec) -> list[tuple[str, Any, str]]:
             rows.append((f"tune.ipopt.{k}", spec.ipopt.get(k, TUNE_IPOPT_DEFAULTS.get(k)), "-"))
         rows.append(("tune.resimulation.state_tol", spec.state_tol, "-"))
         rows.append(("tune.resimulation.duration_tol", spec.duration_tol, "s"))
+        rows.append(("tune.resimulation.limit_check_dt", spec.limit_check_dt, "s"))
+        rows.append(("tune.resimulation.limit_refinements", spec.limit_refinements, "-"))
     return rows
 
 
@@ -244,6 +247,8 @@ def _fmt_value(v: Any) -> str:
         return str(v).lower() if isinstance(v, bool) else str(v)
     if isinstance(v, int):
         return str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt_value(x) for x in v) + "]"
     return f"{v:.10g}"
 
 

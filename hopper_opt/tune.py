@@ -912,6 +912,9 @@ def run_compare(args) -> int:
         t0, _, _ = _start_state(prob, res, spec)
         _, t1 = phase_plan(res, spec, t0)
         crit = criterion_of_run(res, t0, t1)
+        pk = limit_peaks(prob, spec, {}, t0, t1)  # the peaks between the output samples too
+        if pk["ok"]:
+            crit = crit | {k: pk[k] for k in ("dbeta_peak", "tau_rw_peak")}
         rows[label] = _compare_metrics(prob, res, crit, spec, t0, t1)
         results[label] = res
     report = {"problem": pf.name, "case": case, "criterion_definition": CRITERION,
@@ -954,9 +957,11 @@ def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
         "drag_energy_per_stride": e_drag / n_str if n_str else None,
         "omega_max": spec.omega_max,
         "tau_max": spec.tau_max,
-        "limits_ok": bool(
-            crit["dbeta_peak"] <= spec.omega_max and crit["tau_rw_peak"] <= spec.tau_max
+        "limits_ok": bool(  # the tuner's own tolerance on its fine-grid check
+            crit["dbeta_peak"] <= spec.omega_max * (1 + 1e-6)
+            and crit["tau_rw_peak"] <= spec.tau_max * (1 + 1e-6)
         ),
+        "limit_check_dt": spec.limit_check_dt,
         "full_horizon_metrics": m,
     }
     if res.strides:

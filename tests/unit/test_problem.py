@@ -90,3 +90,15 @@ def test_set_overrides_and_unknown_case():
 def test_missing_file():
     with pytest.raises(ProblemFileError, match="no such file"):
         load_problem(ROOT / "problems" / "does_not_exist.yaml")
+
+
+def test_stiff_modes():
+    good = ROOT / "tests" / "data" / "good_minimal.yaml"
+    assert load_problem(good).case(None).simulation.stiff_modes == ()
+    p = load_problem(good, ["simulation.stiff_modes=[stance, stance]"]).case(None)
+    assert p.simulation.stiff_modes == ("stance",)
+    assert load_problem(good, ["simulation.stiff_modes=stance"]).case(None).simulation.stiff_modes == ("stance",)
+    with pytest.raises(ProblemFileError, match=r"simulation\.stiff_modes.*'stanse' is not a mode.*flight, stance"):
+        load_problem(good, ["simulation.stiff_modes=[stanse]"])
+    with pytest.raises(ProblemFileError, match=r"simulation\.stiff_modes.*list of mode names"):
+        load_problem(good, ["simulation.stiff_modes=3"])

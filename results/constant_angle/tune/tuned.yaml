@@ -1,12 +1,12 @@
 # Tuned by hopper-opt tune from problems/constant_angle.yaml, case drag_wheel.
-# Criterion 0.183343 (OCP), 0.183343 re-simulated; empirical 11.6715.
+# Criterion 0.183475 (OCP), 0.183475 re-simulated; empirical 11.6715.
 # Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml
 case: drag_wheel
 controllers:
   wheel:
     law: pid
     k_p: 400.0
-    k_d: 18.118001616576894
+    k_d: 18.029065256181855
     k_i: 2000.0
 parameters:
   K_drag: 0.001
