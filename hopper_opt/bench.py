@@ -684,13 +684,7 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
     # back-off, and the fine-grid checks between them, included)
     iter_t = list(stamps) if len(stamps) == len(hist["objective"]) else [t_end] * len(hist["objective"])
     setup = stamps[0] if stamps else total
-    # when each solve's answer was known: its last iterate plus its fine-grid check,
-    # i.e. the first iterate of the next solve (conservatively), or the end
-    ends, n = [], 0
-    for r in out.resim.get("limit_refinements", []):
-        n += r["iterations"]
-        ends.append(iter_t[n] if n < len(iter_t) else total)
-    solves = [{**r, "known_at_s": t} for r, t in zip(out.resim.get("limit_refinements", []), ends)]
+    solves = solve_times(out.resim.get("limit_refinements", []), iter_t, total)
     try:
         timing = parse_ipopt_timing(log.read_text())
     except OSError:
@@ -717,6 +711,19 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
         "infeasibility": list(hist["infeasibility"]),
         "ipopt_timing": timing,
     }
+
+
+def solve_times(records: list[dict], iter_t: list[float], total: float) -> list[dict]:
+    """Each solve's record with ``known_at_s``: when its answer was known, i.e. its last
+    iterate plus its fine-grid check, taken as the first iterate of the next solve
+    (conservatively), or the end of the tuning for the last.  IPOPT reports iterates
+    0..N, so a solve of N iterations has N + 1 entries in the iterate times."""
+    out, n = [], 0
+    for k, r in enumerate(records):
+        n += r["iterations"] + 1
+        last = k == len(records) - 1
+        out.append({**r, "known_at_s": total if last or n >= len(iter_t) else iter_t[n]})
+    return out
 
 
 def hopper_time_to(h: dict[str, Any], value: float) -> float | None:
@@ -1332,8 +1339,10 @@ def report_md(data: dict[str, Any]) -> str:
     it = tun["hopper_ipopt_timing"]
     if it:
         L += [
-            "Where hopper-opt's tuning time goes: set-up "
-            f"{tun['hopper_setup_s']:.2f} s, IPOPT {tun['hopper_ipopt_s']:.2f} s of which NLP function "
+            "Where hopper-opt's tuning time goes: set-up (to IPOPT's first iterate) "
+            f"{tun['hopper_setup_s']:.2f} s, IPOPT {tun['hopper_ipopt_s']:.2f} s over "
+            f"{len(tun.get('hopper_solves') or [1])} solves; the first solve's log "
+            f"({it.get('overall_s', math.nan):.2f} s): NLP function "
             f"evaluations (CasADi) {it.get('function_evaluations_s', math.nan):.2f} s (Lagrangian Hessian "
             f"{it.get('hessian_s', math.nan):.2f} s, constraint Jacobians "
             f"{it.get('jac_ineq_s', 0) + it.get('jac_eq_s', 0):.2f} s) and IPOPT itself "
