@@ -1343,8 +1343,9 @@ def report_md(data: dict[str, Any]) -> str:
             f"{tun['hopper_setup_s']:.2f} s, IPOPT {tun['hopper_ipopt_s']:.2f} s over "
             f"{len(tun.get('hopper_solves') or [1])} solves; the first solve's log "
             f"({it.get('overall_s', math.nan):.2f} s): NLP function "
-            f"evaluations (CasADi) {it.get('function_evaluations_s', math.nan):.2f} s (Lagrangian Hessian "
-            f"{it.get('hessian_s', math.nan):.2f} s, constraint Jacobians "
+            f"evaluations (CasADi) {it.get('function_evaluations_s', math.nan):.2f} s ("
+            + (f"Lagrangian Hessian {it['hessian_s']:.2f} s, " if it.get("hessian_s") else "no Hessian: L-BFGS, ")
+            + "constraint Jacobians "
             f"{it.get('jac_ineq_s', 0) + it.get('jac_eq_s', 0):.2f} s) and IPOPT itself "
             f"{it.get('ipopt_internal_s', math.nan):.2f} s (linear solver {it.get('linear_solver_s', math.nan):.2f} s), "
             f"after IPOPT {tun['hopper_after_ipopt_s']:.2f} s.",

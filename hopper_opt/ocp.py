@@ -71,6 +71,13 @@ class OrbitBound:
     intervals: dict[str, int] | None = None
 
 
+# IPOPT's options unless the caller gives others.  Quasi-Newton (L-BFGS): the exact
+# Lagrangian Hessian through every RK4 step cost 2/3 of the solve for the same optimum
+# (measured on the shipped tunings: 1.5-3.6x faster end to end); "exact" restores it.
+IPOPT_DEFAULTS = {"tol": 1e-8, "max_iter": 300, "mu_strategy": "adaptive",
+                  "hessian_approximation": "limited-memory"}  # fmt: skip
+
+
 @dataclass(frozen=True)
 class OcpOptions:
     intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
@@ -467,7 +474,8 @@ class MultiPhaseOcp:
     def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None,
               limit_factors: dict[str, float] | None = None,
               warm: OcpSolution | None = None) -> OcpSolution:  # fmt: skip
-        """Solve with IPOPT (exact Hessian, MUMPS); never raises on a failed solve.
+        """Solve with IPOPT (L-BFGS Hessian unless ``ipopt`` asks for the exact one, MUMPS);
+        never raises on a failed solve.
 
         ``limit_factors``: name -> f, hold |limit| <= f * bound at the nodes and inner
         steps instead of (1 - limit_margin) * bound.  ``warm``: an earlier solution
@@ -475,13 +483,8 @@ class MultiPhaseOcp:
         The solver is built once per set of options and kept.
         """
         history: dict[str, list[float]] = {"objective": [], "infeasibility": []}
-        opts = {
-            "ipopt.print_level": 5,
-            "ipopt.tol": 1e-8,
-            "ipopt.max_iter": 300,
-            "ipopt.mu_strategy": "adaptive",
-            "print_time": False,
-        }
+        opts = {"ipopt.print_level": 5, "print_time": False}
+        opts.update({f"ipopt.{k}": v for k, v in IPOPT_DEFAULTS.items()})
         opts.update(ipopt or {})
         if warm is not None:
             opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,

@@ -29,6 +29,7 @@ from typing import Any
 import yaml
 
 from .errors import ProblemFileError
+from .ocp import IPOPT_DEFAULTS
 from .problem import (
     DISTURBANCE,
     GAIT,
@@ -48,7 +49,7 @@ from .problem import (
 ORIGINS = ("thesis", "reconstructed", "default", "override")
 TUNE_CRITERION_UNITS = {"w_alpha": "1/rad^2", "w_omega": "1", "w_tau": "1", "w_drag": "1/W",
                         "omega_max": "rad/s", "tau_max": "N m"}  # fmt: skip
-TUNE_IPOPT_DEFAULTS = {"tol": 1e-8, "max_iter": 300}
+TUNE_IPOPT_DEFAULTS = IPOPT_DEFAULTS
 
 
 def _unit(u: Any) -> str:

@@ -6,7 +6,7 @@ controllers:
   wheel:
     law: pid
     k_p: 400.0
-    k_d: 18.029065256181855
+    k_d: 18.029065308994095
     k_i: 2000.0
 parameters:
   K_drag: 0.001
