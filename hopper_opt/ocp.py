@@ -71,11 +71,12 @@ class OrbitBound:
     intervals: dict[str, int] | None = None
 
 
-# IPOPT's options unless the caller gives others.  Quasi-Newton (L-BFGS): the exact
-# Lagrangian Hessian through every RK4 step cost 2/3 of the solve for the same optimum
-# (measured on the shipped tunings: 1.5-3.6x faster end to end); "exact" restores it.
+# IPOPT's options unless the caller gives others.  The exact Hessian keeps the iteration
+# count flat in the horizon (31-36 from 1 to 16 strides); "limited-memory" (L-BFGS) is
+# faster on short horizons (2.8x on the constant-angle tuning) but its iterations grow with
+# the horizon (48 -> 284 from 1 to 16 strides, 3x slower at 16): a problem file's choice.
 IPOPT_DEFAULTS = {"tol": 1e-8, "max_iter": 300, "mu_strategy": "adaptive",
-                  "hessian_approximation": "limited-memory"}  # fmt: skip
+                  "hessian_approximation": "exact"}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -474,8 +475,8 @@ class MultiPhaseOcp:
     def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None,
               limit_factors: dict[str, float] | None = None,
               warm: OcpSolution | None = None) -> OcpSolution:  # fmt: skip
-        """Solve with IPOPT (L-BFGS Hessian unless ``ipopt`` asks for the exact one, MUMPS);
-        never raises on a failed solve.
+        """Solve with IPOPT (IPOPT_DEFAULTS, then ``ipopt``; MUMPS); never raises on a
+        failed solve.
 
         ``limit_factors``: name -> f, hold |limit| <= f * bound at the nodes and inner
         steps instead of (1 - limit_margin) * bound.  ``warm``: an earlier solution
