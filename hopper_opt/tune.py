@@ -808,6 +808,9 @@ def run_tune(args) -> int:
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     outdir.mkdir(parents=True, exist_ok=True)
     log_path = outdir / "ipopt.log"
+    for old in outdir.glob("ipopt.*.log"):  # a re-solve's log of an earlier run is not this run's
+        if old.stem.split(".")[-1].isdigit():
+            old.unlink()
     spec = dataclasses.replace(spec, ipopt={"output_file": str(log_path), "print_level": 0,
                                             "file_print_level": 5, **spec.ipopt})  # fmt: skip
     out = tune(pf, spec, progress=_progress(args))

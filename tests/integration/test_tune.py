@@ -17,7 +17,10 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_tune_then_compare(tmp_path, short_locomotion):
     prob = short_locomotion()
     out = tmp_path / "tune"
+    out.mkdir()
+    (out / "ipopt.9.log").write_text("a re-solve's log of an earlier run")
     assert main(["tune", str(prob), "--out", str(out), "--quiet"]) == 0
+    assert not (out / "ipopt.9.log").exists()
     rep = json.loads((out / "tune.json").read_text())
     for key in ("status", "iterations", "objective", "infeasibility", "wall_time_s", "tuned",
                 "gradient", "active", "resimulation"):  # fmt: skip
