@@ -317,7 +317,8 @@ class Tuning:
 
         from .figures import plot_convergence
 
-        return plot_convergence(self.outcome.solution.history, self.status, axes)
+        return plot_convergence(self.outcome.solution.history, self.status, axes,
+                                solves=self.outcome.resim.get("limit_refinements"))  # fmt: skip
 
 
 def _tune_sets(case, strides, time, criterion, ipopt) -> list[str]:

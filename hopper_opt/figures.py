@@ -232,8 +232,13 @@ def plot_apex(results: dict[str, CaseResult]):
     return fig, (a1, a2)
 
 
-def plot_convergence(history: dict[str, list[float]], status: str, axes=None):
-    """IPOPT's objective and infeasibility per iteration; returns (fig, (ax1, ax2))."""
+def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
+                     solves: list[dict] | None = None):  # fmt: skip
+    """IPOPT's objective and infeasibility per iteration; returns (fig, (ax1, ax2)).
+
+    ``solves``: tune's records of the solves (``resimulation.limit_refinements``); the
+    warm-started re-solves that fit the limit back-off are marked where they start.
+    """
     if axes is None:
         fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
     a1, a2 = axes
@@ -241,7 +246,17 @@ def plot_convergence(history: dict[str, list[float]], status: str, axes=None):
     a1.set_ylabel("objective")
     a2.semilogy(np.asarray(history["infeasibility"]) + 1e-300, ".-")
     a2.set_ylabel("infeasibility")
-    a2.set_xlabel("IPOPT iteration")
+    a2.set_xlabel("IPOPT iteration (every solve's iterate 0 included)")
+    n = 0
+    for k, r in enumerate(solves or []):
+        if k:
+            for a in (a1, a2):  # a collection, so that a.lines holds the data alone
+                a.vlines(n - 0.5, 0, 1, transform=a.get_xaxis_transform(), colors="0.5",
+                         linestyles="--", lw=0.8)  # fmt: skip
+            a1.annotate(f"re-solve {k}", (n - 0.5, 1), xycoords=("data", "axes fraction"),
+                        xytext=(-2, -3), textcoords="offset points", fontsize=7, color="0.35",
+                        rotation=90, ha="right", va="top")  # fmt: skip
+        n += r["iterations"] + 1
     for a in (a1, a2):
         a.grid(alpha=0.3)
     a1.set_title(f"IPOPT convergence: {status}", fontsize=10)

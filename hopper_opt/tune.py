@@ -759,7 +759,8 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
 
     from .figures import plot_convergence
 
-    fig, _ = plot_convergence(out.solution.history, out.solution.status)
+    fig, _ = plot_convergence(out.solution.history, out.solution.status,
+                              solves=out.resim.get("limit_refinements"))  # fmt: skip
     fig.tight_layout()
     atomic_savefig(fig, outdir / "convergence.png")
     plt.close(fig)
