@@ -449,15 +449,7 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
     tun = _load(base.path, case, base.sets + tuple(gains), True)
     rows, sims = {}, {}
     for label, hp in (("empirical", emp), ("tuned", tun)):
-        res = simulate_problem(hp.problem, overrides=T.criterion_values(spec))
-        if not res.ok:
-            from .errors import TuningError
-
-            raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
-        t0, _, _ = T._start_state(hp.problem, res, spec)
-        _, t1 = T.phase_plan(res, spec, t0)
-        crit = T.criterion_of_run(res, t0, t1)
-        rows[label] = T._compare_metrics(hp.problem, res, crit, spec, t0, t1)
+        rows[label], res = T.compare_row(hp.problem, spec, label)
         sims[label] = Simulation(res)
     report = {"problem": base.file.name, "case": case, "criterion_definition": T.CRITERION,
               "weights": {k: getattr(spec, k) for k in CRITERION_KEYS},

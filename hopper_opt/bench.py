@@ -786,7 +786,7 @@ def fine_check(prob, spec, gains: dict[str, float], t0: float, t1: float, dt: fl
     """The criterion and the peak |beta'|, |tau_rw| over [t0, t1] on an output grid of dt
     (the continuous-time peaks to ~1e-7 relative at 1e-5 s, measured), at the problem's
     tolerance: tune.limit_peaks, the tuner's own check."""
-    from .tune import limit_peaks
+    from .tune import limit_peaks, within_limits
 
     c = limit_peaks(prob, spec, gains, t0, t1, dt)
     if not c["ok"]:
@@ -794,7 +794,7 @@ def fine_check(prob, spec, gains: dict[str, float], t0: float, t1: float, dt: fl
     return {
         "ok": True, "dt": dt, "criterion": c["criterion"], "dbeta_peak": c["dbeta_peak"],
         "tau_rw_peak": c["tau_rw_peak"], "tau_rw_rel": c["tau_max"], "dbeta_rel": c["omega_max"],
-        "within_stated_limits": bool(c["tau_max"] <= 1 + 1e-6 and c["omega_max"] <= 1 + 1e-6),
+        "within_stated_limits": within_limits(c),
     }  # fmt: skip
 
 

@@ -407,8 +407,14 @@ def limit_peaks(prob: Problem, spec: TuneSpec, gains: dict[str, float], t0: floa
             "tau_max": c["tau_rw_peak"] / spec.tau_max}  # fmt: skip
 
 
+LIMIT_TOL = 1e-6  # relative: a peak up to (1 + LIMIT_TOL) * limit meets it (the fine grid's resolution)
 LIMIT_AIM = 3e-7  # a re-solve aims the re-simulated peak of an active limit this far below it
 LIMIT_GAP = 3e-6  # and accepts a peak within this much below it
+
+
+def within_limits(peaks: dict[str, Any]) -> bool:
+    """Whether a :func:`limit_peaks` result completed with both peaks within the limits."""
+    return bool(peaks["ok"] and peaks["omega_max"] <= 1 + LIMIT_TOL and peaks["tau_max"] <= 1 + LIMIT_TOL)
 
 
 def _refined_bounds(sol: OcpSolution, peaks: dict[str, Any]) -> dict[str, float]:
@@ -436,7 +442,7 @@ def _solve_within_limits(ocp: MultiPhaseOcp, w0, ip: dict, progress, prob: Probl
     sol = ocp.solve(w0, ip, callback=progress)
     for k in range(spec.limit_refinements + 1):
         peaks = limit_peaks(prob, spec, sol.params, t0, t1)
-        within = bool(peaks["ok"] and peaks["omega_max"] <= 1 + 1e-6 and peaks["tau_max"] <= 1 + 1e-6)
+        within = within_limits(peaks)
         records.append({
             "solve": k, "status": sol.status, "iterations": sol.iterations, "ipopt_s": sol.wall_time_s,
             "bound_factors": dict(sol.limit_factors), "node_ratios": dict(sol.limits),
@@ -540,17 +546,17 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     if not sol.success:
         msgs.append(f"IPOPT ended with {sol.status}")
     for name, ratio in sol.limits.items():
-        if ratio > 1 + 1e-6:
+        if ratio > 1 + LIMIT_TOL:
             bound = spec.omega_max if name == "omega_max" else spec.tau_max
             what = "|dbeta|" if name == "omega_max" else "|tau_rw|"
             msgs.append(
                 f"the limit {what} <= {name} = {bound:g} is violated by a factor {ratio:.3g}"
             )
-    if resim["dbeta_peak"] > spec.omega_max * (1 + 1e-6):
+    if resim["dbeta_peak"] > spec.omega_max * (1 + LIMIT_TOL):
         msgs.append(
             f"re-simulated, |dbeta| reaches {resim['dbeta_peak']:.4g} rad/s > omega_max = {spec.omega_max:g}"
         )
-    if resim["tau_rw_peak"] > spec.tau_max * (1 + 1e-6):
+    if resim["tau_rw_peak"] > spec.tau_max * (1 + LIMIT_TOL):
         msgs.append(
             f"re-simulated, |tau_rw| reaches {resim['tau_rw_peak']:.4g} N m > tau_max = {spec.tau_max:g}"
         )
@@ -910,17 +916,7 @@ def run_compare(args) -> int:
     rows = {}
     results = {}
     for label, prob in (("empirical", emp_prob), ("tuned", tun_prob)):
-        res = simulate_problem(prob, overrides=criterion_values(spec))
-        if not res.ok:
-            raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
-        t0, _, _ = _start_state(prob, res, spec)
-        _, t1 = phase_plan(res, spec, t0)
-        crit = criterion_of_run(res, t0, t1)
-        pk = limit_peaks(prob, spec, {}, t0, t1)  # the peaks between the output samples too
-        if pk["ok"]:
-            crit = crit | {k: pk[k] for k in ("dbeta_peak", "tau_rw_peak")}
-        rows[label] = _compare_metrics(prob, res, crit, spec, t0, t1)
-        results[label] = res
+        rows[label], results[label] = compare_row(prob, spec, label)
     report = {"problem": pf.name, "case": case, "criterion_definition": CRITERION,
               "weights": {"w_alpha": spec.w_alpha, "w_omega": spec.w_omega, "w_tau": spec.w_tau,
                           "w_drag": spec.w_drag, "omega_max": spec.omega_max, "tau_max": spec.tau_max},
@@ -937,7 +933,24 @@ def run_compare(args) -> int:
     return 0
 
 
-def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
+def compare_row(prob: Problem, spec: TuneSpec, label: str) -> tuple[dict[str, Any], CaseResult]:
+    """One side of ``compare``: the case simulated with the criterion's weights, its
+    metrics over the tuning horizon, the limits checked on the fine grid
+    (:func:`limit_peaks`); and the simulation.  Raises TuningError if either run stops."""
+    res = simulate_problem(prob, overrides=criterion_values(spec))
+    if not res.ok:
+        raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
+    t0, _, _ = _start_state(prob, res, spec)
+    _, t1 = phase_plan(res, spec, t0)
+    pk = limit_peaks(prob, spec, {}, t0, t1)  # the peaks between the output samples too
+    if not pk["ok"]:
+        raise TuningError(f"the {label} limit check ({spec.limit_check_dt:g} s grid) did not "
+                          f"complete: {pk['stop_reason']}")  # fmt: skip
+    crit = criterion_of_run(res, t0, t1) | {k: pk[k] for k in ("dbeta_peak", "tau_rw_peak")}
+    return _compare_metrics(prob, res, crit, spec, t0, t1, within_limits(pk)), res
+
+
+def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str, Any]:
     m = res.metrics
     run = res.run
     sel = (run.t >= t0) & (run.t <= t1)
@@ -961,10 +974,7 @@ def _compare_metrics(prob, res, crit, spec, t0, t1) -> dict[str, Any]:
         "drag_energy_per_stride": e_drag / n_str if n_str else None,
         "omega_max": spec.omega_max,
         "tau_max": spec.tau_max,
-        "limits_ok": bool(  # the tuner's own tolerance on its fine-grid check
-            crit["dbeta_peak"] <= spec.omega_max * (1 + 1e-6)
-            and crit["tau_rw_peak"] <= spec.tau_max * (1 + 1e-6)
-        ),
+        "limits_ok": limits_ok,  # on the fine grid, to the tuner's own LIMIT_TOL
         "limit_check_dt": spec.limit_check_dt,
         "full_horizon_metrics": m,
     }
