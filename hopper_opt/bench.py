@@ -93,11 +93,13 @@ MATCH_RTOL = 1e-4
 PENALTY = 100.0  # black-box objective: criterion + PENALTY * relative limit violation
 FAILED = 1e3  # black-box objective of a simulation that did not complete
 # hopper-opt's configurations: label, modes on rosenbrock (SimulationOptions.stiff_modes),
-# output intervals per integrator call (None: the problem's simulation.window)
+# output intervals per integrator call (None: the problem's simulation.window), integrators
+# compiled to C (SimulationOptions.compile, the default) or interpreted by CasADi
 HOPPER_CONFIGS = (
-    ("erk", (), None),
-    ("erk, rosenbrock in stance", ("stance",), None),
-    ("erk, rosenbrock in stance, window 1000", ("stance",), 1000),
+    ("erk", (), None, True),
+    ("erk, rosenbrock in stance", ("stance",), None, True),
+    ("erk, rosenbrock in stance, window 1000", ("stance",), 1000, True),
+    ("erk, interpreted", (), None, False),
 )
 
 
@@ -107,7 +109,7 @@ class BenchConfig:
     sim_horizon: float | None  # None: each case's own horizon
     hopper_tols: tuple[float, ...]
     peer_tols: tuple[float, ...]
-    hopper_configs: tuple[tuple[str, tuple[str, ...], int | None], ...] = HOPPER_CONFIGS
+    hopper_configs: tuple[tuple[str, tuple[str, ...], int | None, bool], ...] = HOPPER_CONFIGS
     peer_methods: tuple[str, ...] = PEER_METHODS
     ref_tol: float = 1e-12
     repeats: int = 5
@@ -169,8 +171,9 @@ def _with_tol(prob, tol: float):
     return _with_sim(prob, reltol=tol, abstol=tol)
 
 
-def _with_config(prob, stiff_modes: tuple[str, ...], window: int | None):
-    return _with_sim(prob, stiff_modes=stiff_modes, window=window or prob.simulation.window)
+def _with_config(prob, stiff_modes: tuple[str, ...], window: int | None, compile: bool = True):
+    return _with_sim(prob, stiff_modes=stiff_modes, window=window or prob.simulation.window,
+                     compile=compile)
 
 
 def _with_dt(prob, dt: float):
@@ -343,15 +346,15 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
         validation.append(val)
         floor = val["final_state_agreement"]
         hop = []
-        for label, stiff, window in cfg.hopper_configs:
+        for label, stiff, window, comp in cfg.hopper_configs:
             for tol in cfg.hopper_tols:
-                q = _with_config(_with_tol(prob, tol), stiff, window)
+                q = _with_config(_with_tol(prob, tol), stiff, window, comp)
                 res = [simulate_problem(q) for _ in range(cfg.repeats)]
                 r0 = res[0]
                 same, dt_max = _events_match(_hopper_events(ref), _hopper_events(r0))
                 rec = {
                     "case": label_case, "impl": "hopper-opt", "method": label, "stiff_modes": list(stiff),
-                    "window": q.simulation.window, "tolerance": tol,
+                    "window": q.simulation.window, "compiled": comp, "tolerance": tol,
                     "wall_s": _median([r.metrics["wall_time_s"] for r in res]),
                     "wall_all_s": [r.metrics["wall_time_s"] for r in res],
                     "err": final_error(_hopper_final(r0), x_ref) if r0.ok else math.inf,
@@ -478,7 +481,26 @@ class _TimedMode:
 
 
 def _time_split(prob) -> dict[str, Any]:
-    """One run of the event simulator, its wall time split by where it goes."""
+    """One run of the event simulator, its wall time split by where it goes.
+
+    A compiled integrator keeps no statistics: its steps and right-hand side evaluations
+    are those of the interpreted twin (the same steps, bit for bit), whose own split is
+    kept under ``interpreted``; the shares inside the integrator are then None."""
+    split = _time_split_once(prob)
+    if prob.simulation.compile:
+        twin = _time_split_once(_with_sim(prob, compile=False))
+        split.update(steps=twin["steps"], rhs_evals=twin["rhs_evals"], integrator_rhs_s=None,
+                     integrator_events_s=None, integrator_jacobian_s=None, integrator_other_s=None,
+                     interpreted={k: twin[k] for k in INTERPRETED_KEYS})  # fmt: skip
+    return split
+
+
+INTERPRETED_KEYS = ("wall_s", "integrator_s", "integrator_rhs_s", "integrator_events_s",
+                    "integrator_jacobian_s", "integrator_other_s", "gait_planner_s", "python_loop_s")
+
+
+def _time_split_once(prob) -> dict[str, Any]:
+    """_time_split of one run as configured."""
     from . import gait_loop, runner
 
     sim = runner._simulator(prob.model, runner.laws_of(prob), prob.simulation)
@@ -591,8 +613,8 @@ def simulation_profile(cfg: BenchConfig) -> dict[str, Any]:
         prob = load_problem(_problem_path(fname)).cases[case]
         if cfg.sim_horizon is not None:
             prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
-        for label, stiff, window in cfg.hopper_configs:
-            q0 = _with_config(prob, stiff, window)
+        for label, stiff, window, comp in cfg.hopper_configs:
+            q0 = _with_config(prob, stiff, window, comp)
             res = simulate_problem(q0)  # (also builds the simulator)
             split = _time_split(q0)
             split["tolerance"] = prob.simulation.reltol
@@ -1131,7 +1153,7 @@ def report_md(data: dict[str, Any]) -> str:
         "solve_ivp configuration whose error is at most max(hopper-opt's error, the error floor), the "
         "floor being how far the two 1e-12 references are apart.  hopper-opt's configurations: "
         + "; ".join(f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'})"
-                    for lab, st, w in data["config"]["hopper_configs"])
+                    for lab, st, w, *_ in data["config"]["hopper_configs"])
         + ".  Like solve_ivp's methods, each is a user's choice (`SimulationOptions`); the targets "
         "take, per case, the configuration with the largest median speedup over the sweep (one "
         "choice per case; the peer's side takes its fastest method and tolerance at each error).",
@@ -1204,7 +1226,9 @@ def report_md(data: dict[str, Any]) -> str:
     prof = sim["profile"]
     L += ["### Where the simulation time goes" + ("" if sim_missed else " (for reference)"), ""]
     L += [
-        "One run per case and configuration at the problem's own tolerance.  The integrator's own "
+        "One run per case and configuration at the problem's own tolerance.  A compiled integrator "
+        "keeps no statistics: its steps are those of the same configuration interpreted (bit for "
+        "bit the same run), and the split inside it is '-'.  The integrator's own "
         "statistics give the share of the right-hand side, of the event functions (guards, their "
         "slopes, transitions) and of rosenbrock's Jacobian inside the CasADi calls (their timers add "
         "to what they time); `integrator, other` is the rest of the calls: the integrator's own work per "
@@ -1222,7 +1246,7 @@ def report_md(data: dict[str, Any]) -> str:
         w = s["wall_s"]
 
         def pct(x, w=w):
-            return f"{x:.4f} ({100 * x / w:.0f} %)"
+            return "-" if x is None else f"{x:.4f} ({100 * x / w:.0f} %)"
 
         peer = s.get("peer")
         rows.append([s["case"], s["config"], f"{w:.4f}", f"{s['tolerance_horizon_s'] / w:.0f}",
@@ -1232,12 +1256,15 @@ def report_md(data: dict[str, Any]) -> str:
                      pct(s["integrator_jacobian_s"]), pct(s["integrator_other_s"]),
                      pct(s["gait_planner_s"]), pct(s["python_loop_s"]), f"{s['outputs_eval_s']:.4f}",
                      f"{s['steps']}", f"{1e6 * s['integrator_s'] / max(1, s['steps']):.1f}",
+                     "-" if "interpreted" not in s else
+                     f"{1e6 * s['interpreted']['integrator_s'] / max(1, s['steps']):.1f}",
                      "-" if not peer else f"{1e6 * peer['wall_s'] / max(1, peer['nfev']) * 6:.1f}"])  # fmt: skip
     L += _table(["case", "configuration", "wall [s]", "x real time", "integrator calls",
                  "integrated entries (per mode)", "rhs evaluations [s]", "event functions [s]",
                  "Jacobian [s]", "integrator, other [s]", "gait planner [s]", "Python loop [s]",
                  "outputs (after) [s]", "steps", "us per step (hopper-opt)",
-                 "us per step (solve_ivp RK45, 6 rhs)"], rows)  # fmt: skip
+                 "us per step (the same, interpreted)", "us per step (solve_ivp RK45, 6 rhs)"],
+                rows)  # fmt: skip
     rows = []
     for s in prof.values():
         if isinstance(s, dict) and "wall_s" in s:
@@ -1375,22 +1402,27 @@ def _sim_reading(data: dict[str, Any]) -> str:
     prof = sim["profile"]
     parts = []
     per = [s for s in prof.values() if isinstance(s, dict) and "wall_s" in s]
-    erk = [s for s in per if s.get("peer")]
+    erk = [s for s in per if s.get("peer") and "interpreted" in s]  # compiled erk
     if erk:
         us_h = [1e6 * s["integrator_s"] / max(1, s["steps"]) for s in erk]
+        us_i = [1e6 * s["interpreted"]["integrator_s"] / max(1, s["steps"]) for s in erk]
         us_p = [1e6 * s["peer"]["wall_s"] / max(1, s["peer"]["nfev"]) * 6 for s in erk]
         parts.append(
-            f"per integrator step the event simulator's erk costs {min(us_h):.0f}-{max(us_h):.0f} us "
-            f"(inside CasADi), solve_ivp's RK45 {min(us_p):.0f}-{max(us_p):.0f} us (Python), so on "
-            f"equal steps hopper-opt is ~{np.median(us_p) / np.median(us_h):.0f}x faster")
-        rhs = [100 * s["integrator_rhs_s"] / s["wall_s"] for s in erk]
-        oth = [100 * (s["integrator_other_s"] + s["integrator_events_s"]) / s["wall_s"] for s in erk]
+            f"per integrator step the event simulator's compiled erk costs {min(us_h):.1f}-{max(us_h):.1f} us, "
+            f"interpreted by CasADi {min(us_i):.0f}-{max(us_i):.0f} us, solve_ivp's RK45 "
+            f"{min(us_p):.0f}-{max(us_p):.0f} us (Python), so on equal steps hopper-opt is "
+            f"~{np.median(us_p) / np.median(us_h):.0f}x faster")
+        src = [s["interpreted"] for s in erk]
+        rhs = [100 * i["integrator_rhs_s"] / i["wall_s"] for i in src]
+        oth = [100 * (i["integrator_other_s"] + i["integrator_events_s"]) / i["wall_s"] for i in src]
+        integ = [100 * s["integrator_s"] / s["wall_s"] for s in erk]
         py = [100 * s["python_loop_s"] / s["wall_s"] for s in erk]
+        gp = [100 * s["gait_planner_s"] / s["wall_s"] for s in erk]
         parts.append(
-            f"inside an erk run the right-hand side is {min(rhs):.0f}-{max(rhs):.0f} % of the wall "
-            f"time, the integrator's own per-step work and the event functions {min(oth):.0f}-{max(oth):.0f} % "
-            f"and the Python loop {min(py):.0f}-{max(py):.0f} %: the time is in CasADi's steps, so "
-            "what remains is the number of steps")
+            f"interpreted, the right-hand side is {min(rhs):.0f}-{max(rhs):.0f} % of an erk run's wall "
+            f"time and the integrator's own per-step work and the event functions {min(oth):.0f}-{max(oth):.0f} %; "
+            f"compiled, the integrator calls are {min(integ):.0f}-{max(integ):.0f} % of the run, the "
+            f"Python loop {min(py):.0f}-{max(py):.0f} % and the gait planner {min(gp):.0f}-{max(gp):.0f} %")
         stiff = []
         for s in erk:
             (t_lo, n_lo), (t_hi, n_hi) = s["steps_at_loosest_tol"], s["steps_at_tightest_tol"]

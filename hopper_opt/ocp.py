@@ -245,6 +245,7 @@ class MultiPhaseOcp:
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self._limit_rows: dict[str, list[int]] = {}  # rows of g that hold each path limit
         self._solvers: dict[str, ca.Function] = {}  # IPOPT solvers by their options
+        self._nlp: ca.Function | None = None  # the NLP (x, p) -> (f, g) they share
         self.idx: dict[str, object] = {}
         names = list(self.decision)
         # decision parameters scaled to [0, 1] between their bounds (K_drag ~ 1e-4
@@ -494,8 +495,10 @@ class MultiPhaseOcp:
         key = repr(sorted(opts.items()))
         if key not in self._solvers:  # the callback is kept alive with its solver
             cb = _Recorder(history, callback, self)
-            nlp = {"x": self.w, "f": self.J, "g": self.g}
-            self._solvers[key] = (ca.nlpsol("tune", "ipopt", nlp, opts | {"iteration_callback": cb}), cb)
+            if self._nlp is None:  # one oracle: a second solver reuses its derivatives' analysis
+                self._nlp = ca.Function("nlp", [self.w, MX(0, 1)], [self.J, self.g],
+                                        ["x", "p"], ["f", "g"])  # fmt: skip
+            self._solvers[key] = (ca.nlpsol("tune", "ipopt", self._nlp, opts | {"iteration_callback": cb}), cb)
         solver, cb = self._solvers[key]
         lbg, ubg = self.limit_bounds(limit_factors)
         cb.history, cb.user, cb.lbg, cb.ubg = history, callback, lbg, ubg

@@ -28,6 +28,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -35,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from .closed_loop import HybridSystem
+from .codegen import CompileError, compiled
 from .errors import SimulationError
 
 SX = ca.SX
@@ -81,7 +83,9 @@ class SimulationOptions:
     chatter_events: int = 20  # this many events ...
     chatter_window: float = 0.02  # ... within this time is "chattering"
     max_step: float = 0.0  # 0: unbounded
-    jit: bool = False  # compile the right-hand sides to C (needs a C compiler)
+    # the mode integrators compiled to C (codegen; needs a C compiler, else interpreted with
+    # a warning): the same numbers, 2-10x sooner
+    compile: bool = True
     # modes integrated by CasADi's linearly implicit "rosenbrock" instead of the explicit "erk":
     # for closed loops whose steps the explicit pair can only take at its stability limit
     stiff_modes: tuple[str, ...] = ()
@@ -208,8 +212,9 @@ class _ModeIntegrator:
     """
 
     def __init__(self, F: ca.Function, X: SX, P: SX, guards: list, dyn: list[int],
-                 held: list[int], window: int):  # fmt: skip
+                 held: list[int], window: int, native: ca.Function | None = None):  # fmt: skip
         self.F = F
+        self.native = native or F  # the interpreted integrator F was compiled from
         nX = self.nX = X.numel()
         self.guards = guards
         self.dyn = np.asarray(dyn, dtype=int)
@@ -246,8 +251,8 @@ class _ModeIntegrator:
         self.p[-2] = self.u[0] = delta
         self.p[-1] = self.u[1] = dt
         self._eval()
-        if self.buf.ret() != 0:  # the ordinary call raises with CasADi's message
-            self.F(x0=self.z0, p=self.p, u=self.u.reshape(1, 2))
+        if self.buf.ret() != 0:  # the interpreted call fails the same way, with CasADi's message
+            self.native(x0=self.z0, p=self.p, u=self.u.reshape(1, 2))
             raise RuntimeError("integrator evaluation failed")
         return self.out
 
@@ -266,6 +271,10 @@ class _ModeIntegrator:
         return out
 
     def stats(self) -> dict:
+        """CasADi's statistics of the last call (of the interpreted integrator's last
+        ordinary call when compiled: a compiled function keeps none)."""
+        if self.native is not self.F:
+            return self.native.stats()
         return self.buf.stats()
 
 
@@ -364,10 +373,6 @@ class Simulator:
             }
             if opt.max_step > 0:
                 iopts["max_step_size"] = opt.max_step
-            if opt.jit:
-                iopts["common_options"] = {
-                    "jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]},
-                }  # fmt: skip
             rhs = sys.rhs[m]
             ids = [i for i, g in enumerate(sys.guards) if g.mode == m]
             held = [i for i in range(nX) if rhs[i].is_zero()]
@@ -396,10 +401,11 @@ class Simulator:
             else:
                 dae = {"x": Xd, "p": Pa, "u": u, "ode": u * f}
             plugin = "rosenbrock" if m in opt.stiff_modes else "erk"
-            F = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
+            native = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
+            F = _compiled(native) if opt.compile else native
             self.F[k] = F
             self._modes[k] = _ModeIntegrator(
-                F, X, P, [sys.guards[i] for i in ids], dyn, held, opt.window
+                F, X, P, [sys.guards[i] for i in ids], dyn, held, opt.window, native
             )
         self.n_window = opt.window
         self.nX = nX
@@ -563,6 +569,23 @@ class Simulator:
                 f"erk{hint}, or the tolerances are too tight)"
             )
         return str(err).splitlines()[-1]
+
+
+_COMPILE_WARNED: set[str] = set()
+
+
+def _compiled(F: ca.Function) -> ca.Function:
+    """F compiled to C (codegen.compiled), or F itself, with a warning once per reason,
+    where it cannot be compiled."""
+    try:
+        return compiled(F)
+    except CompileError as err:
+        if str(err) not in _COMPILE_WARNED:
+            _COMPILE_WARNED.add(str(err))
+            warnings.warn(f"simulation.compile: {err}; the integrators run interpreted "
+                          "(slower; simulation.compile: false says so without this warning)",
+                          RuntimeWarning, stacklevel=3)  # fmt: skip
+        return F
 
 
 def grid_steps(horizon: float, dt: float) -> int:

@@ -1,0 +1,97 @@
+"""CasADi functions compiled to C, kept in an on-disk cache by the hash of their code.
+
+CasADi generates self-contained C for a Function, its integrators (``erk``,
+``rosenbrock``, zero-crossing events and transitions included) as well; the
+system's C compiler turns it into a shared library that ``casadi.external``
+loads.  The compiled function computes what the interpreted one does, to the
+last bit in the tests (the same operations in the same order), at a fraction
+of the cost: CasADi's virtual machine and the integrator's per-step
+bookkeeping are what a simulation spends most of its time on.
+
+A library is named by the SHA-256 of its C code, the compiler command and
+CasADi's version, so a model, tolerance or window that changes the code
+compiles once, and every later run (and every worker of a sweep) loads it.
+The cache is ``$HOPPER_OPT_CACHE``, else ``$XDG_CACHE_HOME/hopper-opt``, else
+``~/.cache/hopper-opt``.  A library is written under a temporary name and
+renamed when complete, so a cache entry is never half-written, whatever runs
+at the same time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+from .errors import SimulationError
+
+FLAGS = ("-O2", "-fPIC", "-shared")
+
+
+class CompileError(SimulationError):
+    """A function could not be compiled (no C compiler, or the compiler failed)."""
+
+
+def cache_dir() -> Path:
+    """The directory of the compiled libraries (created on first use)."""
+    env = os.environ.get("HOPPER_OPT_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "hopper-opt"
+
+
+def c_compiler() -> list[str] | None:
+    """The C compiler command: ``$CC``, else the first of cc, gcc, clang on the PATH."""
+    env = os.environ.get("CC")
+    if env:
+        return shlex.split(env)
+    for name in ("cc", "gcc", "clang"):
+        path = shutil.which(name)
+        if path:
+            return [path]
+    return None
+
+
+def c_code(f: ca.Function) -> str:
+    """The self-contained C code of f (CasADi's code generator)."""
+    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    cg.add(f)
+    return cg.dump()
+
+
+def compiled(f: ca.Function) -> ca.Function:
+    """f compiled to C and loaded from the cache; CompileError if that is not possible."""
+    cc = c_compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set CC, or install cc/gcc/clang)")
+    code = c_code(f)
+    key = hashlib.sha256(
+        "\0".join([code, " ".join(cc), " ".join(FLAGS), ca.__version__]).encode()
+    ).hexdigest()[:24]
+    folder = cache_dir()
+    lib = folder / f"{f.name()}_{key}.so"
+    if not lib.exists():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise CompileError(f"cannot create the cache directory {folder}: {err}") from None
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            src, out = Path(tmp) / f"{f.name()}.c", Path(tmp) / "lib.so"
+            src.write_text(code)
+            try:
+                proc = subprocess.run([*cc, *FLAGS, str(src), "-o", str(out), "-lm"],
+                                      capture_output=True, text=True)  # fmt: skip
+            except OSError as err:
+                raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
+            if proc.returncode != 0:
+                tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
+                raise CompileError(f"{cc[0]} failed on {f.name()} ({proc.returncode}): {tail}")
+            os.replace(out, lib)
+    return ca.external(f.name(), str(lib))

@@ -1,0 +1,96 @@
+"""The compiled mode integrators against the interpreted ones, and the compile cache.
+
+Reference: CasADi's own (interpreted) evaluation of the same integrators.  The
+generated C performs the same operations in the same order, so the two runs
+agree to the last bit: grid states, event times and resets alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from hopper_opt import codegen, simulate
+from hopper_opt.codegen import CompileError, compiled
+from hopper_opt.problem import load_problem
+from hopper_opt.runner import _system, laws_of, simulate_problem
+
+PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
+needs_cc = pytest.mark.skipif(codegen.c_compiler() is None, reason="no C compiler")
+
+
+def _case(file: str, case: str, **sim):
+    prob = load_problem(PROBLEMS / file).cases[case]
+    return dataclasses.replace(prob, simulation=dataclasses.replace(prob.simulation, **sim))
+
+
+def _toy() -> ca.Function:
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    return ca.Function("toy_square", [x, p], [p * x * x])
+
+
+@needs_cc
+@pytest.mark.parametrize(
+    ("file", "case", "sim"),
+    [
+        ("locomotion.yaml", "drag_pid", {"horizon": 1.5}),  # gait planner, every guard
+        ("standing.yaml", "reaction_wheel", {"horizon": 1.0, "stiff_modes": ("stance",)}),
+    ],
+)
+def test_compiled_run_is_the_interpreted_run_bit_for_bit(file, case, sim):
+    runs = [simulate_problem(_case(file, case, compile=c, **sim)).run for c in (False, True)]
+    interp, comp = runs
+    assert interp.ok and comp.ok
+    assert len(interp.events) == len(comp.events) > 0
+    np.testing.assert_array_equal(interp.t, comp.t)
+    np.testing.assert_array_equal(interp.X, comp.X)
+    assert [e.t for e in interp.events] == [e.t for e in comp.events]
+
+
+@needs_cc
+def test_compiled_simulator_uses_libraries_and_the_option_turns_it_off():
+    prob = _case("locomotion.yaml", "drag_pid")
+    sim_c = simulate.Simulator(_system(prob.model, laws_of(prob)), simulate.SimulationOptions())
+    sim_i = simulate.Simulator(sim_c.system, simulate.SimulationOptions(compile=False))
+    assert all(F.class_name() == "External" for F in sim_c.F.values())
+    assert all(F.class_name() != "External" for F in sim_i.F.values())
+
+
+@needs_cc
+def test_cache_hit_runs_no_compiler(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    f = compiled(_toy())
+    assert float(f([2.0, 3.0], 0.5)[1]) == 4.5
+    libs = list(tmp_path.iterdir())
+    assert len(libs) == 1 and libs[0].suffix == ".so"
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError("the compiler ran on a cache hit")
+
+    monkeypatch.setattr(codegen.subprocess, "run", no_compiler)
+    g = compiled(_toy())
+    assert float(g([1.0, 2.0], 2.0)[0]) == 2.0
+    assert list(tmp_path.iterdir()) == libs
+
+
+def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # exits 1 whatever it is given
+    with pytest.raises(CompileError, match="failed on toy_square"):
+        compiled(_toy())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_no_compiler_falls_back_to_the_interpreted_integrators(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(simulate, "_COMPILE_WARNED", set())
+    prob = _case("locomotion.yaml", "drag_pid", horizon=0.5, compile=True, window=37)
+    with pytest.warns(RuntimeWarning, match="integrators run interpreted"):
+        sim = simulate.Simulator(_system(prob.model, laws_of(prob)), prob.simulation)
+    assert all(F.class_name() != "External" for F in sim.F.values())
+    assert not any(tmp_path.iterdir())
