@@ -119,11 +119,26 @@ def _sizes(folder: Path, model: str, leg: float) -> dict[str, float]:
     return sizes
 
 
-def frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
-    """Simulated times of the frames: every speed/fps seconds from t0 to t1."""
+def frame_count(t0: float, t1: float, fps: int, speed: float) -> int | float:
+    """How many frames :func:`frame_times` gives: a whole number, or inf when the
+    frame step speed/fps underflows; computed without making the frames."""
     step = speed / fps
-    n = int(math.floor((t1 - t0) / step + 1e-9)) + 1
-    return t0 + step * np.arange(n)
+    n = (t1 - t0) / step if step > 0 else math.inf
+    return math.floor(n + 1e-9) + 1 if math.isfinite(n) else math.inf
+
+
+def _count(n: int | float) -> str:
+    """A frame count for a message: exact when small, else 3 digits."""
+    return str(n) if isinstance(n, int) and n < 10**9 else f"{float(n):.3g}"
+
+
+def frame_times(t0: float, t1: float, fps: int, speed: float, max_frames: int = MAX_FRAMES) -> np.ndarray:
+    """Simulated times of the frames: every speed/fps seconds from t0 to t1;
+    ValueError for more than ``max_frames``."""
+    n = frame_count(t0, t1, fps, speed)
+    if n > max_frames:
+        raise ValueError(f"{_count(n)} frames, more than {max_frames}")
+    return t0 + (speed / fps) * np.arange(int(n))
 
 
 def _rows_at(t: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -293,10 +308,11 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
         sizes["leg"] = leg
     else:
         sizes = _sizes(folder, model, 1.0)
-    times = frame_times(float(t[0]), float(t[-1]), fps, speed)
-    if times.size > MAX_FRAMES:
+    n_frames = frame_count(float(t[0]), float(t[-1]), fps, speed)
+    if n_frames > MAX_FRAMES:  # before the frame times are made: a tiny --speed makes ~1e300
         raise ProblemFileError("--speed", "", f"{t[-1] - t[0]:g} s at {fps} frames/s and speed {speed:g} "
-                               f"makes {times.size} frames, more than {MAX_FRAMES}; raise --speed or lower --fps")  # fmt: skip
+                               f"makes {_count(n_frames)} frames, more than {MAX_FRAMES}; raise --speed or lower --fps")  # fmt: skip
+    times = frame_times(float(t[0]), float(t[-1]), fps, speed)
     rows = _rows_at(t, times)
     t_start = time.perf_counter()
     fig, ax = plt.subplots(figsize=FIG_SIZE)

@@ -301,7 +301,7 @@ class Tuning:
         """The tuned.yaml fragment (``hopper-opt simulate ... --gains``)."""
         from .tune import tuned_fragment
 
-        return tuned_fragment(self.outcome, self.source)
+        return tuned_fragment(self.outcome, self.source, list(self.problem.sets))
 
     def save(self, path: str | Path) -> Path:
         """Write the tuned.yaml fragment (only for a successful tuning)."""
@@ -441,9 +441,9 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
             raise ProblemFileError("api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}")
         gains = _sets("monopod", tuned)
     else:
-        gains = T.gains_as_sets(Path(tuned))
-        frag = yaml.safe_load(Path(tuned).read_text()) or {}
-        case = case or (frag.get("case") if isinstance(frag, dict) else None)
+        tg = T.read_tuned(Path(tuned))  # ProblemFileError naming the file for a bad one
+        case = tg.case_in(base.file, case)  # the case it was tuned for, or a clear refusal
+        gains = tg.as_sets()
     case = case or spec.case
     emp = _load(base.path, case, base.sets, True)
     tun = _load(base.path, case, base.sets + tuple(gains), True)

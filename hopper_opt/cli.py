@@ -3,11 +3,13 @@
 Exit codes (hopper_opt.errors):
 
 * 0 success;
-* 2 a bad problem file or bad arguments (one line on stderr, nothing written);
+* 2 a bad problem file, tuned file, output folder or bad arguments (one line on
+  stderr, nothing computed, nothing written);
 * 3 a simulation that did not reach its horizon because the hopper fell (or
   an event handler stopped it);
 * 4 a tuning that failed (IPOPT not converged, a limit violated, or the
-  re-simulation disagreeing: ``tune.json`` says why, no ``tuned.yaml``);
+  re-simulation disagreeing: ``tune.json`` says why, no ``tuned.yaml``; an
+  earlier tuning in the folder is kept whole in its ``previous/``);
 * 5 a simulation stopped by the chattering detector;
 * 6 a simulation stopped by an integrator failure;
 * 130 interrupted (Ctrl-C).
@@ -57,14 +59,23 @@ def simulate_file(
     """Simulate the cases of one problem file and write their results."""
     from .figures import problem_figures
     from .problem import load_problem
-    from .results import write_case
+    from .results import check_out_dir, write_case
     from .runner import simulate_problem
 
-    pf = load_problem(path, sets)
-    cases = [pf.case(case)] if case else list(pf.cases.values())
+    gains = getattr(args, "gains", None)
+    if gains:  # the tuned gains, on the case they were tuned for (and only that one)
+        from .tune import load_tuned, read_tuned
+
+        _, pf, case = load_tuned(path, read_tuned(gains), sets, case)
+    else:
+        pf = load_problem(path, sets)
+    cases = [pf.case(case)] if case is not None else list(pf.cases.values())
     # tuned gains go beside, not over, the empirical results
-    default = Path("results") / pf.name / ("tuned" if getattr(args, "gains", None) else "")
+    default = Path("results") / pf.name / ("tuned" if gains else "")
     root = Path(out) if out else default
+    check_out_dir(root, "--out" if out else "output folder")  # all before any simulation
+    for prob in cases:
+        check_out_dir(root / prob.case, "output folder")
     results, code = {}, 0
     for prob in cases:
         prog = _progress_printer(args, prob.case, prob.simulation.horizon)
@@ -111,12 +122,27 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    """Simulate every shipped problem (problems/*.yaml of the repository's root)."""
+    paths = [PROBLEMS_DIR / f"{name}.yaml" for name in SHIPPED]
+    found = [p for p in paths if p.is_file()]
+    if not found:
+        raise ProblemFileError(str(PROBLEMS_DIR), "", f"no shipped problem here ({', '.join(p.name for p in paths)}): "
+                               "run hopper-opt reproduce from the repository's root")  # fmt: skip
+    for p in paths:
+        if p not in found and not getattr(args, "quiet", False):
+            print(f"note: {p} is missing; reproducing the others", file=sys.stderr)
+    from .problem import load_problem
+    from .results import check_out_dir
+
+    for p in found:  # every problem file and output folder checked before the first run
+        pf = load_problem(p)
+        root = Path(args.out) / p.stem if args.out else Path("results") / pf.name
+        check_out_dir(root, "output folder")
+        for case in pf.cases:
+            check_out_dir(root / case, "output folder")
     code = 0
-    for name in SHIPPED:
-        path = PROBLEMS_DIR / f"{name}.yaml"
-        if not path.exists():
-            continue
-        out = Path(args.out) / name if args.out else None
+    for path in found:
+        out = Path(args.out) / path.stem if args.out else None
         code = max(code, simulate_file(path, out, None, None, args))
     return code
 
@@ -152,7 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
                    help="override a value, e.g. controllers.wheel.k_p=50 (repeatable)")  # fmt: skip
     s.add_argument("--gains", type=Path,
-                   help="a tuned.yaml fragment to apply (default output results/<problem>/tuned/)")  # fmt: skip
+                   help="a tuned.yaml fragment to apply to the case it was tuned for, which alone is "
+                   "simulated (default output results/<problem>/tuned/)")  # fmt: skip
     s.add_argument("--quiet", action="store_true")
     s.add_argument(
         "--json", action="store_true", help="one line of metrics JSON per case on stdout"
@@ -179,7 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="simulate empirical and tuned gains side by side")
     c.add_argument("problem")
     c.add_argument("--case")
-    c.add_argument("--tuned", type=Path)
+    c.add_argument("--tuned", type=Path,
+                   help="the tuned.yaml (default OUT/tuned.yaml); its case is compared")  # fmt: skip
+    c.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
+                   help="override a value as for tune (the same overrides compare like with like)")  # fmt: skip
     c.add_argument("--out", type=Path)
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_compare)
@@ -246,17 +276,37 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+# the output of each subcommand given --out: a folder, or (animate) a file
+OUT_IS_FILE = {"animate"}
+# subcommands whose default output folder does not depend on their input
+DEFAULT_OUT = {"bench": Path("results") / "bench", "fit-drag": Path("results") / "fit_drag"}
+
+
+def check_outputs(args) -> None:
+    """Refuse (ProblemFileError, exit 2) an output that cannot be written, before any
+    work: --out (or a fixed default) that exists and is not a folder, cannot be
+    created or is not writable; for animate, a GIF path that is a folder or lies in
+    such a folder.  Outputs named after the problem are checked where it is loaded."""
+    from .results import check_out_dir, check_out_file
+
+    out = getattr(args, "out", None)
+    if args.command in OUT_IS_FILE:
+        folder = Path(args.result_dir)
+        if out is not None:
+            check_out_file(Path(out))
+        elif folder.is_dir():
+            check_out_file(folder / "animation.gif", "output")
+        return
+    if out is not None:
+        check_out_dir(Path(out))
+    elif args.command in DEFAULT_OUT:
+        check_out_dir(DEFAULT_OUT[args.command], "output folder")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "gains", None):
-        from .tune import gains_as_sets
-
-        try:
-            args.set = (args.set or []) + gains_as_sets(args.gains)
-        except ProblemFileError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
     try:
+        check_outputs(args)
         return int(args.func(args) or 0)
     except HopperOptError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -60,6 +60,8 @@ _NUM_UNIT = re.compile(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)$")
 _KT_UNITS = {"": 1.0, "N m/A": 1.0, "Nm/A": 1.0, "N*m/A": 1.0, "N m / A": 1.0,
              "mN m/A": 1e-3, "mNm/A": 1e-3, "mN*m/A": 1e-3, "mN m / A": 1e-3}  # fmt: skip
 COLUMNS = "omega [rad/s] (or rpm), current_without [A], current_with [A]"
+KT_RANGE = (1e-6, 1e3)  # N m/A: from the smallest coreless motors to large torque motors
+MAX_SPEED = 1e5  # rad/s (about 955 000 rpm): faster than any motor a drag wheel is tested on
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,16 @@ def _parse_kt(src: str, where: str, text: str) -> float:
     v = float(m.group(1)) * _KT_UNITS[unit]
     if not (math.isfinite(v) and v > 0):
         raise ProblemFileError(src, where, f"torque_constant must be a positive number, got {text!r}")
+    _check_kt_range(src, where, v)
     return v
+
+
+def _check_kt_range(src: str, where: str, v: float) -> None:
+    """ProblemFileError unless a torque constant [N m/A] is within KT_RANGE."""
+    lo, hi = KT_RANGE
+    if not lo <= v <= hi:
+        raise ProblemFileError(src, where, f"torque constant {v:g} N m/A is outside {lo:g} to {hi:g} "
+                               "N m/A, the range of real motors (check the unit: mN m/A is 1e-3 N m/A)")  # fmt: skip
 
 
 def read_bench(path: str | Path) -> BenchData:
@@ -141,6 +152,9 @@ def read_bench(path: str | Path) -> BenchData:
             if j == 0 and v < 0:
                 raise ProblemFileError(src, f"line {ln}, column {c}", f"the speed must be >= 0, got {cell} "
                                        "(measure both directions as magnitudes)")  # fmt: skip
+            if j == 0 and v * (RPM if c == "rpm" else 1.0) > MAX_SPEED:
+                raise ProblemFileError(src, f"line {ln}, column {c}", f"the speed {cell} is faster than "
+                                       f"any motor (at most {MAX_SPEED:g} rad/s, about 955 000 rpm)")  # fmt: skip
             vals[k, j] = v
     if vals.shape[0] < 3:
         raise ProblemFileError(src, "", f"has {vals.shape[0]} data row(s); at least 3 are needed for a fit "
@@ -154,23 +168,47 @@ def read_bench(path: str | Path) -> BenchData:
 def fit_k_drag(omega: np.ndarray, tau: np.ndarray) -> dict[str, Any]:
     """Least squares of tau = K_drag*omega^2 through the origin, with its
     standard error, 95 % confidence interval (Student's t, n - 1 degrees of
-    freedom), R^2 and residual statistics."""
+    freedom), R^2 and residual statistics.
+
+    Computed on omega^2 and tau scaled by their largest magnitudes (no overflow
+    or underflow in the sums); ValueError if there is no speed or no torque to
+    fit (at least 2 rows, a speed > 0, a torque != 0) or a result is not finite.
+    """
     from scipy import stats
 
-    x = np.asarray(omega, float) ** 2
+    with np.errstate(over="ignore"):  # an overflow is reported below
+        x = np.asarray(omega, float) ** 2
     y = np.asarray(tau, float)
     n = int(x.size)
-    sxx = float(np.sum(x * x))
-    K = float(np.sum(x * y) / sxx)
-    res = y - K * x
+    if n < 2 or x.shape != y.shape:
+        raise ValueError(f"the fit needs at least 2 pairs of speed and torque, got {x.shape} and {y.shape}")
+    xm, ym = float(np.max(np.abs(x))), float(np.max(np.abs(y)))
+    if not (math.isfinite(xm) and xm > 0):
+        raise ValueError("the speeds squared are not finite and positive: nothing to fit")
+    if not math.isfinite(ym):
+        raise ValueError("the drag torque K_t*(current_with - current_without) overflows: "
+                         "the currents are not plausible")
+    if ym == 0:
+        raise ValueError("the drag torque is zero in every row (current_with equals "
+                         "current_without): the data show no drag")  # fmt: skip
+    scale = ym / xm  # K_drag of the scaled fit -> N m s^2
+    if not np.finfo(float).tiny <= scale < math.inf:
+        raise ValueError(f"the fit is out of floating-point range (largest drag torque {ym:g} N m "
+                         f"at speeds squared up to {xm:g} rad^2/s^2): the speeds and currents are "
+                         "not plausible")  # fmt: skip
+    xs, ys = x / xm, y / ym  # in [-1, 1]: the sums neither overflow nor underflow
+    sxx = float(np.sum(xs * xs))
+    ks = float(np.sum(xs * ys) / sxx)
+    res = ys - ks * xs
     ssr = float(np.sum(res**2))
     dof = n - 1
     s2 = ssr / dof
-    se = math.sqrt(s2 / sxx)
+    se = math.sqrt(s2 / sxx) * scale
+    K = ks * scale
     tcrit = float(stats.t.ppf(0.975, dof))
-    sst = float(np.sum((y - y.mean()) ** 2))
-    syy = float(np.sum(y * y))
-    return {
+    sst = float(np.sum((ys - ys.mean()) ** 2))
+    syy = float(np.sum(ys * ys))
+    out = {
         "K_drag": K,
         "std_err": se,
         "ci95": [K - tcrit * se, K + tcrit * se],
@@ -180,12 +218,18 @@ def fit_k_drag(omega: np.ndarray, tau: np.ndarray) -> dict[str, Any]:
         "r2_uncentered": 1.0 - ssr / syy if syy > 0 else 1.0,
         "n": n,
         "residuals": {
-            "rms": math.sqrt(ssr / n),
-            "max_abs": float(np.max(np.abs(res))),
-            "mean": float(np.mean(res)),
-            "std": math.sqrt(s2),
+            "rms": math.sqrt(ssr / n) * ym,
+            "max_abs": float(np.max(np.abs(res))) * ym,
+            "mean": float(np.mean(res)) * ym,
+            "std": math.sqrt(s2) * ym,
+            "rms_relative": math.sqrt(ssr / n) / math.sqrt(float(np.mean(ys * ys))),
         },
     }
+    numbers = [K, se, *out["ci95"], out["r2"], out["r2_uncentered"], *out["residuals"].values()]
+    if not all(math.isfinite(v) for v in numbers):
+        raise ValueError(f"the fit is out of floating-point range (K_drag = {K:g} N m s^2, "
+                         f"standard error {se:g}): the speeds and currents are not plausible")  # fmt: skip
+    return out
 
 
 def fit_bench(data: BenchData, torque_constant: float | None = None) -> dict[str, Any]:
@@ -193,15 +237,24 @@ def fit_bench(data: BenchData, torque_constant: float | None = None) -> dict[str
     if torque_constant is not None:
         if not (isinstance(torque_constant, (int, float)) and math.isfinite(torque_constant) and torque_constant > 0):
             raise ProblemFileError("--torque-constant", "", f"expected a positive number in N m/A, got {torque_constant!r}")
+        _check_kt_range("--torque-constant", "", float(torque_constant))
         kt, kt_src = float(torque_constant), "--torque-constant"
     elif data.torque_constant is not None:
         kt, kt_src = data.torque_constant, "file"
     else:
         raise ProblemFileError(data.source, "torque_constant", "missing: give --torque-constant KT [N m/A] "
                                "or a line '# torque_constant: <value> N m/A' in the file")  # fmt: skip
-    tau = kt * (data.current_with - data.current_without)
-    fit = fit_k_drag(data.omega, tau)
-    fit["residuals"]["rms_relative"] = fit["residuals"]["rms"] / float(np.sqrt(np.mean(tau**2)))
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported by the fit
+        tau = kt * (data.current_with - data.current_without)
+    try:
+        fit = fit_k_drag(data.omega, tau)
+    except ValueError as e:
+        raise ProblemFileError(data.source, "", str(e)) from None
+    K = fit["K_drag"]
+    if not K > 0:
+        raise ProblemFileError(data.source, "", f"the fitted K_drag = {K:.6g} N m s^2 is not positive: "
+                               "the data do not show drag (current_with should exceed current_without, "
+                               "increasingly with speed; are the two current columns swapped?)")  # fmt: skip
     return {
         "data": data.source,
         "method": "Sec. 5.5.2: tau_drag = K_t*(current_with - current_without); "

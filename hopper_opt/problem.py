@@ -4,9 +4,12 @@ Sections (each separate, as the file reference in the README lists them):
 ``version``, ``name``, ``description``, ``model``, ``parameters``,
 ``initial_state``, ``controllers``, ``disturbance``, ``simulation``,
 ``outputs``, ``cases`` and ``tune``.  A case overrides any of the first
-sections; ``--set key.path=value`` overrides after the case.  Every number may
-carry a unit ('30 deg', '4e-4 N m s^2'); bare numbers are SI.  Every error
-names the file, the key path and what is expected.
+sections; ``--set key.path=value`` overrides after the case (a value of those
+sections or of ``tune``).  Every number may carry a unit ('30 deg',
+'4e-4 N m s^2'); bare numbers are SI.  Every error names the file, the key
+path and what is expected, where the value was given: at the top level
+(``simulation.dt``), in a case (``cases.<case>.simulation.dt``) or by a
+``--set`` (the error then names the argument, ``--set simulation.dt``).
 """
 
 from __future__ import annotations
@@ -90,7 +93,7 @@ HIP = {
 GAIT = {
     "apex_height": ("m", REQUIRED, "pos"),
     "apex_speed": ("m/s", REQUIRED, "any"),
-    "loss_gain": ("1", 0.5, "nonneg"),
+    "loss_gain": ("1", 0.5, "unit_interval"),  # (0, 1]: gait.GaitController
 }
 PENDULUM_CTRL = {
     "law": (None, REQUIRED, ("none", "pd", "pd_wheel_speed")),
@@ -108,8 +111,12 @@ SIMULATION = {
     "window": (int, 100, "pos"),
     "chatter_events": (int, 20, "pos"),
     "chatter_window": ("s", 0.02, "pos"),
+    "compile": (bool, True, "any"),
 }
 OUTPUTS = {"figures": (bool, True, "any"), "trajectory": (bool, True, "any")}
+# simulation.reltol and abstol: finer than 1e-14 is beneath double precision (the integrator
+# cannot meet it), coarser than 1e-2 misplaces the events; the benchmarks use 1e-4 to 1e-12
+TOLERANCE_RANGE = (1e-14, 1e-2)
 MAX_HORIZON = 600.0  # s: longer runs are almost surely a typo (600 s = 600 000 rows)
 MAX_ROWS = 10_000_000  # output rows horizon/dt (600 s at 0.1 ms is 6e6)
 MAX_WINDOW = 100_000  # output intervals per integrator call
@@ -118,6 +125,7 @@ MAX_NODES = 100_000  # values of the document with every YAML alias expanded
 CASE_SECTIONS = ("description", "parameters", "initial_state", "controllers", "disturbance",
                  "simulation", "outputs")  # fmt: skip
 TOP = ("version", "name", "model", "cases", "tune") + CASE_SECTIONS
+SET_SECTIONS = CASE_SECTIONS + ("tune",)  # what --set may override (after the case)
 
 
 @dataclass(frozen=True)
@@ -149,6 +157,7 @@ class ProblemFile:
     cases: dict[str, Problem]
 
     def case(self, name: str | None) -> Problem:
+        """The case ``name`` (None: the first); ProblemFileError naming the cases if unknown."""
         if name is None:
             return next(iter(self.cases.values()))
         if name not in self.cases:
@@ -158,8 +167,12 @@ class ProblemFile:
         return self.cases[name]
 
 
-def _err(src: str, path: str, msg: str) -> ProblemFileError:
-    return ProblemFileError(src, path, msg)
+def _err(src: str, path: str, msg: str, related: tuple[str, ...] = ()) -> ProblemFileError:
+    """A ProblemFileError; ``related``: the other key paths the check depends on (an
+    override of one of them is named as the cause)."""
+    e = ProblemFileError(src, path, msg)
+    e.related = related
+    return e
 
 
 def _number(src: str, path: str, value: Any, unit: str) -> float:
@@ -214,6 +227,8 @@ def _section(src: str, path: str, data: Any, schema: dict, required: bool = True
             v = _number(src, kp, v, unit)
         if check == "pos" and not v > 0:
             raise _err(src, kp, f"must be positive, got {v!r}")
+        if check == "unit_interval" and not 0 < v <= 1:
+            raise _err(src, kp, f"must be in (0, 1], got {v!r}")
         if check == "nonneg" and not v >= 0:
             if key.startswith("k_"):
                 raise _err(
@@ -235,22 +250,78 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+class Assignment(tuple):
+    """One override, the pair (keys, value), remembering the argument it came from:
+    ``label`` (e.g. '--set') and ``key`` (its key path as given), for error messages."""
+
+    def __new__(cls, keys: list[str], value: Any, label: str = "--set", key: str | None = None):
+        self = super().__new__(cls, (keys, value))
+        self.label = label
+        self.key = ".".join(keys) if key is None else key
+        return self
+
+    def __getnewargs__(self):
+        return (self[0], self[1], self.label, self.key)
+
+
+def _set_origin(a: Any) -> tuple[str, str]:
+    """(label, key text) of an override: an Assignment's, or '--set' and the joined keys."""
+    if isinstance(a, Assignment):
+        return a.label, a.key
+    return "--set", ".".join(str(k) for k in a[0])
+
+
+def _set_error(label: str, key: str, path: str, expected: str) -> ProblemFileError:
+    """An override's error: '--set KEY: [PATH: ]...' for an option, 'FILE: PATH: ...' for
+    overrides read from a file (a tuned.yaml fragment)."""
+    if label.startswith("-"):
+        return ProblemFileError(f"{label} {key}", "" if path == key else path, expected)
+    return ProblemFileError(label, path or key, expected)
+
+
+def _check_set_keys(label: str, key: str, keys: list[str]) -> None:
+    """ProblemFileError unless ``keys`` address a value of a case section or of tune."""
+    if not keys or not all(isinstance(k, str) and k for k in keys):
+        raise _set_error(label, key, key, "expected key.path=value, e.g. controllers.wheel.k_p=50")
+    if keys[0] in SET_SECTIONS:
+        return
+    if keys[0] in TOP:
+        raise _set_error(label, key, key, f"{keys[0]} is not a value of a case and cannot be "
+                         f"overridden; --set overrides the selected case in {', '.join(SET_SECTIONS)}")  # fmt: skip
+    raise _set_error(label, key, key,
+                     f"unknown section {keys[0]!r}; the sections are {', '.join(SET_SECTIONS)}")
+
+
 def parse_set(assignments: list[str] | None, src: str = "--set") -> list[tuple[list[str], Any]]:
-    """'a.b.c=value' -> (['a','b','c'], YAML-parsed value)."""
+    """'a.b.c=value' -> (['a','b','c'], YAML-parsed value), as an Assignment.
+
+    The first key must be a case section or ``tune``; a ProblemFileError names
+    the argument (``src`` and its key path) otherwise.  ``src`` labels the
+    errors of these values: an option ('--set') or a file they were read from.
+    An Assignment already parsed is kept as it is (with its own label).
+    """
     out = []
     for a in assignments or []:
+        if isinstance(a, Assignment):
+            _check_set_keys(a.label, a.key, list(a[0]))
+            out.append(a)
+            continue
         key, eq, val = a.partition("=")
         if not eq or not key.strip():
-            raise _err(src, a, "expected key.path=value, e.g. controllers.wheel.k_p=50")
+            raise _set_error(src, a, a, "expected key.path=value, e.g. controllers.wheel.k_p=50")
+        key = key.strip()
+        keys = key.split(".")
+        _check_set_keys(src, key, keys)
         try:
             value = yaml.safe_load(val)
         except (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError):
             value = val  # not YAML (PyYAML's scalar constructors raise ValueError too)
-        out.append((key.strip().split("."), value))
+        out.append(Assignment(keys, value, src, key))
     return out
 
 
 def _apply_set(data: dict, sets: list[tuple[list[str], Any]]) -> dict:
+    """``data`` with the overrides applied in order (a mapping on the way is created)."""
     data = copy.deepcopy(data)
     for keys, value in sets:
         node = data
@@ -263,78 +334,86 @@ def _apply_set(data: dict, sets: list[tuple[list[str], Any]]) -> dict:
 
 
 def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
+    """One case from its merged document; error paths are the case's (``simulation.dt``),
+    resolve() says where the value came from."""
     model = top.get("model")
     if model not in ("monopod", "pendulum"):
         raise _err(src, "model", f"{model!r} is not one of monopod, pendulum")
-    pfx = f"cases.{case}." if case != "default" else ""
     pschema = MONOPOD_PARAMETERS if model == "monopod" else PENDULUM_PARAMETERS
-    params = _section(src, pfx + "parameters", top.get("parameters"), pschema)
+    params = _section(src, "parameters", top.get("parameters"), pschema)
     ischema = MONOPOD_INITIAL if model == "monopod" else PENDULUM_INITIAL
-    init = _section(src, pfx + "initial_state", top.get("initial_state"), ischema)
+    init = _section(src, "initial_state", top.get("initial_state"), ischema)
     ctrl_raw = top.get("controllers")
     if ctrl_raw is None or not isinstance(ctrl_raw, dict):
-        raise _err(src, pfx + "controllers", "expected a mapping of the controllers")
+        raise _err(src, "controllers", "expected a mapping of the controllers")
     if model == "monopod":
         allowed = {"wheel": WHEEL, "hip": HIP, "gait": GAIT}
     else:
         allowed = {"pendulum": PENDULUM_CTRL}
     unknown = [k for k in ctrl_raw if k not in allowed]
     if unknown:
-        raise _err(src, f"{pfx}controllers.{unknown[0]}",
+        raise _err(src, f"controllers.{unknown[0]}",
                    f"unknown controller; the controllers of a {model} are {', '.join(allowed)}")  # fmt: skip
     ctrls: dict[str, dict[str, Any]] = {}
     for cname, schema in allowed.items():
         if cname == "gait":
             continue
-        ctrls[cname] = _section(src, f"{pfx}controllers.{cname}", ctrl_raw.get(cname), schema)
+        ctrls[cname] = _section(src, f"controllers.{cname}", ctrl_raw.get(cname), schema)
     if model == "monopod":
         if ctrls["hip"]["law"] == "gait":
             if "gait" not in ctrl_raw:
-                raise _err(src, f"{pfx}controllers.gait",
+                raise _err(src, "controllers.gait",
                            "missing: the gait hip law needs its targets apex_height and apex_speed")  # fmt: skip
-            ctrls["gait"] = _section(src, f"{pfx}controllers.gait", ctrl_raw["gait"], GAIT)
+            ctrls["gait"] = _section(src, "controllers.gait", ctrl_raw["gait"], GAIT)
         elif "gait" in ctrl_raw:
             raise _err(
-                src, f"{pfx}controllers.gait", "given, but controllers.hip.law is not 'gait'"
+                src, "controllers.gait", "given, but controllers.hip.law is not 'gait'"
             )
-    dist = _section(src, pfx + "disturbance", top.get("disturbance"), DISTURBANCE)
+    dist = _section(src, "disturbance", top.get("disturbance"), DISTURBANCE)
     if model == "monopod" and dist["tau_d"] != 0:
         raise _err(
-            src, pfx + "disturbance.tau_d", "a disturbance torque is only defined for the pendulum"
+            src, "disturbance.tau_d", "a disturbance torque is only defined for the pendulum"
         )
     sim_raw = top.get("simulation")
     stiff: tuple[str, ...] = ()
     if isinstance(sim_raw, dict) and "stiff_modes" in sim_raw:
         sim_raw = dict(sim_raw)
-        stiff = _stiff_modes(src, pfx + "simulation.stiff_modes", sim_raw.pop("stiff_modes"), model)
-    sim = _section(src, pfx + "simulation", sim_raw, SIMULATION)
+        stiff = _stiff_modes(src, "simulation.stiff_modes", sim_raw.pop("stiff_modes"), model)
+    sim = _section(src, "simulation", sim_raw, SIMULATION)
     sim["stiff_modes"] = stiff
+    lo, hi = TOLERANCE_RANGE
+    for key in ("reltol", "abstol"):
+        if not lo <= sim[key] <= hi:
+            raise _err(src, f"simulation.{key}", f"must be from {lo:g} to {hi:g}, got {sim[key]!r} "
+                       "(double precision resolves no finer; coarser misplaces the events)")  # fmt: skip
     if sim["horizon"] > MAX_HORIZON:
         raise _err(
             src,
-            pfx + "simulation.horizon",
+            "simulation.horizon",
             f"{sim['horizon']} s is longer than the {MAX_HORIZON:g} s allowed",
         )
     if sim["dt"] > sim["horizon"]:
-        raise _err(src, pfx + "simulation.dt", "must not exceed the horizon")
+        raise _err(src, "simulation.dt", "must not exceed the horizon", ("simulation.horizon",))
     n = sim["horizon"] / sim["dt"]
     if not n <= MAX_ROWS:  # also inf, for a dt that underflows the division
-        raise _err(src, pfx + "simulation.dt", f"{sim['dt']} s gives {n:.3g} output rows over "
-                   f"the horizon; at most {MAX_ROWS:.0e} are allowed")  # fmt: skip
+        raise _err(src, "simulation.dt", f"{sim['dt']} s gives {n:.3g} output rows over "
+                   f"the horizon; at most {MAX_ROWS:.0e} are allowed", ("simulation.horizon",))  # fmt: skip
     if abs(n - round(n)) > 1e-6 * n:
-        raise _err(
-            src, pfx + "simulation.horizon", f"must be a whole multiple of dt = {sim['dt']} s"
-        )
+        raise _err(src, "simulation.horizon", f"must be a whole multiple of dt = {sim['dt']} s",
+                   ("simulation.dt",))  # fmt: skip
     if sim["window"] < 2 or sim["window"] > MAX_WINDOW:
-        raise _err(src, pfx + "simulation.window", f"must be from 2 to {MAX_WINDOW}")
-    outputs = _section(src, pfx + "outputs", top.get("outputs"), OUTPUTS)
+        raise _err(src, "simulation.window", f"must be from 2 to {MAX_WINDOW}")
+    outputs = _section(src, "outputs", top.get("outputs"), OUTPUTS)
     phase = "free"
     if model == "monopod":
         phase = init.pop("phase")
-        _check_initial_monopod(src, pfx + "initial_state", init, phase, params)
+        if ctrls["hip"]["law"] == "gait" and phase != "flight":
+            raise _err(src, "initial_state.phase", "the gait hip law plans from a flight apex: "
+                       "a gait run starts in flight", ("controllers.hip.law",))  # fmt: skip
+        _check_initial_monopod(src, "initial_state", init, phase, params)
     description = top.get("description", "")
     if not isinstance(description, str):
-        raise _err(src, pfx + "description", "expected a text")
+        raise _err(src, "description", "expected a text")
     return Problem(
         name=name, case=case, source=src, model=model, description=description,
         parameters=params, initial_state=init, initial_phase=phase, controllers=ctrls,
@@ -399,7 +478,8 @@ def read_input(path: Path, encoding: str = "utf-8") -> str:
 def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile:
     """Read, validate and resolve every case of a problem file.
 
-    ``sets`` are 'key.path=value' overrides applied to every case.
+    ``sets`` are 'key.path=value' overrides applied to every case (or
+    Assignments from parse_set, whose errors name their own source).
     Raises ProblemFileError (and nothing else) for any bad input.
     """
     path = Path(path)
@@ -453,8 +533,52 @@ def _expanded_size(data: Any, limit: int) -> int:
     return memo.get(id(data), 1)
 
 
+_MISSING = object()
+
+
+def _depth(data: Any, parts: list[str]) -> int:
+    """How many leading keys of ``parts`` the nested mappings of ``data`` hold."""
+    node, n = data, 0
+    for part in parts:
+        if not isinstance(node, dict):
+            break
+        key = next((k for k in node if str(k) == part), _MISSING)
+        if key is _MISSING:
+            break
+        node, n = node[key], n + 1
+    return n
+
+
+def _locate(e: ProblemFileError, src: str, case: str, named: bool, base: dict, over: dict,
+            before_sets: dict, sets: list) -> ProblemFileError:  # fmt: skip
+    """The error of a case's value at the place it was given: the --set that gave it, the
+    case's override (``cases.<case>.<path>``) or the top-level section (``<path>``)."""
+    parts = e.path.split(".") if e.path else []
+    related = [r.split(".") for r in getattr(e, "related", ())]
+    in_case = f"{e.expected} (in case {case})" if named else e.expected
+    for a in reversed(sets):  # the last override of the value is the one that holds
+        keys = [str(k) for k in a[0]]
+        under = any(p[: len(keys)] == keys for p in [parts, *related])  # the value set, or in it
+        above = 0 < len(parts) < len(keys) and keys[: len(parts)] == parts
+        if under or (above and _depth(before_sets, parts) < len(parts)):  # a mapping it made
+            label, key = _set_origin(a)
+            return _set_error(label, key, key if parts == keys else e.path, in_case)
+    depth_case, depth_file = _depth(over, parts), _depth(base, parts)
+    if named and depth_case and depth_case >= depth_file:
+        return ProblemFileError(src, f"cases.{case}.{e.path}", e.expected)
+    if parts and parts[0] in CASE_SECTIONS:
+        return ProblemFileError(src, e.path, in_case)
+    return ProblemFileError(src, e.path, e.expected)
+
+
 def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None) -> ProblemFile:
-    """Validate a parsed problem document (see load_problem)."""
+    """Validate a parsed problem document (see load_problem).
+
+    ``sets`` (from parse_set) override the values of every case; each error
+    names where the bad value was given: the override, the case or the file.
+    """
+    for a in sets or []:
+        _check_set_keys(*_set_origin(a), list(a[0]))
     if _expanded_size(data, MAX_NODES) > MAX_NODES:
         raise _err(src, "", f"holds more than {MAX_NODES} values once its YAML aliases are "
                    "expanded (a problem file has a few dozen)")  # fmt: skip
@@ -492,7 +616,10 @@ def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None
             raise _err(src, f"cases.{cname}.{bad[0]}",
                        f"a case may override only {', '.join(CASE_SECTIONS)}")  # fmt: skip
         merged = _merge(base, over)
-        if sets:
-            merged = _apply_set(merged, sets)
-        cases[cname] = _validate_case(src, name, cname, merged)
+        full = _apply_set(merged, sets) if sets else merged
+        try:
+            cases[cname] = _validate_case(src, name, cname, full)
+        except ProblemFileError as e:
+            named = data.get("cases") is not None
+            raise _locate(e, src, cname, named, base, over, merged, sets or []) from None
     return ProblemFile(name=name, source=src, cases=cases)

@@ -52,6 +52,56 @@ def atomic_path(path: Path, suffix: str = ".tmp"):
         raise
 
 
+def _out_error(label: str, path: Path, why: str):
+    from .errors import ProblemFileError
+
+    return ProblemFileError(f"{label} {path}", "", why)
+
+
+def _writable(folder: Path, label: str, shown: Path) -> None:
+    """A temporary file created and removed in ``folder`` (permission bits do not
+    stop root, so they are not consulted)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-check.")
+    except OSError as e:
+        where = "" if folder == shown else f" ({folder})"
+        raise _out_error(label, shown, f"is not writable{where}: {e.strerror or e}") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def _check_dir(path: Path, label: str, shown: Path) -> None:
+    if path.exists() and not path.is_dir():
+        raise _out_error(label, shown, f"{'' if path == shown else f'{path} '}exists and is not a folder")
+    if path.is_dir():
+        _writable(path, label, shown)
+        return
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise _out_error(label, shown, f"cannot be created: {parent} is not a folder")
+    _writable(parent, label, shown)
+
+
+def check_out_dir(path: Path, label: str = "--out") -> None:
+    """Raise ProblemFileError (exit 2) unless ``path`` is a writable folder or one
+    that can be created (its nearest existing parent a writable folder).  Nothing
+    is left behind: a missing folder is not created here."""
+    _check_dir(Path(path), label, Path(path))
+
+
+def check_out_file(path: Path, label: str = "--out") -> None:
+    """Raise ProblemFileError (exit 2) unless ``path`` can be written as a file: not
+    an existing folder, and its folder one that :func:`check_out_dir` accepts."""
+    path = Path(path)
+    if path.is_dir():
+        raise _out_error(label, path, "is a folder (expected a file name)")
+    if path.exists() and not path.is_file():
+        raise _out_error(label, path, "exists and is not a regular file")
+    _check_dir(path.parent, label, path)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder."""
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:

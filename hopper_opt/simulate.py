@@ -24,8 +24,11 @@ preallocated arrays (``Function.buffer``).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import signal
+import sys
 import threading
 import time
 import warnings
@@ -401,7 +404,8 @@ class Simulator:
             else:
                 dae = {"x": Xd, "p": Pa, "u": u, "ode": u * f}
             plugin = "rosenbrock" if m in opt.stiff_modes else "erk"
-            native = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
+            with _without_event_notice():
+                native = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
             F = _compiled(native) if opt.compile else native
             self.F[k] = F
             self._modes[k] = _ModeIntegrator(
@@ -569,6 +573,25 @@ class Simulator:
                 f"erk{hint}, or the tolerances are too tight)"
             )
         return str(err).splitlines()[-1]
+
+
+EVENT_NOTICE = "Event support is experimental"
+
+
+@contextlib.contextmanager
+def _without_event_notice():
+    """CasADi prints a notice that its zero-crossing events are experimental at every
+    integrator with events it builds (on sys.stderr, once per mode and configuration); the
+    simulator's events are tested against independent engines, so that line is dropped and
+    anything else CasADi prints passes through."""
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buf):
+            yield
+    finally:
+        rest = [ln for ln in buf.getvalue().splitlines(keepends=True) if EVENT_NOTICE not in ln]
+        if rest:
+            sys.stderr.write("".join(rest))
 
 
 _COMPILE_WARNED: set[str] = set()

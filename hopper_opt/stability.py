@@ -68,17 +68,33 @@ REQUIRED_EVENTS = ("touchdown", "liftoff", "apex")
 CYCLIC_TOL = 1e-9
 
 
-def check_gait_problem(problem: Problem) -> None:
-    """ProblemFileError unless the case is a gait-controlled monopod starting in flight."""
+WHEEL_GAINS = {"pd": ("k_p", "k_d"), "pid": ("k_p", "k_d", "k_i")}
+NO_ORBIT = ("nothing regulates the body's attitude, whose rate carries over from stride to "
+            "stride (a Floquet multiplier 1), so the apex map has no isolated periodic orbit")  # fmt: skip
+
+
+def check_gait_problem(problem: Problem, overrides: dict[str, float] | None = None) -> None:
+    """ProblemFileError unless the case is a gait-controlled monopod starting in flight
+    with a wheel controller (law pd or pid, not every gain zero; ``overrides`` by
+    parameter name, e.g. wheel.k_p, replace the case's gains)."""
+    where = f"cases.{problem.case}" if problem.case != "default" else "controllers"
     if problem.model != "monopod" or problem.controllers["hip"]["law"] != "gait":
         raise ProblemFileError(
-            problem.source, f"cases.{problem.case}",
+            problem.source, where,
             "stability needs a running gait (model monopod, controllers.hip.law gait); "
             f"this case has model {problem.model}"
             + (f", hip law {problem.controllers['hip']['law']}" if problem.model == "monopod" else ""),
         )  # fmt: skip
     if problem.initial_phase != "flight":
         raise ProblemFileError(problem.source, "initial_state.phase", "a gait run starts in flight")
+    wheel = problem.controllers["wheel"]
+    if wheel["law"] not in WHEEL_GAINS:
+        raise ProblemFileError(problem.source, where, "stability needs a wheel controller "
+                               f"(controllers.wheel.law pd or pid); with law {wheel['law']} {NO_ORBIT}")  # fmt: skip
+    gains = {k: (overrides or {}).get(f"wheel.{k}", wheel[k]) for k in WHEEL_GAINS[wheel["law"]]}
+    if not any(gains.values()):
+        raise ProblemFileError(problem.source, where, "stability needs a wheel controller: with "
+                               f"every gain of the {wheel['law']} law zero ({', '.join(gains)}) {NO_ORBIT}")  # fmt: skip
 
 
 @dataclass
@@ -115,7 +131,7 @@ class ReturnMap:
                  overrides: dict[str, float] | None = None):  # fmt: skip
         from .runner import _system, laws_of, parameter_values
 
-        check_gait_problem(problem)
+        check_gait_problem(problem, overrides)
         self.problem = problem
         values = parameter_values(problem)
         unknown = [k for k in overrides or {} if k not in values]
@@ -278,8 +294,15 @@ class ReturnMap:
             raise SimulationError(
                 f"the guards are not zero at the simulated event times: {G.ravel()}"
             )
-        dTdx = -np.linalg.solve(GT, Gx)
-        dTdp = -np.linalg.solve(GT, Gp)
+        try:
+            dTdx = -np.linalg.solve(GT, Gx)
+            dTdp = -np.linalg.solve(GT, Gp)
+        except np.linalg.LinAlgError:
+            raise SimulationError(
+                "the event times of the stride are not determined by the state (a singular "
+                "dG/dT: an event grazes its guard); events "
+                + ", ".join(self.system.guards[gi].name for _, gi, _ in st.segments)
+            ) from None
         return x.ravel(), Xx + XT @ dTdx, Xp + XT @ dTdp
 
     def jacobian(self, st: Stride) -> np.ndarray:
@@ -430,7 +453,14 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
         if it == max_newton:
             break
         A = (J[np.ix_(free, free)] - np.eye(len(free))) * scale[None, free] / scale[free, None]
-        step = np.linalg.solve(A, -r) * scale[free]
+        try:
+            step = np.linalg.solve(A, -r) * scale[free]
+        except np.linalg.LinAlgError:
+            raise SimulationError(
+                f"the orbit search's Newton matrix dP/ds - I is singular at iteration {it}: the "
+                "apex map has a multiplier 1 in a direction that is not a cyclic state, so it "
+                "has no isolated periodic orbit"
+            ) from None
         lam = 1.0
         for _ in range(8):  # backtracking: keep the step if the residual does not grow
             s_try = st.s.copy()
@@ -451,7 +481,11 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
     fd_err = None
     if fd_check:
         fd_err = scaled_rel_err(J, rmap.fd_jacobian(st.s, scale, fd_step), scale)
-    mult, part, vecs = modes(J, scale)
+    try:
+        mult, part, vecs = modes(J, scale)
+        blocks = _blocks(J, scale, names)
+    except np.linalg.LinAlgError as e:  # scipy.linalg raises numpy's LinAlgError too
+        raise SimulationError(f"the eigenvalues of dP/ds at the orbit could not be computed ({e})") from None
     directions = [names[int(np.argmax(part[:, k]))] for k in range(len(mult))]
     drift = {}
     for j in cyc:
@@ -506,7 +540,7 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
             "commands": {"theta_td": float(st.commands[0]), "psi_td": float(st.commands[1])},
         },
         "multiplier_details": details,
-        "blocks": _blocks(J, scale, names),
+        "blocks": blocks,
         "jacobian": J.tolist(),
         "wall_time_s": time.perf_counter() - wall0,
     }
@@ -571,14 +605,15 @@ def _figure(report: StabilityReport, path: Path) -> None:
 
 def run_stability(args) -> int:
     """`hopper-opt stability PROBLEM.yaml [--case NAME | --tuned FILE] [--out DIR]`."""
-    from .problem import load_problem
+    from .problem import load_problem, parse_set
     from .results import atomic_write_text, json_text
 
     sets = []
     if args.tuned is not None:
         from .tune import gains_as_sets
 
-        sets = gains_as_sets(args.tuned)
+        # a bad tuned value is named in the tuned file, not in the problem file
+        sets = parse_set(gains_as_sets(args.tuned), src=str(args.tuned))
     pf = load_problem(Path(args.problem), (args.set or []) + sets)
     case = args.case
     if args.tuned is not None:

@@ -792,7 +792,7 @@ def case_values(prob: Problem, mode: str, drop: list[str]) -> dict[str, Any]:
 
 
 def _choose_case(pf: ProblemFile, case: str | None) -> str:
-    if case:
+    if case is not None:
         return pf.case(case).case
     first = next(iter(pf.cases.values()))
     tcase = first.tune.get("case") if isinstance(first.tune, dict) else None
@@ -877,6 +877,9 @@ def plan_sweep(args) -> SweepPlan:
     cols = tune_columns(prob, names) if mode == "tune" else metric_columns(prob)
     columns = tuple(a.name for a in axes) + cols
     out = Path(args.out) if getattr(args, "out", None) else Path("results") / pf.name / "sweep"
+    from .results import check_out_dir
+
+    check_out_dir(out, "--out" if getattr(args, "out", None) else "output folder")  # before any point runs
     plan = SweepPlan(source=src, text=text, problem=pf.name, case=case, mode=mode,
                      sets=tuple(sets), axes=tuple(axes), columns=columns, held=held,
                      omega_max=omega_max, omega_max_origin=origin,

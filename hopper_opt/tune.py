@@ -23,9 +23,15 @@ phase durations within ``duration_tol``, states within ``state_tol``).
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import functools
 import json
 import math
+import os
+import re
 import sys
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +43,7 @@ import yaml
 from .closed_loop import HybridSystem, monopod_system
 from .errors import ProblemFileError, TuningError
 from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, OrbitBound, Phase
-from .problem import Problem, _err, _number, load_problem, read_input
+from .problem import MONOPOD_PARAMETERS, WHEEL, Problem, _err, _number, load_problem, read_input
 from .results import atomic_savefig, atomic_write_text, json_text
 from .runner import CaseResult, laws_of, parameter_values, simulate_problem
 
@@ -81,8 +87,9 @@ class TuneSpec:
     limit_refinements: int = 3  # re-solves that fit the limit back-off to the measured peaks
 
 
-def parse_tune(problem_file, src: str) -> TuneSpec:
-    """Validate the tune section of a loaded problem file (see the README)."""
+def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
+    """Validate the tune section of a loaded problem file (see the README) for the
+    case ``case`` (``hopper-opt tune --case``), else ``tune.case``, else the first."""
     first = next(iter(problem_file.cases.values()))
     raw = first.tune
     if raw is None:
@@ -103,15 +110,19 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
     bad = [k for k in raw if k not in allowed]
     if bad:
         raise _err(src, f"tune.{bad[0]}", f"unknown key; the keys of tune are {', '.join(allowed)}")
-    case = raw.get("case", next(iter(problem_file.cases)))
-    if case not in problem_file.cases:
-        raise _err(
-            src, "tune.case", f"no case {case!r}; the cases are {', '.join(problem_file.cases)}"
-        )
+    where = "--case" if case is not None else "tune.case"
+    if case is None:
+        case = raw.get("case", next(iter(problem_file.cases)))
+    if not isinstance(case, str) or case not in problem_file.cases:
+        what = f"no case {case!r}" if isinstance(case, str) else f"expected a case name, not {case!r}"
+        raise _err(src, where, f"{what}; the cases are {', '.join(problem_file.cases)}")
     prob = problem_file.cases[case]
     if prob.model != "monopod":
         raise _err(src, "tune", "tuning is defined for the monopod")
     wheel = prob.controllers["wheel"]
+    if wheel["law"] == "none":
+        raise _err(src, where, f"case {case} has no wheel controller (controllers.wheel.law is none): "
+                   "there are no wheel gains to tune")  # fmt: skip
     vars_raw = raw.get("variables")
     if not isinstance(vars_raw, dict) or not vars_raw:
         raise _err(
@@ -143,7 +154,9 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         if not lo <= start <= hi:
             raise _err(src, path + ".start", f"{start} is outside the bounds [{lo}, {hi}]")
         variables[SHORT[name]] = (lo, hi, start)
-    crit = raw.get("criterion") or {}
+    crit = raw.get("criterion")
+    if crit is None:
+        crit = {}
     ck = {
         "w_alpha": "1/rad^2",
         "w_omega": "1",
@@ -152,8 +165,10 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         "omega_max": "rad/s",
         "tau_max": "N m",
     }
-    if not isinstance(crit, dict) or [k for k in crit if k not in ck]:
-        bad = [k for k in crit if k not in ck] if isinstance(crit, dict) else ["?"]
+    if not isinstance(crit, dict):
+        raise _err(src, "tune.criterion", f"expected a mapping of {', '.join(ck)}, not {crit!r}")
+    bad = [k for k in crit if k not in ck]
+    if bad:
         raise _err(src, f"tune.criterion.{bad[0]}", f"unknown key; the keys are {', '.join(ck)}")
     cv = {}
     for k, unit in ck.items():
@@ -210,17 +225,16 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         if isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= 2000:
             raise _err(src, f"tune.discretisation.{k}", "expected a whole number from 2 to 2000")
         dv[k] = v
-    ipopt = raw.get("ipopt") or {}
-    if not isinstance(ipopt, dict) or not all(
-        isinstance(v, (int, float, str)) for v in ipopt.values()
-    ):
-        raise _err(src, "tune.ipopt", "expected a mapping of IPOPT option names to values")
+    ipopt = check_ipopt(src, raw.get("ipopt"))
     rs = raw.get("resimulation") or {}
     rk = ("state_tol", "duration_tol", "limit_check_dt", "limit_refinements")
     if not isinstance(rs, dict) or [k for k in rs if k not in rk]:
         raise _err(src, "tune.resimulation", f"expected a mapping with {', '.join(rk)}")
     state_tol = _number(src, "tune.resimulation.state_tol", rs.get("state_tol", 1e-3), "1")
     duration_tol = _number(src, "tune.resimulation.duration_tol", rs.get("duration_tol", 1e-4), "s")
+    for k, v, unit in (("state_tol", state_tol, "relative"), ("duration_tol", duration_tol, "s")):
+        if not v > 0:
+            raise _err(src, f"tune.resimulation.{k}", f"must be positive ({unit}), got {v!r}")
     check_dt = _number(src, "tune.resimulation.limit_check_dt", rs.get("limit_check_dt", 1e-5), "s")
     if not 1e-7 <= check_dt <= prob.simulation.dt:
         raise _err(src, "tune.resimulation.limit_check_dt",
@@ -238,6 +252,180 @@ def parse_tune(problem_file, src: str) -> TuneSpec:
         max_spectral_radius=max_rho, stability_power=power, limit_check_dt=check_dt,
         limit_refinements=refinements,
     )  # fmt: skip
+
+
+IPOPT_FILE_OPTIONS = ("output_file",)  # written by IPOPT: checked as a text, not tried out
+IPOPT_QUIET = {"sb": "yes", "print_level": 0, "print_user_options": "no",
+               "print_options_documentation": "no", "print_timing_statistics": "no"}  # fmt: skip
+
+
+def _flush_c_stdio() -> None:
+    """fflush(NULL): C's buffered stdout (IPOPT's printf) written out now."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextmanager
+def _captured_output():
+    """What IPOPT prints during the block, kept from the terminal: CasADi passes it to
+    Python's sys.stdout, C code writes to file descriptors 1 and 2; both are sent
+    aside.  Yields a callable returning the text (complete after the block)."""
+    import io
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _flush_c_stdio()
+    saved = [os.dup(1), os.dup(2)]
+    buf = tempfile.TemporaryFile(mode="w+b")
+    py_out = io.StringIO()
+    text: list[str] = []
+    old_streams = sys.stdout, sys.stderr
+    try:
+        os.dup2(buf.fileno(), 1)
+        os.dup2(buf.fileno(), 2)
+        sys.stdout = sys.stderr = py_out
+        yield lambda: "".join(text)
+    finally:
+        sys.stdout, sys.stderr = old_streams
+        _flush_c_stdio()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved:
+            os.close(fd)
+        buf.seek(0)
+        text.append(py_out.getvalue() + buf.read().decode("utf-8", "replace"))
+        buf.close()
+
+
+def _ipopt_probe(options: dict[str, Any], solve: bool = False, capture: bool = False,
+                 quiet: bool = True):  # fmt: skip
+    """Build (and with ``solve`` run) IPOPT on min (x - 1)^2 with these options
+    (with ``quiet``, IPOPT_QUIET under them, or over them for a solve):
+    (None or the error text or the solve's Invalid_Option status, IPOPT's output)."""
+    x = ca.MX.sym("x")
+    base = dict(IPOPT_QUIET) if quiet else {}
+    merged = (options | base) if solve else (base | options)
+    opts = {f"ipopt.{k}": v for k, v in merged.items()} | {"print_time": False}
+
+    def run() -> str | None:
+        try:
+            solver = ca.nlpsol("ipopt_option_check", "ipopt", {"x": x, "f": (x - 1) ** 2}, opts)
+            if solve:
+                solver(x0=0)
+                status = solver.stats().get("return_status", "")
+                return status if status == "Invalid_Option" else None
+        except RuntimeError as e:
+            return " ".join(str(e).split())
+        return None
+
+    if not capture:
+        return run(), ""
+    with _captured_output() as printed:
+        result = run()
+    return result, printed()
+
+
+@functools.lru_cache(maxsize=1)
+def _ipopt_documentation() -> dict[str, tuple[str, str]]:
+    """IPOPT's documented options: name -> (integer/real/string, the sentence on
+    their valid range or the possible values), from its own documentation."""
+    opts = {"print_options_documentation": "yes", "print_options_mode": "doxygen",
+            "print_advanced_options": "yes", "max_iter": 0, "sb": "yes", "print_level": 5}  # fmt: skip
+    _, text = _ipopt_probe(opts, solve=True, capture=True, quiet=False)
+    docs = {}
+    for block in text.split("\\anchor OPT_")[1:]:
+        name = block.split(None, 1)[0]
+        m = re.search(r"this (integer|real|string) option", block)
+        if not m:
+            continue
+        valid = re.search(r"The valid range for this \w+ option is (.*?) and its default", block, re.S)
+        values = re.findall(r"^ - ([^:\s]+):", block, re.M)
+        what = ("valid: " + " ".join(valid.group(1).split()) if valid
+                else "possible values: " + ", ".join(values) if values else "")  # fmt: skip
+        for a, b in (("&le;", "<="), ("&ge;", ">="), ("&lt;", "<"), ("&gt;", ">"), ("<sup>", "^"), ("</sup>", "")):
+            what = what.replace(a, b)
+        docs[name] = (m.group(1), what)
+    return docs
+
+
+def check_ipopt(src: str, raw: Any) -> dict[str, Any]:
+    """Validate ``tune.ipopt`` (a mapping of IPOPT option names to values) against
+    IPOPT itself: each option is set on a one-variable problem, then all of them
+    are tried on one solve.  YAML's true/false become IPOPT's yes/no.  Raises
+    ProblemFileError naming the option and what IPOPT accepts."""
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise _err(src, "tune.ipopt", f"expected a mapping of IPOPT option names to values, not {raw!r}")
+    out: dict[str, Any] = {}
+    for k, v in raw.items():
+        path = f"tune.ipopt.{k}"
+        if not isinstance(k, str) or not k:
+            raise _err(src, f"tune.ipopt.{k}", "expected an IPOPT option name")
+        if isinstance(v, bool):
+            v = "yes" if v else "no"
+        if not isinstance(v, (int, float, str)):
+            raise _err(src, path, f"expected a number or a text, not {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise _err(src, path, f"{v!r} is not a finite number")
+        out[k] = v
+    for k, v in out.items():
+        if k in IPOPT_FILE_OPTIONS:
+            if not isinstance(v, str) or not v:
+                raise _err(src, f"tune.ipopt.{k}", "expected a file name")
+            continue
+        _check_one_ipopt_option(src, k, v)
+    tried = {k: v for k, v in out.items() if k not in IPOPT_FILE_OPTIONS}
+    if tried:
+        status, _ = _ipopt_probe(tried, solve=True)
+        if status is not None:
+            _, printed = _ipopt_probe(tried | {"print_level": 5, "sb": "yes"}, solve=True,
+                                      capture=True, quiet=False)  # fmt: skip
+            lines = [ln.strip() for ln in printed.splitlines() if ln.strip()]
+            why = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith(("EXIT:", "Exception message:"))]
+            raise _err(src, "tune.ipopt", f"IPOPT refuses these options when it solves ({status}"
+                       + (f": {'; '.join(why)}" if why else "") + ")")  # fmt: skip
+    return out
+
+
+def _check_one_ipopt_option(src: str, name: str, value: Any) -> None:
+    path = f"tune.ipopt.{name}"
+    err, printed = _ipopt_probe({name: value}, capture=True)  # IPOPT prints why it refuses a value
+    doc = _ipopt_documentation().get(name) if err is not None or isinstance(value, float) else None
+    if err is None:
+        if doc and doc[0] == "integer" and isinstance(value, float) and not value.is_integer():
+            raise _err(src, path, f"expected a whole number, not {value!r}"
+                       + (f" ({doc[1]})" if doc[1] else ""))  # fmt: skip
+        return
+    if "No such IPOPT option" in err:
+        near = difflib.get_close_matches(name, list(_ipopt_documentation()), n=3)
+        hint = f"; did you mean {' or '.join(near)}?" if near else " (see IPOPT's option reference)"
+        raise _err(src, path, f"not an IPOPT option{hint}")
+    kind = doc[0] if doc else None
+    if "type mismatch" in err:
+        if kind == "string" or (kind is None and not isinstance(value, str)):
+            expected = "a text setting" + (f" ({doc[1]})" if doc and doc[1] else "")
+        else:
+            expected = ("a whole number" if kind == "integer" else "a number") + (
+                f" ({doc[1]})" if doc and doc[1] else "")
+        raise _err(src, path, f"expected {expected}, not {value!r}")
+    if "Invalid options" in err:
+        lines = [ln.strip() for ln in printed.splitlines() if ln.strip()]
+        rng = [ln for ln in lines if re.fullmatch(r"\S+ <=? \(.*\) <=? \S+", ln)]
+        settings = lines[lines.index("Valid Settings:") + 1:] if "Valid Settings:" in lines else []
+        settings = [ln.split(" (")[0] for ln in settings if not ln.startswith("Default:")]
+        if rng:
+            why = f"valid: {rng[0].split(' (')[0]} {name} {rng[0].split(') ')[1]}"
+        elif settings:
+            why = "possible values: " + ", ".join(settings)
+        else:
+            why = doc[1] if doc and doc[1] else ""
+        raise _err(src, path, f"{value!r} is not a valid setting" + (f" ({why})" if why else ""))
+    raise _err(src, path, f"IPOPT does not accept {value!r}: {err[-200:]}")
 
 
 def _parse_stability(src: str, st: Any, prob: Problem, variables: dict) -> tuple[float | None, int]:
@@ -524,14 +712,18 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     steps, lam = rk4_steps(system, spec, base, phases)
     opts = OcpOptions(intervals=spec.intervals, steps=steps)
     gait = prob.controllers["hip"]["law"] == "gait" and prob.controllers["wheel"]["law"] != "none"
-    stab0 = _stability(prob, start) if gait else None
-    orbit = _orbit_bound(prob, spec, stab0) if spec.max_spectral_radius is not None else None
+    # the start gains' return map: before the solve only when the OCP needs its orbit (the
+    # bound), else after it, with the tuned gains' (a report, not an input of the solve)
+    bounded = gait and spec.max_spectral_radius is not None
+    stab0 = _stability(prob, start) if bounded else None
+    orbit = _orbit_bound(prob, spec, stab0) if bounded else None
     ocp = MultiPhaseOcp(system, OCP_STATES, L, phases, spec.variables, x0,
                         path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
                         horizon=(t1 - t0) if spec.time is not None else None,
                         orbit=orbit)  # fmt: skip
     w0 = ocp.guess([p.duration_guess for p in phases])
-    ip = {f"ipopt.{k}": v for k, v in spec.ipopt.items()}
+    # sb: no IPOPT banner on stdout (``tune --json`` prints JSON only); an option can say otherwise
+    ip = {f"ipopt.{k}": v for k, v in ({"sb": "yes"} | spec.ipopt).items()}
     sol, peaks, refinements = _solve_within_limits(ocp, w0, ip, progress, prob, spec, t0, t1)
     empirical = criterion_of_run(base, t0, t1)
     tuned_res = _resimulate(prob, sol.params | criterion_values(spec), t1)
@@ -563,7 +755,8 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     if not resim["ok"]:
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
     stability = None
-    if stab0 is not None:
+    if gait:
+        stab0 = stab0 or _stability(prob, start)
         stab1 = _stability(prob, sol.params)
         stability = {
             "max_spectral_radius": spec.max_spectral_radius,
@@ -707,7 +900,11 @@ def _short(name: str) -> str:
     return name.split(".")[-1]
 
 
-def tuned_fragment(out: TuneOutcome, source: str) -> str:
+def tuned_fragment(out: TuneOutcome, source: str, sets: list[str] | tuple[str, ...] | None = None) -> str:
+    """The tuned.yaml text of a tuning: the case, the problem's name, the wheel
+    controller and the tuned parameters (what :func:`read_tuned` reads back), and
+    the ``--set`` overrides of the tuning as a record (``sets``, not applied by
+    the readers)."""
     wheel = dict(out.problem.controllers["wheel"])
     params = {}
     for n, v in out.solution.params.items():
@@ -715,33 +912,182 @@ def tuned_fragment(out: TuneOutcome, source: str) -> str:
             params["K_drag"] = float(v)
         else:
             wheel[_short(n)] = float(v)
-    frag = {"case": out.spec.case, "controllers": {"wheel": wheel}}
+    frag: dict[str, Any] = {"case": out.spec.case, "problem": out.problem.name,
+                            "controllers": {"wheel": wheel}}  # fmt: skip
     if params:
         frag["parameters"] = params
+    if sets:
+        frag["sets"] = [str(a) for a in sets]
     head = (f"# Tuned by hopper-opt tune from {source}, case {out.spec.case}.\n"
             f"# Criterion {out.solution.objective:.6g} (OCP), "
             f"{out.resim['criterion_sim']:.6g} re-simulated; empirical {out.empirical['criterion']:.6g}.\n"
-            "# Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml\n")  # fmt: skip
+            "# Load with: hopper-opt simulate PROBLEM.yaml --gains tuned.yaml (applied to its case only)\n")  # fmt: skip
+    if sets:
+        head += "# Tuned with: " + " ".join(f"--set {a}" for a in sets) + " (a record: not applied by --gains)\n"
     return head + yaml.safe_dump(frag, sort_keys=False)
 
 
-def gains_as_sets(path: Path) -> list[str]:
-    """A tuned.yaml fragment as --set assignments."""
+TUNED_KEYS = ("case", "problem", "controllers", "parameters", "sets")
+
+
+@dataclass(frozen=True)
+class TunedGains:
+    """A tuned.yaml fragment, read and validated by :func:`read_tuned` (SI values)."""
+
+    source: str  # the file, as named on the command line
+    case: str | None  # the case the gains were tuned for (None: a fragment that names none)
+    problem: str | None  # the tuned problem's name (older files: from their header line)
+    wheel: dict[str, Any]  # controllers.wheel: law and gains
+    parameters: dict[str, float]
+    sets: tuple[str, ...] = ()  # the tuning's --set overrides, as recorded
+
+    def as_sets(self) -> list[str]:
+        """The gains as --set assignments (exact: floats written in full)."""
+        out = [f"controllers.wheel.{k}={_yaml_number(v)}" for k, v in self.wheel.items()]
+        return out + [f"parameters.{k}={_yaml_number(v)}" for k, v in self.parameters.items()]
+
+    def case_in(self, pf, case: str | None = None) -> str:
+        """The case of the problem file ``pf`` these gains apply to: the recorded one
+        (``case``, from --case, must be it), or ``case`` for a fragment that records
+        none.  ProblemFileError, naming this file, on any mismatch."""
+        of = f" of {self.problem}" if self.problem else ""
+        if self.case is not None:
+            if self.case not in pf.cases:
+                raise _err(self.source, "", f"tuned for case {self.case!r}{of}; {pf.source} has no such "
+                           f"case (its cases are {', '.join(pf.cases)})")  # fmt: skip
+            if case is not None and case != self.case:
+                raise _err(self.source, "", f"tuned for case {self.case!r}{of}, not {case!r} "
+                           "(leave out --case, or tune that case)")  # fmt: skip
+            case = self.case
+        elif case is None:
+            if len(pf.cases) != 1:
+                raise _err(self.source, "", "names no case: give the case with --case (one of "
+                           f"{', '.join(pf.cases)})")  # fmt: skip
+            case = next(iter(pf.cases))
+        elif case not in pf.cases:
+            raise _err(pf.source, "--case", f"no case {case!r}; the cases are {', '.join(pf.cases)}")
+        if pf.cases[case].model != "monopod":
+            raise _err(self.source, "", f"holds monopod gains; {pf.source} is a "
+                       f"{pf.cases[case].model} problem")  # fmt: skip
+        return case
+
+
+def _yaml_number(v: Any) -> str:
+    """A value as --set text that YAML reads back as the same number (or text)."""
+    if isinstance(v, str):
+        return v
+    text = repr(float(v))
+    mant, e, exp = text.partition("e")
+    if e and "." not in mant:  # YAML 1.1 reads 1e-05 as text: write 1.0e-05
+        text = f"{mant}.0e{exp if exp[0] in '+-' else '+' + exp}"
+    return text
+
+
+def read_tuned(path: Path) -> TunedGains:
+    """Read and validate a tuned.yaml fragment (as ``hopper-opt tune`` writes it, or
+    by hand: case, controllers.wheel, parameters).  Raises ProblemFileError naming
+    the file (exit 2) for anything that is not one; older files (no ``problem``
+    or ``sets`` key) are read as before."""
     src = str(path)
+    text = read_input(Path(path))
     try:
-        data = yaml.safe_load(read_input(Path(path)))
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise _err(src, "", f"is not valid YAML ({e})") from None
-    if not isinstance(data, dict) or [
-        k for k in data if k not in ("case", "controllers", "parameters")
-    ]:
-        raise _err(src, "", "expected a tuned.yaml fragment with case, controllers and parameters")
-    sets = []
-    for k, v in (data.get("controllers") or {}).get("wheel", {}).items():
-        sets.append(f"controllers.wheel.{k}={v}")
-    for k, v in (data.get("parameters") or {}).items():
-        sets.append(f"parameters.{k}={v}")
-    return sets
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        why = " ".join(str(getattr(e, "problem", None) or e).split())
+        raise _err(src, where, f"is not valid YAML ({why})") from None
+    except (ValueError, TypeError, OverflowError) as e:  # !!int abc, a bad date, ...
+        raise _err(src, "", f"is not valid YAML ({' '.join(str(e).split())})") from None
+    except RecursionError:
+        raise _err(src, "", "is nested too deeply") from None
+    what = "a tuned.yaml fragment: a mapping with case, controllers: {wheel: ...} and parameters"
+    if not isinstance(data, dict):
+        raise _err(src, "", f"expected {what}")
+    bad = [k for k in data if k not in TUNED_KEYS]
+    if bad:
+        raise _err(src, str(bad[0]), f"unknown key; the keys of a tuned file are {', '.join(TUNED_KEYS)}")
+    case = data.get("case")
+    if case is not None and (not isinstance(case, str) or not case):
+        raise _err(src, "case", f"expected a case name, not {case!r}")
+    problem = data.get("problem")
+    if problem is not None and not isinstance(problem, str):
+        raise _err(src, "problem", f"expected a problem name, not {problem!r}")
+    if problem is None:  # older files: "# Tuned by hopper-opt tune from FILE, case CASE."
+        for line in text.splitlines():
+            if line.startswith("# Tuned by hopper-opt tune from ") and ", case " in line:
+                problem = Path(line[len("# Tuned by hopper-opt tune from "):].rsplit(", case ", 1)[0]).stem
+                break
+    ctrl = data.get("controllers")
+    if ctrl is None:
+        ctrl = {}
+    if not isinstance(ctrl, dict):
+        raise _err(src, "controllers", f"expected a mapping {{wheel: {{law, k_p, k_d, k_i}}}}, not {ctrl!r}")
+    other = [k for k in ctrl if k != "wheel"]
+    if other:
+        raise _err(src, f"controllers.{other[0]}", "a tuned file sets only controllers.wheel (the "
+                   "tuned gains); set other controllers in the problem file or with --set")  # fmt: skip
+    wheel_raw = ctrl.get("wheel")
+    if wheel_raw is None:
+        wheel_raw = {}
+    if not isinstance(wheel_raw, dict):
+        raise _err(src, "controllers.wheel", f"expected a mapping of {', '.join(WHEEL)}, not {wheel_raw!r}")
+    wheel: dict[str, Any] = {}
+    for k, v in wheel_raw.items():
+        kp = f"controllers.wheel.{k}"
+        if k not in WHEEL:
+            raise _err(src, kp, f"unknown key; the keys of controllers.wheel are {', '.join(WHEEL)}")
+        unit, _default, check = WHEEL[k]
+        if isinstance(check, tuple):
+            if v not in check:
+                raise _err(src, kp, f"{v!r} is not one of {', '.join(check)}")
+            wheel[k] = v
+            continue
+        wheel[k] = _number(src, kp, v, unit)
+        if wheel[k] < 0:
+            raise _err(src, kp, f"gains are magnitudes and must be >= 0, got {wheel[k]!r}")
+    params_raw = data.get("parameters")
+    if params_raw is None:
+        params_raw = {}
+    if not isinstance(params_raw, dict):
+        raise _err(src, "parameters", f"expected a mapping such as {{K_drag: 0.001}}, not {params_raw!r}")
+    params: dict[str, float] = {}
+    for k, v in params_raw.items():
+        kp = f"parameters.{k}"
+        if k not in MONOPOD_PARAMETERS:
+            raise _err(src, kp, f"unknown parameter; the monopod's are {', '.join(MONOPOD_PARAMETERS)}")
+        unit, _default, check = MONOPOD_PARAMETERS[k]
+        params[k] = _number(src, kp, v, unit)
+        if (check == "pos" and not params[k] > 0) or (check == "nonneg" and not params[k] >= 0):
+            raise _err(src, kp, f"must be {'positive' if check == 'pos' else '>= 0'}, got {params[k]!r}")
+    sets = data.get("sets")
+    if sets is None:
+        sets = []
+    if not isinstance(sets, list) or not all(isinstance(a, str) for a in sets):
+        raise _err(src, "sets", "expected a list of the tuning's KEY.PATH=VALUE overrides")
+    if not wheel and not params:
+        raise _err(src, "", f"holds no gains (expected {what})")
+    return TunedGains(source=src, case=case, problem=problem, wheel=wheel, parameters=params,
+                      sets=tuple(sets))  # fmt: skip
+
+
+def gains_as_sets(path: Path) -> list[str]:
+    """A tuned.yaml fragment (validated by :func:`read_tuned`) as --set assignments
+    (for every case: :func:`load_tuned` applies them to the tuned case only)."""
+    return read_tuned(path).as_sets()
+
+
+def load_tuned(path: Path, tuned: TunedGains, sets: list[str] | None = None,
+               case: str | None = None):  # fmt: skip
+    """The problem file at ``path`` (with ``sets``) and the case the tuned gains are
+    for (:meth:`TunedGains.case_in`), the gains applied to that case only:
+    (plain ProblemFile, ProblemFile with the tuned case replaced, case)."""
+    plain = load_problem(path, sets)
+    case = tuned.case_in(plain, case)
+    with_gains = load_problem(path, list(sets or []) + tuned.as_sets())
+    cases = dict(plain.cases)
+    cases[case] = with_gains.cases[case]
+    return plain, dataclasses.replace(plain, cases=cases), case
 
 
 def _progress(args):
@@ -802,22 +1148,111 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
     plt.close(fig)
 
 
+TUNE_RESULTS = ("tuned.yaml", "tune.json", "convergence.png", "ocp_vs_resimulation.png", "ipopt.log")
+PREVIOUS = "previous"  # OUT/previous/: the last good tuning, set aside while a new one runs
+
+
+def _tune_results(outdir: Path) -> list[Path]:
+    """The files of a tuning in ``outdir``: TUNE_RESULTS and the re-solves' ipopt.N.log."""
+    files = [outdir / f for f in TUNE_RESULTS if (outdir / f).is_file()]
+    return files + sorted(p for p in outdir.glob("ipopt.*.log")
+                          if p.stem.split(".")[-1].isdigit() and p.is_file())  # fmt: skip
+
+
+def _set_aside(outdir: Path) -> Path | None:
+    """Move an earlier tuning out of the way before a new one starts, so that
+    nothing in ``outdir`` can pass for the new run's result: one with a tuned.yaml
+    goes whole to OUT/previous/ (replacing what was there), a failed one's report
+    is removed.  Returns OUT/previous/ if it holds a tuning afterwards."""
+    old = _tune_results(outdir) if outdir.is_dir() else []
+    prev = outdir / PREVIOUS
+    if (outdir / "tuned.yaml") in old:
+        prev.mkdir(exist_ok=True)
+        for p in _tune_results(prev):
+            p.unlink()
+        for p in old:
+            os.replace(p, prev / p.name)
+    else:
+        for p in old:
+            p.unlink()
+    return prev if (prev / "tuned.yaml").is_file() else None
+
+
+def _drop_previous(outdir: Path) -> None:
+    """Remove OUT/previous/ once a new tuning has succeeded (it replaces it)."""
+    prev = outdir / PREVIOUS
+    if prev.is_dir():
+        for p in _tune_results(prev):
+            p.unlink()
+        try:
+            prev.rmdir()
+        except OSError:
+            pass  # something else is kept there
+
+
+def _check_tune_out(outdir: Path) -> None:
+    from .results import check_out_dir
+
+    check_out_dir(outdir)
+    if (outdir / PREVIOUS).exists() and not (outdir / PREVIOUS).is_dir():
+        raise ProblemFileError(f"--out {outdir}", "", f"{outdir / PREVIOUS} exists and is not a folder "
+                               "(a new tuning keeps the previous one there)")  # fmt: skip
+
+
 def run_tune(args) -> int:
+    """`hopper-opt tune PROBLEM.yaml [--case NAME] [--set K=V] [--out DIR]`.
+
+    Every input is checked before anything runs (exit 2, nothing written).  An
+    earlier tuning in the output folder is set aside first (_set_aside); if this
+    one fails before its report is written, its partial files are removed (the
+    IPOPT logs are kept) and a folder it created empty is removed too."""
     path = Path(args.problem)
-    pf = load_problem(path, getattr(args, "set", None))
-    spec = parse_tune(pf, str(path))
-    if args.case:
-        if args.case not in pf.cases:
-            raise ProblemFileError(
-                str(path), "--case", f"no case {args.case!r}; the cases are {', '.join(pf.cases)}"
-            )
-        spec = dataclasses.replace(spec, case=args.case)
+    sets = list(getattr(args, "set", None) or [])
+    pf = load_problem(path, sets)
+    spec = parse_tune(pf, str(path), case=getattr(args, "case", None))
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
+    _check_tune_out(outdir)
+    fresh = not outdir.exists()
+    previous = _set_aside(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
+    try:
+        report, out = _tune_and_write(args, pf, spec, path, outdir, sets)
+    except BaseException:
+        for p in _tune_results(outdir):
+            if p.suffix != ".log":
+                p.unlink()
+        if fresh:
+            try:
+                outdir.rmdir()  # only if empty
+            except OSError:
+                pass
+        if previous is not None and not getattr(args, "quiet", False):
+            print(f"note: the previous tuning is kept in {previous}", file=sys.stderr)
+        raise
+    if out.ok:
+        _drop_previous(outdir)
+    sol = out.solution
+    if getattr(args, "json", False):
+        print(json.dumps(json.loads(json_text(report))))
+    elif not getattr(args, "quiet", False):
+        gains = ", ".join(f"{k} = {v:.6g}" for k, v in report["tuned"].items())
+        print(
+            f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}"
+        )
+        if out.ok:
+            print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
+                  f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
+    if not out.ok:
+        kept = f"; the previous tuning is kept in {previous}" if previous is not None else ""
+        raise TuningError(
+            f"tuning failed: {out.message} (no tuned.yaml written; see {outdir / 'tune.json'}{kept})"
+        )
+    return 0
+
+
+def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: list[str]):
+    """The tuning of run_tune and its files: (the tune.json report, the TuneOutcome)."""
     log_path = outdir / "ipopt.log"
-    for old in outdir.glob("ipopt.*.log"):  # a re-solve's log of an earlier run is not this run's
-        if old.stem.split(".")[-1].isdigit():
-            old.unlink()
     spec = dataclasses.replace(spec, ipopt={"output_file": str(log_path), "print_level": 0,
                                             "file_print_level": 5, **spec.ipopt})  # fmt: skip
     out = tune(pf, spec, progress=_progress(args))
@@ -872,46 +1307,41 @@ def run_tune(args) -> int:
         },
         "ipopt_log": log_path.name,
         "stability": out.stability,
+        "sets": list(sets),  # the --set overrides of this tuning
+        "problem": pf.name,
     }
     _figures(out, outdir)
     atomic_write_text(outdir / "tune.json", json_text(report))
-    tuned_path = outdir / "tuned.yaml"
     if out.ok:
-        atomic_write_text(tuned_path, tuned_fragment(out, str(path)))
-    elif tuned_path.exists():
-        tuned_path.unlink()  # a stale fragment must not pass for this run's result
-    if getattr(args, "json", False):
-        print(json.dumps(json.loads(json_text(report))))
-    elif not getattr(args, "quiet", False):
-        gains = ", ".join(f"{k} = {v:.6g}" for k, v in report["tuned"].items())
-        print(
-            f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}"
-        )
-        if out.ok:
-            print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
-                  f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
-    if not out.ok:
-        raise TuningError(
-            f"tuning failed: {out.message} (no tuned.yaml written; see {outdir / 'tune.json'})"
-        )
-    return 0
+        atomic_write_text(outdir / "tuned.yaml", tuned_fragment(out, str(path), sets))
+    return report, out
 
 
 def run_compare(args) -> int:
+    """`hopper-opt compare PROBLEM.yaml [--tuned FILE] [--case NAME] [--set K=V] [--out DIR]`:
+    the tuned file's case, simulated with the empirical and the tuned gains."""
+    from .results import check_out_dir
+
     path = Path(args.problem)
-    pf = load_problem(path)
-    spec = parse_tune(pf, str(path))
+    sets = list(getattr(args, "set", None) or [])
+    pf = load_problem(path, sets)
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     tuned_path = Path(args.tuned) if args.tuned else outdir / "tuned.yaml"
     if not tuned_path.exists():
-        raise ProblemFileError(
-            str(tuned_path), "", "no such file (run hopper-opt tune first, or give --tuned)"
-        )
-    frag = yaml.safe_load(tuned_path.read_text()) or {}
-    case = args.case or frag.get("case") or spec.case
-    if case not in pf.cases:
-        raise ProblemFileError(str(path), "--case", f"no case {case!r}")
-    tuned_pf = load_problem(path, gains_as_sets(tuned_path))
+        prev = tuned_path.parent / PREVIOUS / "tuned.yaml"
+        hint = (f"; the last good tuning is {prev}, give it with --tuned" if not args.tuned and prev.is_file()
+                else " (run hopper-opt tune first, or give --tuned)")  # fmt: skip
+        raise ProblemFileError(str(tuned_path), "", "no such file" + hint)
+    tuned = read_tuned(tuned_path)
+    case = getattr(args, "case", None)
+    if case is None and tuned.case is None:  # a fragment naming no case: the tune section's
+        case = parse_tune(pf, str(path)).case
+    _, tuned_pf, case = load_tuned(path, tuned, sets, case)
+    spec = parse_tune(pf, str(path), case=case)
+    check_out_dir(outdir)
+    if list(tuned.sets) != sets and not getattr(args, "quiet", False):
+        print(f"note: {tuned_path} was tuned with {_sets_text(tuned.sets)}, compared with "
+              f"{_sets_text(sets)}", file=sys.stderr)  # fmt: skip
     emp_prob, tun_prob = pf.cases[case], tuned_pf.cases[case]
     rows = {}
     results = {}
@@ -920,7 +1350,8 @@ def run_compare(args) -> int:
     report = {"problem": pf.name, "case": case, "criterion_definition": CRITERION,
               "weights": {"w_alpha": spec.w_alpha, "w_omega": spec.w_omega, "w_tau": spec.w_tau,
                           "w_drag": spec.w_drag, "omega_max": spec.omega_max, "tau_max": spec.tau_max},
-              "empirical": rows["empirical"], "tuned": rows["tuned"]}  # fmt: skip
+              "empirical": rows["empirical"], "tuned": rows["tuned"],
+              "tuned_file": str(tuned_path), "sets": sets, "tuned_sets": list(tuned.sets)}  # fmt: skip
     outdir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(outdir / "compare.json", json_text(report))
     atomic_write_text(outdir / "compare.md", compare_table(report, spec))
@@ -931,6 +1362,10 @@ def run_compare(args) -> int:
             f"{pf.name}/{case}: criterion {e:.6g} (empirical) vs {t:.6g} (tuned), {100 * (1 - t / e):.1f} % lower -> {outdir / 'compare.md'}"
         )
     return 0
+
+
+def _sets_text(sets) -> str:
+    return " ".join(f"--set {a}" for a in sets) if sets else "no --set"
 
 
 def compare_row(prob: Problem, spec: TuneSpec, label: str) -> tuple[dict[str, Any], CaseResult]:

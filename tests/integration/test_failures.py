@@ -120,15 +120,19 @@ def test_chattering(tmp_path, capfd):
 def test_integrator_failure(tmp_path, capfd):
     out = tmp_path / "out"
     stale = _stale_thesis_figures(out, "standing", "reaction_wheel")
-    code = _simulate(out, "simulation.reltol=1e-30", "simulation.abstol=1e-30",
-                     "simulation.horizon=0.5")  # fmt: skip
+    # a leg spring 1e7 times stiffer at the tightest tolerance allowed: the explicit pair cannot
+    # cross one output interval of the toe's oscillation within its step budget
+    code = _simulate(out, "simulation.reltol=1e-14", "simulation.abstol=1e-14",
+                     "simulation.horizon=0.5", "parameters.k=1e11")  # fmt: skip
     assert code == EXIT_INTEGRATOR == 6
     folder = out / "reaction_wheel"
     m = json.loads((folder / "metrics.json").read_text())
-    assert m["ok"] is False and m["stop_reason"].startswith("integrator failure at t = 0 s")
+    assert m["ok"] is False and m["stop_reason"].startswith("integrator failure at t = ")
     # the reason says why, not only CasADi's "Evaluation failed"
     assert "100000 steps" in m["stop_reason"], m["stop_reason"]
-    assert len(_rows(folder / "trajectory.csv")) == 1  # only the initial state was reached
+    rows = _rows(folder / "trajectory.csv")
+    t_fail = float(m["stop_reason"].split("t = ")[1].split(" s")[0])
+    assert 1 < len(rows) < 500 and float(rows[-1]["t"]) <= t_fail + 1e-12  # the rows up to the failure
     _one_error_line(capfd.readouterr().err, "standing/reaction_wheel", "integrator failure")
     assert not any(p.exists() for p in stale)
 
