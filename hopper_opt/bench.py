@@ -1152,8 +1152,9 @@ def report_md(data: dict[str, Any]) -> str:
         "simulator (erk) at 1e-12.  For each hopper-opt configuration and tolerance, the fastest "
         "solve_ivp configuration whose error is at most max(hopper-opt's error, the error floor), the "
         "floor being how far the two 1e-12 references are apart.  hopper-opt's configurations: "
-        + "; ".join(f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'})"
-                    for lab, st, w, *_ in data["config"]["hopper_configs"])
+        + "; ".join(f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'}, "
+                    f"{'compiled to C' if (c[0] if c else True) else 'interpreted by CasADi'})"
+                    for lab, st, w, *c in data["config"]["hopper_configs"])
         + ".  Like solve_ivp's methods, each is a user's choice (`SimulationOptions`); the targets "
         "take, per case, the configuration with the largest median speedup over the sweep (one "
         "choice per case; the peer's side takes its fastest method and tolerance at each error).",

@@ -10,6 +10,7 @@ its damping-loss estimate.
 
 from __future__ import annotations
 
+import bisect
 from typing import Any
 
 import numpy as np
@@ -70,21 +71,20 @@ class GaitLoop:
         return {"apex": self.on_apex}
 
     def _command_at(self, t: float):
-        cmd = None
-        for ti, c in self.commands:
-            if ti <= t + 1e-12:
-                cmd = c
-        return cmd
+        """The last command issued at or before t (commands are issued in time order)."""
+        k = bisect.bisect_right([ti for ti, _ in self.commands], t + 1e-12)
+        return self.commands[k - 1][1] if k else None
 
     def stride_rows(self, run: SimulationResult) -> list[dict[str, float]]:
         """One row per complete stride, apex to apex (SI units)."""
         names = run.system.state_names
         col = {n: names.index(n) for n in ("z_b", "dy_b", "dbeta", "W_hip", "E_damper", "E_impact")}
-        apexes = [e for e in run.events if e.name == "apex"]
+        events = run.events  # in time order
+        at = [i for i, e in enumerate(events) if e.name == "apex"]
         rows = []
-        for k in range(len(apexes) - 1):
-            a, b = apexes[k], apexes[k + 1]
-            inside = [e for e in run.events if a.t < e.t < b.t]
+        for k in range(len(at) - 1):
+            a, b = events[at[k]], events[at[k + 1]]
+            inside = [e for e in events[at[k] + 1 : at[k + 1]] if a.t < e.t < b.t]
             td = [e.t for e in inside if e.name == "touchdown"]
             lo = [e.t for e in inside if e.name == "liftoff"]
             t_stance = (lo[-1] - td[0]) if td and lo else 0.0

@@ -12,7 +12,10 @@ the event, lets the event handlers act (the gait controller at apex) and
 restarts from the event.  Time is scaled per
 output interval (a piecewise-constant control ``u``), so one integrator
 Function serves any start time: the first interval runs from the event to the
-next grid point, the others are one grid step each.
+next grid point, the others are one grid step each.  Each mode's integrator,
+events and transition included, is compiled to C (``SimulationOptions.compile``,
+:mod:`hopper_opt.codegen`): the same run, bit for bit, without CasADi's
+interpreter and per-step bookkeeping.
 
 What a call costs is mostly the integrator's own work per step on its state, so
 that state holds only what can change: the entries of X whose right-hand side
@@ -527,10 +530,12 @@ class Simulator:
                     builder.stride += 1
                 # one row per event, right-continuous: the state after the reset
                 rows.add(evt.t, evt.x_post, mode, len(pvecs) - 1, True)
-                recent = [e for e in builder.events if e.t > t_ev - opt.chatter_window]
-                if len(recent) >= opt.chatter_events:
+                # (events are in time order: chatter_events of them within the window iff the
+                # chatter_events-th last is)
+                evs, n_ch = builder.events, opt.chatter_events
+                if len(evs) >= n_ch and evs[-n_ch].t > t_ev - opt.chatter_window:
                     stop = (
-                        f"chattering: {len(recent)} events within {opt.chatter_window:g} s "
+                        f"chattering: {n_ch} events within {opt.chatter_window:g} s "
                         f"before t = {t_ev:.6g} s"
                     )
                     break

@@ -8,6 +8,7 @@ agree to the last bit: grid states, event times and resets alike.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 
 import casadi as ca
@@ -94,3 +95,12 @@ def test_no_compiler_falls_back_to_the_interpreted_integrators(tmp_path, monkeyp
         sim = simulate.Simulator(_system(prob.model, laws_of(prob)), prob.simulation)
     assert all(F.class_name() != "External" for F in sim.F.values())
     assert not any(tmp_path.iterdir())
+
+
+def test_casadis_event_notice_is_dropped_and_other_output_kept(capsys):
+    with simulate._without_event_notice():
+        print('CasADi - WARNING("Event support is experimental") [integrator.cpp]', file=sys.stderr)
+        print("something else went wrong", file=sys.stderr)
+    err = capsys.readouterr().err
+    assert simulate.EVENT_NOTICE not in err
+    assert "something else went wrong" in err

@@ -1,7 +1,8 @@
 # Tuned by hopper-opt tune from problems/constant_angle.yaml, case drag_wheel.
 # Criterion 0.183475 (OCP), 0.183475 re-simulated; empirical 11.6715.
-# Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml
+# Load with: hopper-opt simulate PROBLEM.yaml --gains tuned.yaml (applied to its case only)
 case: drag_wheel
+problem: constant_angle
 controllers:
   wheel:
     law: pid

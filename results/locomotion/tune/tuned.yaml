@@ -1,7 +1,8 @@
 # Tuned by hopper-opt tune from problems/locomotion.yaml, case drag_pid.
 # Criterion 0.510247 (OCP), 0.51024 re-simulated; empirical 4.9055.
-# Load with: hopper-opt simulate PROBLEM.yaml --case CASE --gains tuned.yaml
+# Load with: hopper-opt simulate PROBLEM.yaml --gains tuned.yaml (applied to its case only)
 case: drag_pid
+problem: locomotion
 controllers:
   wheel:
     law: pid
