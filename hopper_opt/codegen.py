@@ -75,23 +75,31 @@ def compiled(f: ca.Function) -> ca.Function:
     key = hashlib.sha256(
         "\0".join([code, " ".join(cc), " ".join(FLAGS), ca.__version__]).encode()
     ).hexdigest()[:24]
-    folder = cache_dir()
+    try:
+        folder = cache_dir()
+    except RuntimeError as err:  # no home directory to put it in
+        raise CompileError(f"no cache directory (set HOPPER_OPT_CACHE): {err}") from None
     lib = folder / f"{f.name()}_{key}.so"
     if not lib.exists():
         try:
             folder.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise CompileError(f"cannot create the cache directory {folder}: {err}") from None
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            src, out = Path(tmp) / f"{f.name()}.c", Path(tmp) / "lib.so"
-            src.write_text(code)
-            try:
-                proc = subprocess.run([*cc, *FLAGS, str(src), "-o", str(out), "-lm"],
-                                      capture_output=True, text=True)  # fmt: skip
-            except OSError as err:
-                raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
-            if proc.returncode != 0:
-                tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
-                raise CompileError(f"{cc[0]} failed on {f.name()} ({proc.returncode}): {tail}")
-            os.replace(out, lib)
+            with tempfile.TemporaryDirectory(dir=folder) as tmp:
+                _build(cc, code, f.name(), Path(tmp), lib)
+        except OSError as err:  # a cache directory that cannot be written (permissions, space)
+            raise CompileError(f"cannot write the compiled library to {folder}: {err}") from None
     return ca.external(f.name(), str(lib))
+
+
+def _build(cc: list[str], code: str, name: str, tmp: Path, lib: Path) -> None:
+    """Compile ``code`` in the folder ``tmp`` and rename the library to ``lib``."""
+    src, out = tmp / f"{name}.c", tmp / "lib.so"
+    src.write_text(code)
+    try:
+        proc = subprocess.run([*cc, *FLAGS, str(src), "-o", str(out), "-lm"],
+                              capture_output=True, text=True)  # fmt: skip
+    except OSError as err:
+        raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
+    if proc.returncode != 0:
+        tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
+        raise CompileError(f"{cc[0]} failed on {name} ({proc.returncode}): {tail}")
+    os.replace(out, lib)

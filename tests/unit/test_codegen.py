@@ -104,3 +104,11 @@ def test_casadis_event_notice_is_dropped_and_other_output_kept(capsys):
     err = capsys.readouterr().err
     assert simulate.EVENT_NOTICE not in err
     assert "something else went wrong" in err
+
+
+def test_a_cache_that_cannot_be_written_is_a_clear_error(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(blocker / "cache"))
+    with pytest.raises(CompileError, match="cannot write the compiled library"):
+        compiled(_toy())
