@@ -1148,7 +1148,10 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
     plt.close(fig)
 
 
-TUNE_RESULTS = ("tuned.yaml", "tune.json", "convergence.png", "ocp_vs_resimulation.png", "ipopt.log")
+# a tuning's files, and the comparison of its gains that `compare` writes beside them (set aside
+# with it: a comparison left beside a new tuning would pass for one of the new gains)
+TUNE_RESULTS = ("tuned.yaml", "tune.json", "convergence.png", "ocp_vs_resimulation.png", "ipopt.log",
+                "compare.json", "compare.md", "compare.png")
 PREVIOUS = "previous"  # OUT/previous/: the last good tuning, set aside while a new one runs
 
 

@@ -126,6 +126,18 @@ def test_failed_then_good_tune(tmp_path, capsys):
     assert (out / "tuned.yaml").exists() and not (out / "previous").exists()
 
 
+def test_a_new_tuning_sets_the_old_comparison_aside_with_its_tuning(tmp_path):
+    out = tmp_path / "tune"
+    assert main(["tune", str(STANDING), *SHORT, "--out", str(out), "--quiet"]) == 0
+    assert main(["compare", str(STANDING), *SHORT, "--out", str(out), "--quiet"]) == 0
+    assert (out / "compare.md").is_file()
+    # a failed tuning keeps the old one and its comparison together in previous/
+    assert main(["tune", str(STANDING), *SHORT, "--set", "tune.ipopt.max_iter=1", "--out", str(out),
+                 "--quiet"]) == 4  # fmt: skip
+    assert not any((out / f).exists() for f in ("compare.md", "compare.json", "compare.png"))
+    assert (out / "previous" / "compare.md").is_file() and (out / "previous" / "tuned.yaml").is_file()
+
+
 # ------------------------------------------------------------------ 2. IPOPT options
 
 
