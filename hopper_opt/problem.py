@@ -185,7 +185,10 @@ def _number(src: str, path: str, value: Any, unit: str) -> float:
     return v
 
 
-def _section(src: str, path: str, data: Any, schema: dict, required: bool = True) -> dict:
+def _section(src: str, path: str, data: Any, schema: dict, partial: bool = False) -> dict:
+    """The values of one section checked against its schema (unit, default, check), with
+    the defaults filled in; with ``partial`` (a fragment, e.g. a tuned file) only the keys
+    given, nothing required."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -201,6 +204,8 @@ def _section(src: str, path: str, data: Any, schema: dict, required: bool = True
     for key, (unit, default, check) in schema.items():
         kp = f"{path}.{key}"
         if key not in data:
+            if partial:
+                continue
             if default is REQUIRED:
                 raise _err(
                     src,

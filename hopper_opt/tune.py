@@ -43,7 +43,16 @@ import yaml
 from .closed_loop import HybridSystem, monopod_system
 from .errors import ProblemFileError, TuningError
 from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, OrbitBound, Phase
-from .problem import MONOPOD_PARAMETERS, WHEEL, Problem, _err, _number, load_problem, read_input
+from .problem import (
+    MONOPOD_PARAMETERS,
+    WHEEL,
+    Problem,
+    _err,
+    _number,
+    _section,
+    load_problem,
+    read_input,
+)
 from .results import atomic_savefig, atomic_write_text, json_text
 from .runner import CaseResult, laws_of, parameter_values, simulate_problem
 
@@ -1032,34 +1041,13 @@ def read_tuned(path: Path) -> TunedGains:
         wheel_raw = {}
     if not isinstance(wheel_raw, dict):
         raise _err(src, "controllers.wheel", f"expected a mapping of {', '.join(WHEEL)}, not {wheel_raw!r}")
-    wheel: dict[str, Any] = {}
-    for k, v in wheel_raw.items():
-        kp = f"controllers.wheel.{k}"
-        if k not in WHEEL:
-            raise _err(src, kp, f"unknown key; the keys of controllers.wheel are {', '.join(WHEEL)}")
-        unit, _default, check = WHEEL[k]
-        if isinstance(check, tuple):
-            if v not in check:
-                raise _err(src, kp, f"{v!r} is not one of {', '.join(check)}")
-            wheel[k] = v
-            continue
-        wheel[k] = _number(src, kp, v, unit)
-        if wheel[k] < 0:
-            raise _err(src, kp, f"gains are magnitudes and must be >= 0, got {wheel[k]!r}")
+    wheel = _section(src, "controllers.wheel", wheel_raw, WHEEL, partial=True)
     params_raw = data.get("parameters")
     if params_raw is None:
         params_raw = {}
     if not isinstance(params_raw, dict):
         raise _err(src, "parameters", f"expected a mapping such as {{K_drag: 0.001}}, not {params_raw!r}")
-    params: dict[str, float] = {}
-    for k, v in params_raw.items():
-        kp = f"parameters.{k}"
-        if k not in MONOPOD_PARAMETERS:
-            raise _err(src, kp, f"unknown parameter; the monopod's are {', '.join(MONOPOD_PARAMETERS)}")
-        unit, _default, check = MONOPOD_PARAMETERS[k]
-        params[k] = _number(src, kp, v, unit)
-        if (check == "pos" and not params[k] > 0) or (check == "nonneg" and not params[k] >= 0):
-            raise _err(src, kp, f"must be {'positive' if check == 'pos' else '>= 0'}, got {params[k]!r}")
+    params = _section(src, "parameters", params_raw, MONOPOD_PARAMETERS, partial=True)
     sets = data.get("sets")
     if sets is None:
         sets = []
