@@ -621,10 +621,12 @@ def simulation_profile(cfg: BenchConfig) -> dict[str, Any]:
             split["case"], split["config"] = f"{fname}/{case}", label
             # steps at the loosest and tightest tolerance: a step count that hardly moves with
             # the tolerance is set by stability (stiffness), not accuracy
+            # (counted interpreted: a compiled integrator keeps no statistics, and its steps are
+            # the same; compiling these two tolerances only to count would be wasted)
             for key, tol in (("steps_at_loosest_tol", cfg.hopper_tols[0]), ("steps_at_tightest_tol", cfg.hopper_tols[-1])):
-                q = _with_tol(q0, tol)
+                q = _with_sim(_with_tol(q0, tol), compile=False)
                 simulate_problem(q)
-                split[key] = [tol, _time_split(q)["steps"]]
+                split[key] = [tol, _time_split_once(q)["steps"]]
             split["tolerance_horizon_s"] = prob.simulation.horizon
             if not stiff:
                 lam = _lambda_max(res)
