@@ -284,6 +284,9 @@ class _ModeIntegrator:
         return self.buf.stats()
 
 
+EVENT_ROWS = 256  # output rows kept free for events before the row arrays grow
+
+
 class _Rows:
     """Output rows (time, state, mode, parameter-vector index, event flag), grown as needed."""
 
@@ -294,6 +297,8 @@ class _Rows:
         self.mode = np.empty(capacity, dtype=int)
         self.p = np.empty(capacity, dtype=int)
         self.event = np.zeros(capacity, dtype=bool)
+        self._times: np.ndarray | None = None
+        self._dt = 0.0
 
     def _reserve(self, k: int) -> None:
         if self.n + k <= self.t.size:
@@ -317,16 +322,21 @@ class _Rows:
         k = Z.shape[0]
         self._reserve(k)
         n = self.n
-        self.t[n : n + k] = (k0 + np.arange(k)) * dt
+        self.t[n : n + k] = self._grid(k0 + k, dt)[k0:]
         if mi.held.size:
             self.X[n : n + k][:, mi.dyn] = Z[:, : mi.nd]
             self.X[n : n + k][:, mi.held] = x[mi.held]
         else:
             self.X[n : n + k] = Z[:, : mi.nd]
         self.mode[n : n + k] = mode
-        self.p[n : n + k] = p
-        self.event[n : n + k] = False
+        self.p[n : n + k] = p  # (event: False from the allocation)
         self.n += k
+
+    def _grid(self, k: int, dt: float) -> np.ndarray:
+        """The output times 0, dt, ..., (k - 1) dt, each k dt as one product."""
+        if self._times is None or self._times.size < k or self._dt != dt:
+            self._times, self._dt = np.arange(max(k, self.t.size)) * dt, dt
+        return self._times[:k]
 
     def arrays(self):
         n = self.n
@@ -451,7 +461,7 @@ class Simulator:
         pvec = sys.param_vector(builder.params)
         dt, horizon = opt.dt, opt.horizon
         n_grid = int(round(horizon / dt))
-        rows = _Rows(n_grid + 1, self.nX)
+        rows = _Rows(n_grid + 1 + EVENT_ROWS, self.nX)  # grid rows, and one per event
         pvecs = [pvec]
         rows.add(0.0, x, mode, 0, False)
         t, k_next = 0.0, 1  # k_next: index of the next grid point
@@ -474,17 +484,16 @@ class Simulator:
                     break
                 nd = mi.nd
                 n_rows = Zf.shape[0]
-                finite = np.isfinite(Zf[:, :nd]).all(axis=1)
-                if not finite.all():
-                    n_rows = int(np.argmin(finite))
+                if not np.isfinite(Zf[:, :nd]).all():
+                    n_rows = int(np.argmin(np.isfinite(Zf[:, :nd]).all(axis=1)))
                     if n_rows == 0:
                         stop = f"integrator failure at t = {t:.6g} s: non-finite state"
                         break
-                if mi.guards:
-                    fired = np.nonzero(Zf[:n_rows, nd] > -0.5)[0]
-                    first = int(fired[0]) if fired.size else -1
-                else:
-                    first = -1
+                # a fired guard freezes the state and keeps its index: the window's last
+                # row says whether one fired, and the first row with an index which
+                first = -1
+                if mi.guards and Zf[n_rows - 1, nd] > -0.5:
+                    first = int(np.argmax(Zf[:n_rows, nd] > -0.5))
                 n_ok = first if first >= 0 else n_rows
                 n_ok = min(n_ok, n_grid - k_next + 1)
                 rows.add_grid(k_next, dt, Zf[:n_ok], mi, x, mode, len(pvecs) - 1)

@@ -265,31 +265,50 @@ class ReturnMap:
             self._flows[mode] = ca.integrator(f"flow_{mode}", "cvodes", dae, 0.0, 1.0, opts)
         return self._flows[mode]
 
-    def _chain(self, key: tuple[tuple[str, int], ...]) -> ca.Function:
-        """(x0, p, T) -> (x_end, G, and their Jacobians in x0, p, T) for one sequence of segments."""
-        if key not in self._chains:
+    def _chain(self, key: tuple[tuple[str, int], ...], Dx: np.ndarray, Dp: np.ndarray) -> ca.Function:
+        """(x0, p, T) -> (x_end, G, and their derivatives along Dx in x0, along Dp in p, in T)
+        for one sequence of segments: x0 + Dx a, p + Dp b, derivatives in a and b at 0.
+
+        Only the directions asked for are integrated: the sensitivity integration's cost
+        grows with their number (the state and every parameter would be 50 of them)."""
+        ck = (key, Dx.shape, Dp.shape, Dx.tobytes(), Dp.tobytes())
+        if ck not in self._chains:
             nX, nP = len(self.names), len(self.system.param_names)
             X0, Pm, T = ca.MX.sym("x0", nX), ca.MX.sym("p", nP), ca.MX.sym("T", len(key))
-            x, G = X0, []
+            a, b = ca.MX.sym("a", Dx.shape[1]), ca.MX.sym("b", Dp.shape[1])
+            x, P, G = X0 + ca.mtimes(ca.DM(Dx), a), Pm + ca.mtimes(ca.DM(Dp), b), []
             for k, (mode, gi) in enumerate(key):
-                xm = self._flow(mode)(x0=x, p=ca.vertcat(Pm, T[k]))["xf"]
-                G.append(self._guard_f[gi](xm, Pm))
-                x = self._reset_f[gi](xm, Pm)
+                xm = self._flow(mode)(x0=x, p=ca.vertcat(P, T[k]))["xf"]
+                G.append(self._guard_f[gi](xm, P))
+                x = self._reset_f[gi](xm, P)
             G = ca.vertcat(*G)
+            # one Jacobian: one forward sensitivity integration in all the directions together
+            ka, kb = Dx.shape[1], Dp.shape[1]
+            J = ca.jacobian(ca.vertcat(x, G), ca.vertcat(a, b, T))
             outs = [x, G]
-            for expr in (x, G):
-                outs += [ca.jacobian(expr, X0), ca.jacobian(expr, Pm), ca.jacobian(expr, T)]
-            self._chains[key] = ca.Function("stride_chain", [X0, Pm, T], outs)
-        return self._chains[key]
+            for r in (slice(0, nX), slice(nX, nX + len(key))):
+                outs += [J[r, :ka], J[r, ka : ka + kb], J[r, ka + kb :]]
+            F = ca.Function("stride_chain", [X0, Pm, T, a, b], outs)
+            za, zb = np.zeros(Dx.shape[1]), np.zeros(Dp.shape[1])
+            self._chains[ck] = lambda x0, p, T, F=F: F(x0, p, T, za, zb)
+        return self._chains[ck]
 
-    def flow_jacobian(self, st: Stride) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact d x1 / d x0 and d x1 / d p of a stride, event times moving with the state.
+    def flow_jacobian(self, st: Stride, Dx: np.ndarray | None = None,
+                      Dp: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """Exact d x1 / d x0 Dx and d x1 / d p Dp of a stride, event times moving with the state.
 
-        Returns (x1 by the sensitivity integration, dx1/dx0, dx1/dp).
+        Dx (states x k) and Dp (parameters x m): the directions, by default every state
+        and every parameter (the full Jacobians).  Returns (x1 by the sensitivity
+        integration, dx1/dx0 Dx, dx1/dp Dp).
         """
+        nX, nP = len(self.names), len(self.system.param_names)
+        Dx = np.eye(nX) if Dx is None else np.asarray(Dx, float)
+        Dp = np.eye(nP) if Dp is None else np.asarray(Dp, float)
         key = tuple((m, gi) for m, gi, _ in st.segments)
         T = np.array([d for _, _, d in st.segments])
-        x, G, Xx, Xp, XT, Gx, Gp, GT = (np.asarray(v) for v in self._chain(key)(st.x0, st.pvec, T))
+        x, G, Xx, Xp, XT, Gx, Gp, GT = (
+            np.asarray(v) for v in self._chain(key, Dx, Dp)(st.x0, st.pvec, T)
+        )
         if np.max(np.abs(G)) > 1e-6:
             raise SimulationError(
                 f"the guards are not zero at the simulated event times: {G.ravel()}"
@@ -308,17 +327,18 @@ class ReturnMap:
     def jacobian(self, st: Stride) -> np.ndarray:
         """Exact dP/ds at a stride (states x states)."""
         n = len(self.states)
-        _, Jx, Jp = self.flow_jacobian(st)
+        # the commands theta_td, psi_td are the only parameters that move with s
+        cmd = [self._ip["gait.theta_td"], self._ip["gait.psi_td"]]
+        Dp = np.zeros((len(self.system.param_names), 2))
+        Dp[cmd, [0, 1]] = 1.0
+        _, JxE, Jcmd = self.flow_jacobian(st, self.E, Dp)
         # d commands / d s: the planner sees z_b, dy_b and the bias
         dq = np.zeros((3, n))
         dq[0, self.states.index("z_b")] = 1.0
         dq[1, self.states.index("dy_b")] = 1.0
         dq[2, n - 1] = 1.0
         dO = st.d_commands @ dq  # 4 x n
-        dp = np.zeros((len(self.system.param_names), n))
-        dp[self._ip["gait.theta_td"]] = dO[0]
-        dp[self._ip["gait.psi_td"]] = dO[1]
-        dx1 = Jx @ self.E + Jp @ dp  # full state at the next apex, per s
+        dx1 = JxE + Jcmd @ dO[:2]  # full state at the next apex, per s
         J = np.zeros((n, n))
         J[:-1] = (self.Pi @ dx1)[:-1]
         gain = self.ctrl.params.loss_gain

@@ -78,8 +78,9 @@ def test_a_singular_event_time_jacobian_is_a_clear_error():
     n = 2
     outs = [np.zeros(n), np.zeros(1), np.eye(n), np.zeros((n, 1)), np.zeros((n, 1)),
             np.ones((1, n)), np.zeros((1, 1)), np.zeros((1, 1))]  # dG/dT = 0  # fmt: skip
-    rmap._chain = lambda key: (lambda x0, p, T: outs)
-    rmap.system = SimpleNamespace(guards=[SimpleNamespace(name="touchdown")])
+    rmap._chain = lambda key, Dx, Dp: (lambda x0, p, T: outs)
+    rmap.system = SimpleNamespace(guards=[SimpleNamespace(name="touchdown")], param_names=["p"])
+    rmap.names = ["x0", "x1"]
     st = SimpleNamespace(segments=[("flight", 0, 0.1)], x0=np.zeros(n), pvec=np.zeros(1))
     with pytest.raises(SimulationError, match="singular dG/dT.*events touchdown"):
         rmap.flow_jacobian(st)
