@@ -528,7 +528,7 @@ def _time_split_once(prob) -> dict[str, Any]:
             del sim._modes[k].call
         gait_loop.GaitLoop.on_apex = orig_apex
     t = time.perf_counter()
-    res.run.outputs()
+    res.run.evaluate_outputs()
     t_out = time.perf_counter() - t
     acc = {k: sum(tm.acc[k] for tm in timed.values()) for k in next(iter(timed.values())).acc}
     wall = res.metrics["wall_time_s"]

@@ -124,6 +124,7 @@ class SimulationResult:
     stop_reason: str
     wall_time_s: float
     extra: dict = field(default_factory=dict)
+    _outputs: dict | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -133,15 +134,25 @@ class SimulationResult:
         return self.X[:, self.system.state_names.index(name)]
 
     def outputs(self) -> dict[str, np.ndarray]:
-        """Derived outputs (torques, forces, leg length/angle) per row."""
-        names = list(self.system.outputs)
-        out = np.zeros((len(self.t), len(names)))
+        """Derived outputs (torques, forces, leg length/angle) per row.
+
+        Evaluated once per result (metrics, the criterion, tables and figures all ask);
+        the arrays are read-only views of that evaluation."""
+        if self._outputs is None:
+            out = self.evaluate_outputs()
+            out.flags.writeable = False
+            self._outputs = {n: out[:, j] for j, n in enumerate(self.system.outputs)}
+        return dict(self._outputs)
+
+    def evaluate_outputs(self) -> np.ndarray:
+        """The outputs of every row (columns in the order of system.outputs), evaluated anew."""
+        out = np.zeros((len(self.t), len(self.system.outputs)))
         for k, mode in enumerate(self.system.modes):
             rows = np.nonzero(self.mode == k)[0]
             if rows.size == 0:
                 continue
             out[rows] = _eval_rows(_output_function(self.system, mode), self.X[rows], self.P[rows])
-        return {n: out[:, j] for j, n in enumerate(names)}
+        return out
 
     def mode_names(self) -> list[str]:
         return [self.system.modes[int(m)] for m in self.mode]
