@@ -93,6 +93,24 @@ def test_energy_conserved_through_hops():
     assert run.column("E_impact")[-1] > 1e3 * drift * E[0]
 
 
+
+def test_outputs_are_evaluated_once_and_read_only():
+    sys = monopod()
+    x0 = dropped_vertical(sys, dalpha=1.0, dbeta=20.0)
+    run = Simulator(sys, SimulationOptions(horizon=0.5)).run(x0, "flight", {})
+    first, again = run.outputs(), run.outputs()
+    fresh = run.evaluate_outputs()
+    for j, name in enumerate(sys.outputs):
+        assert again[name] is first[name]  # the one evaluation, shared
+        np.testing.assert_array_equal(first[name], fresh[:, j])
+    # the energy output is the closed-form kinetic + potential energy of each row
+    E = np.array([mechanical_energy(x, sys) for x in run.X])
+    np.testing.assert_allclose(first["energy"], E, rtol=1e-13)
+    with pytest.raises(ValueError, match="read-only"):
+        first["energy"][0] = 0.0
+    first.pop("energy")  # the dict is the caller's own
+    assert "energy" in run.outputs()
+
 @pytest.mark.parametrize(
     ("problem", "name", "k_drag"),
     [("standing", "reaction_wheel", 4e-4), ("constant_angle", "drag_wheel", None)],
