@@ -96,6 +96,13 @@ class TuneSpec:
     limit_refinements: int = 3  # re-solves that fit the limit back-off to the measured peaks
 
 
+def _given(raw: dict, key: str) -> Any:
+    """A tune subsection as given; {} (the defaults) only when it is absent or empty
+    (``key:`` alone), so that a value of the wrong kind (``[]``, ``0``, ``""``) is an error."""
+    v = raw.get(key)
+    return {} if v is None else v
+
+
 def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
     """Validate the tune section of a loaded problem file (see the README) for the
     case ``case`` (``hopper-opt tune --case``), else ``tune.case``, else the first."""
@@ -148,7 +155,7 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
             raise _err(src, path, f"k_i needs the wheel law pid (case {case} has {wheel['law']})")
         if name in ("k_p", "k_d") and wheel["law"] == "none":
             raise _err(src, path, f"case {case} has no wheel controller")
-        spec = spec or {}
+        spec = {} if spec is None else spec  # `k_p:` alone: the default bounds
         if not isinstance(spec, dict) or [k for k in spec if k not in ("lower", "upper", "start")]:
             raise _err(src, path, "expected a mapping with lower, upper and start")
         default = prob.parameters["K_drag"] if name == "K_drag" else wheel[name]
@@ -196,7 +203,7 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
                 "must be positive" if k.endswith("max") else "must be >= 0",
             )
         cv[k] = v
-    hz = raw.get("horizon") or {}
+    hz = _given(raw, "horizon")
     if not isinstance(hz, dict) or len(hz) != 1 or next(iter(hz)) not in ("strides", "time"):
         raise _err(src, "tune.horizon", "expected exactly one of {strides: N} or {time: T s}")
     strides = time = None
@@ -223,7 +230,7 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
         raise _err(src, "tune.periodic", "expected true or false")
     if periodic and strides is None:
         raise _err(src, "tune.periodic", "periodicity needs a horizon in strides")
-    disc = raw.get("discretisation") or {}
+    disc = _given(raw, "discretisation")
     dk = ("flight", "stance", "steps")
     if not isinstance(disc, dict) or [k for k in disc if k not in dk]:
         raise _err(
@@ -235,7 +242,7 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
             raise _err(src, f"tune.discretisation.{k}", "expected a whole number from 2 to 2000")
         dv[k] = v
     ipopt = check_ipopt(src, raw.get("ipopt"))
-    rs = raw.get("resimulation") or {}
+    rs = _given(raw, "resimulation")
     rk = ("state_tol", "duration_tol", "limit_check_dt", "limit_refinements")
     if not isinstance(rs, dict) or [k for k in rs if k not in rk]:
         raise _err(src, "tune.resimulation", f"expected a mapping with {', '.join(rk)}")

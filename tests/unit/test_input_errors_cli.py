@@ -267,6 +267,11 @@ def test_new_tuned_files_record_problem_and_sets(tmp_path, tuned_file):
     (["--set", "tune.criterion=[1]"], ["tune.criterion:", "expected a mapping"]),
     (["--set", "tune.resimulation.state_tol=-1"], ["tune.resimulation.state_tol", "positive"]),
     (["--set", "tune.resimulation.duration_tol=0"], ["tune.resimulation.duration_tol", "positive"]),
+    # a value of the wrong kind is not read as "the defaults"
+    (["--set", "tune.discretisation=[]"], ["tune.discretisation", "expected a mapping"]),
+    (["--set", "tune.resimulation=0"], ["tune.resimulation", "expected a mapping"]),
+    (["--set", "tune.horizon=[]"], ["tune.horizon", "expected exactly one"]),
+    (["--set", "tune.variables.k_p=0"], ["tune.variables.k_p", "expected a mapping"]),
 ])  # fmt: skip
 def test_bad_tune_sections_are_refused_up_front(tmp_path, capsys, no_work, args, words):
     out = tmp_path / "t"
