@@ -25,6 +25,7 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -68,38 +69,77 @@ def c_code(f: ca.Function) -> str:
 
 def compiled(f: ca.Function) -> ca.Function:
     """f compiled to C and loaded from the cache; CompileError if that is not possible."""
+    return compiled_all([f])[0]
+
+
+def compiled_all(fs: Sequence[ca.Function]) -> list[ca.Function]:
+    """Each function of fs compiled to C and loaded from the cache, as :func:`compiled`;
+    the libraries not in the cache yet are compiled at the same time (one compiler
+    process per library, at most one per core).  CompileError if one cannot be: the
+    libraries that could are kept, nothing half-written is."""
     cc = c_compiler()
     if cc is None:
         raise CompileError("no C compiler found (set CC, or install cc/gcc/clang)")
-    code = c_code(f)
-    key = hashlib.sha256(
-        "\0".join([code, " ".join(cc), " ".join(FLAGS), ca.__version__]).encode()
-    ).hexdigest()[:24]
     try:
         folder = cache_dir()
     except RuntimeError as err:  # no home directory to put it in
         raise CompileError(f"no cache directory (set HOPPER_OPT_CACHE): {err}") from None
-    lib = folder / f"{f.name()}_{key}.so"
-    if not lib.exists():
+    libs, missing = [], {}
+    for f in fs:
+        code = c_code(f)
+        key = hashlib.sha256(
+            "\0".join([code, " ".join(cc), " ".join(FLAGS), ca.__version__]).encode()
+        ).hexdigest()[:24]
+        lib = folder / f"{f.name()}_{key}.so"
+        libs.append((f.name(), lib))
+        if not lib.exists():
+            missing[lib] = (f.name(), code)
+    if missing:
         try:
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
-                _build(cc, code, f.name(), Path(tmp), lib)
+                _build_all(cc, [(name, code, lib) for lib, (name, code) in missing.items()],
+                           Path(tmp))  # fmt: skip
         except OSError as err:  # a cache directory that cannot be written (permissions, space)
             raise CompileError(f"cannot write the compiled library to {folder}: {err}") from None
-    return ca.external(f.name(), str(lib))
+    return [ca.external(name, str(lib)) for name, lib in libs]
 
 
-def _build(cc: list[str], code: str, name: str, tmp: Path, lib: Path) -> None:
-    """Compile ``code`` in the folder ``tmp`` and rename the library to ``lib``."""
-    src, out = tmp / f"{name}.c", tmp / "lib.so"
-    src.write_text(code)
+def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path) -> None:
+    """Compile each (name, code, lib) in its own folder under ``tmp``, at most one compiler
+    per core at a time, and rename each library that compiled to its ``lib``."""
+    width = max(1, os.cpu_count() or 1)
+    running: list[tuple[subprocess.Popen, str, Path, Path]] = []
+    failures: list[str] = []
+
+    def finish(job) -> None:
+        proc, name, out, lib = job
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            tail = "\n".join(err.strip().splitlines()[-5:])
+            failures.append(f"{cc[0]} failed on {name} ({proc.returncode}): {tail}")
+        else:
+            os.replace(out, lib)
+
     try:
-        proc = subprocess.run([*cc, *FLAGS, str(src), "-o", str(out), "-lm"],
-                              capture_output=True, text=True)  # fmt: skip
-    except OSError as err:
-        raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
-    if proc.returncode != 0:
-        tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
-        raise CompileError(f"{cc[0]} failed on {name} ({proc.returncode}): {tail}")
-    os.replace(out, lib)
+        for i, (name, code, lib) in enumerate(items):
+            if len(running) >= width:
+                finish(running.pop(0))
+            folder = tmp / str(i)
+            folder.mkdir()
+            src, out = folder / f"{name}.c", folder / "lib.so"
+            src.write_text(code)
+            try:
+                proc = subprocess.Popen([*cc, *FLAGS, str(src), "-o", str(out), "-lm"],
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+            except OSError as err:
+                raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
+            running.append((proc, name, out, lib))
+        while running:
+            finish(running.pop(0))
+    finally:
+        for proc, *_ in running:  # an error on the way: no compiler is left running
+            proc.kill()
+            proc.wait()
+    if failures:
+        raise CompileError(failures[0])

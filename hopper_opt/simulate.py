@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 
 from .closed_loop import HybridSystem
-from .codegen import CompileError, compiled
+from .codegen import CompileError, compiled_all
 from .errors import SimulationError
 
 SX = ca.SX
@@ -391,6 +391,7 @@ class Simulator:
         tout = [float(k) for k in range(1, opt.window + 1)]
         self._modes: dict[int, _ModeIntegrator] = {}
         self.F: dict[int, ca.Function] = {}
+        built = []  # (mode index, integrator, its guards, integrated and held entries)
         for k, m in enumerate(sys.modes):
             iopts = {
                 "abstol": opt.abstol,
@@ -430,11 +431,13 @@ class Simulator:
             plugin = "rosenbrock" if m in opt.stiff_modes else "erk"
             with _without_event_notice():
                 native = ca.integrator(f"hybrid_{m}", plugin, dae, 0.0, tout, iopts)
-            F = _compiled(native) if opt.compile else native
+            built.append((k, native, [sys.guards[i] for i in ids], dyn, held))
+        natives = [b[1] for b in built]
+        # every mode's library compiled at the same time (one compiler per core)
+        Fs = _compiled(natives) if opt.compile else natives
+        for (k, native, guards, dyn, held), F in zip(built, Fs):
             self.F[k] = F
-            self._modes[k] = _ModeIntegrator(
-                F, X, P, [sys.guards[i] for i in ids], dyn, held, opt.window, native
-            )
+            self._modes[k] = _ModeIntegrator(F, X, P, guards, dyn, held, opt.window, native)
         self.n_window = opt.window
         self.nX = nX
 
@@ -622,18 +625,18 @@ def _without_event_notice():
 _COMPILE_WARNED: set[str] = set()
 
 
-def _compiled(F: ca.Function) -> ca.Function:
-    """F compiled to C (codegen.compiled), or F itself, with a warning once per reason,
-    where it cannot be compiled."""
+def _compiled(Fs: list[ca.Function]) -> list[ca.Function]:
+    """Fs compiled to C (codegen.compiled_all), or Fs themselves, with a warning once per
+    reason, where they cannot be compiled."""
     try:
-        return compiled(F)
+        return compiled_all(Fs)
     except CompileError as err:
         if str(err) not in _COMPILE_WARNED:
             _COMPILE_WARNED.add(str(err))
             warnings.warn(f"simulation.compile: {err}; the integrators run interpreted "
                           "(slower; simulation.compile: false says so without this warning)",
                           RuntimeWarning, stacklevel=3)  # fmt: skip
-        return F
+        return list(Fs)
 
 
 def grid_steps(horizon: float, dt: float) -> int:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hopper_opt import codegen, simulate
-from hopper_opt.codegen import CompileError, compiled
+from hopper_opt.codegen import CompileError, compiled, compiled_all
 from hopper_opt.problem import load_problem
 from hopper_opt.runner import _system, laws_of, simulate_problem
 
@@ -72,11 +72,45 @@ def test_cache_hit_runs_no_compiler(tmp_path, monkeypatch):
     def no_compiler(*args, **kwargs):
         raise AssertionError("the compiler ran on a cache hit")
 
-    monkeypatch.setattr(codegen.subprocess, "run", no_compiler)
+    monkeypatch.setattr(codegen.subprocess, "Popen", no_compiler)
     g = compiled(_toy())
     assert float(g([1.0, 2.0], 2.0)[0]) == 2.0
     assert list(tmp_path.iterdir()) == libs
 
+
+
+def _toys(n: int) -> list[ca.Function]:
+    x = ca.SX.sym("x")
+    return [ca.Function(f"toy_power_{k}", [x], [x ** (k + 1)]) for k in range(n)]
+
+
+@needs_cc
+def test_several_libraries_compile_side_by_side_at_most_one_per_core(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setattr(codegen.os, "cpu_count", lambda: 2)
+    real, live, peak = codegen.subprocess.Popen, [], [0]
+
+    class Counted(real):  # counts the compilers running at once
+        def __init__(self, *args, **kwargs):
+            live[:] = [p for p in live if p.poll() is None]
+            super().__init__(*args, **kwargs)
+            live.append(self)
+            peak[0] = max(peak[0], len(live))
+
+    monkeypatch.setattr(codegen.subprocess, "Popen", Counted)
+    fs = compiled_all(_toys(5) + _toys(1))  # the last one is the first again: one library
+    assert [float(f(2.0)) for f in fs] == [2.0, 4.0, 8.0, 16.0, 32.0, 2.0]
+    assert len(list(tmp_path.glob("*.so"))) == 5
+    assert 1 <= peak[0] <= 2
+    assert [p for p in tmp_path.iterdir() if p.suffix != ".so"] == []  # no temporary left
+
+
+def test_one_failing_library_of_several_is_an_error_and_leaves_no_file(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")
+    with pytest.raises(CompileError, match="failed on toy_power_0"):
+        compiled_all(_toys(3))
+    assert list(tmp_path.iterdir()) == []
 
 def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch):
     monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
