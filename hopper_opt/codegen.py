@@ -124,7 +124,8 @@ def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path) -> 
     try:
         for i, (name, code, lib) in enumerate(items):
             if len(running) >= width:
-                finish(running.pop(0))
+                finish(running[0])  # (removed once finished: an interrupt leaves it to be killed)
+                running.pop(0)
             folder = tmp / str(i)
             folder.mkdir()
             src, out = folder / f"{name}.c", folder / "lib.so"
@@ -136,7 +137,8 @@ def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path) -> 
                 raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
             running.append((proc, name, out, lib))
         while running:
-            finish(running.pop(0))
+            finish(running[0])
+            running.pop(0)
     finally:
         for proc, *_ in running:  # an error on the way: no compiler is left running
             proc.kill()

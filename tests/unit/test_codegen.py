@@ -112,6 +112,38 @@ def test_one_failing_library_of_several_is_an_error_and_leaves_no_file(tmp_path,
         compiled_all(_toys(3))
     assert list(tmp_path.iterdir()) == []
 
+
+def test_an_interrupt_while_waiting_kills_every_compiler(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setattr(codegen, "c_compiler", lambda: ["cc"])
+    monkeypatch.setattr(codegen.os, "cpu_count", lambda: 2)
+    started = []
+
+    class Stuck:  # a compiler that is still running when Ctrl-C comes
+        returncode = None
+
+        def __init__(self, *args, **kwargs):
+            self.killed = False
+            started.append(self)
+
+        def communicate(self):
+            raise KeyboardInterrupt
+
+        def poll(self):
+            return 0 if self.killed else None
+
+        def kill(self):
+            self.killed = True
+
+        def wait(self):
+            return 0
+
+    monkeypatch.setattr(codegen.subprocess, "Popen", Stuck)
+    with pytest.raises(KeyboardInterrupt):
+        compiled_all(_toys(3))
+    assert len(started) == 2 and all(p.killed for p in started)
+    assert list(tmp_path.iterdir()) == []
+
 def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch):
     monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # exits 1 whatever it is given
