@@ -304,6 +304,10 @@ class ReturnMap:
         nX, nP = len(self.names), len(self.system.param_names)
         Dx = np.eye(nX) if Dx is None else np.asarray(Dx, float)
         Dp = np.eye(nP) if Dp is None else np.asarray(Dp, float)
+        for name, D, n, what in (("Dx", Dx, nX, "states"), ("Dp", Dp, nP, "parameters")):
+            if D.ndim != 2 or D.shape[0] != n or not np.all(np.isfinite(D)):
+                raise SimulationError(f"{name} must be a finite matrix with one row per {what[:-1]} "
+                                      f"({n} {what}), got shape {D.shape}")  # fmt: skip
         key = tuple((m, gi) for m, gi, _ in st.segments)
         T = np.array([d for _, _, d in st.segments])
         x, G, Xx, Xp, XT, Gx, Gp, GT = (

@@ -84,6 +84,12 @@ def test_a_singular_event_time_jacobian_is_a_clear_error():
     st = SimpleNamespace(segments=[("flight", 0, 0.1)], x0=np.zeros(n), pvec=np.zeros(1))
     with pytest.raises(SimulationError, match="singular dG/dT.*events touchdown"):
         rmap.flow_jacobian(st)
+    # directions of the wrong shape are refused before any integration
+    shape_msg = r"Dx must be a finite matrix with one row per state \(2 states\), got shape \(3, 1\)"
+    with pytest.raises(SimulationError, match=shape_msg):
+        rmap.flow_jacobian(st, Dx=np.ones((3, 1)))
+    with pytest.raises(SimulationError, match=r"Dp must be a finite matrix .* got shape \(1,\)"):
+        rmap.flow_jacobian(st, Dp=np.ones(1))
 
 
 # ----------------------------------------------------------------------------- fit-drag
