@@ -67,7 +67,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 __all__ = [
     "Scaling",
@@ -772,6 +771,8 @@ def _solve_xi(residual, lo: float, hi: float, step: float = 0.02) -> tuple[float
     Scans down from hi (the hip work grows as xi_td falls); where the model has
     no stride (nan) the last feasible xi is returned, clipped.
     """
+    from scipy.optimize import brentq  # here: the planner's usual path never needs SciPy
+
     if hi <= lo:
         return hi, True
     r_prev = residual(hi)
@@ -874,6 +875,8 @@ def _root_decreasing(
     If f keeps its sign up to a bound, that bound is returned with clipped = True;
     if f is undefined (nan) on the way, falls back to the bounded argmin of f^2.
     """
+    from scipy.optimize import brentq, minimize_scalar  # here, as in _solve_xi
+
     if hi <= lo:
         return hi, True
     x0 = 0.5 * (lo + hi) if guess is None else min(max(guess, lo), hi)
