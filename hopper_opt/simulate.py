@@ -301,15 +301,14 @@ EVENT_ROWS = 256  # output rows kept free for events before the row arrays grow
 class _Rows:
     """Output rows (time, state, mode, parameter-vector index, event flag), grown as needed."""
 
-    def __init__(self, capacity: int, nX: int):
+    def __init__(self, capacity: int, nX: int, times: np.ndarray):
+        self.times = times  # the output grid: times[k] is grid row k's time
         self.n = 0
         self.t = np.empty(capacity)
         self.X = np.empty((capacity, nX))
         self.mode = np.empty(capacity, dtype=int)
         self.p = np.empty(capacity, dtype=int)
         self.event = np.zeros(capacity, dtype=bool)
-        self._times: np.ndarray | None = None
-        self._dt = 0.0
 
     def _reserve(self, k: int) -> None:
         if self.n + k <= self.t.size:
@@ -327,13 +326,13 @@ class _Rows:
         self.t[n], self.X[n], self.mode[n], self.p[n], self.event[n] = t, x, mode, p, event
         self.n += 1
 
-    def add_grid(self, k0: int, dt: float, Z: np.ndarray, mi: _ModeIntegrator, x: np.ndarray,
-                 mode: int, p: int) -> None:  # fmt: skip
-        """Output rows k0, k0 + 1, ... (times k dt) from the window rows Z."""
+    def add_grid(self, k0: int, Z: np.ndarray, mi: _ModeIntegrator, x: np.ndarray, mode: int,
+                 p: int) -> None:  # fmt: skip
+        """Output rows k0, k0 + 1, ... (times from the grid) from the window rows Z."""
         k = Z.shape[0]
         self._reserve(k)
         n = self.n
-        self.t[n : n + k] = self._grid(k0 + k, dt)[k0:]
+        self.t[n : n + k] = self.times[k0 : k0 + k]
         if mi.held.size:
             self.X[n : n + k][:, mi.dyn] = Z[:, : mi.nd]
             self.X[n : n + k][:, mi.held] = x[mi.held]
@@ -342,12 +341,6 @@ class _Rows:
         self.mode[n : n + k] = mode
         self.p[n : n + k] = p  # (event: False from the allocation)
         self.n += k
-
-    def _grid(self, k: int, dt: float) -> np.ndarray:
-        """The output times 0, dt, ..., (k - 1) dt, each k dt as one product."""
-        if self._times is None or self._times.size < k or self._dt != dt:
-            self._times, self._dt = np.arange(max(k, self.t.size)) * dt, dt
-        return self._times[:k]
 
     def arrays(self):
         n = self.n
@@ -475,7 +468,8 @@ class Simulator:
         pvec = sys.param_vector(builder.params)
         dt, horizon = opt.dt, opt.horizon
         n_grid = int(round(horizon / dt))
-        rows = _Rows(n_grid + 1 + EVENT_ROWS, self.nX)  # grid rows, and one per event
+        # grid rows, and one per event; the grid's times k dt, each as one product
+        rows = _Rows(n_grid + 1 + EVENT_ROWS, self.nX, np.arange(n_grid + 1) * dt)
         pvecs = [pvec]
         rows.add(0.0, x, mode, 0, False)
         t, k_next = 0.0, 1  # k_next: index of the next grid point
@@ -510,7 +504,7 @@ class Simulator:
                     first = int(np.argmax(Zf[:n_rows, nd] > -0.5))
                 n_ok = first if first >= 0 else n_rows
                 n_ok = min(n_ok, n_grid - k_next + 1)
-                rows.add_grid(k_next, dt, Zf[:n_ok], mi, x, mode, len(pvecs) - 1)
+                rows.add_grid(k_next, Zf[:n_ok], mi, x, mode, len(pvecs) - 1)
                 if first < 0 or first >= n_grid - k_next + 1:
                     if n_rows < N and first < 0:
                         t_bad = (k_next + n_rows - 1) * dt
