@@ -97,8 +97,9 @@ class TuneSpec:
 
 
 def _given(raw: dict, key: str) -> Any:
-    """A tune subsection as given; {} (the defaults) only when it is absent or empty
-    (``key:`` alone), so that a value of the wrong kind (``[]``, ``0``, ``""``) is an error."""
+    """A subsection (of tune, or of a tuned file) as given; {} (the defaults) only when it
+    is absent or empty (``key:`` alone), so that a value of the wrong kind (``[]``, ``0``,
+    ``""``) is an error."""
     v = raw.get(key)
     return {} if v is None else v
 
@@ -170,9 +171,7 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
         if not lo <= start <= hi:
             raise _err(src, path + ".start", f"{start} is outside the bounds [{lo}, {hi}]")
         variables[SHORT[name]] = (lo, hi, start)
-    crit = raw.get("criterion")
-    if crit is None:
-        crit = {}
+    crit = _given(raw, "criterion")
     ck = {
         "w_alpha": "1/rad^2",
         "w_omega": "1",
@@ -1034,24 +1033,18 @@ def read_tuned(path: Path) -> TunedGains:
             if line.startswith("# Tuned by hopper-opt tune from ") and ", case " in line:
                 problem = Path(line[len("# Tuned by hopper-opt tune from "):].rsplit(", case ", 1)[0]).stem
                 break
-    ctrl = data.get("controllers")
-    if ctrl is None:
-        ctrl = {}
+    ctrl = _given(data, "controllers")
     if not isinstance(ctrl, dict):
         raise _err(src, "controllers", f"expected a mapping {{wheel: {{law, k_p, k_d, k_i}}}}, not {ctrl!r}")
     other = [k for k in ctrl if k != "wheel"]
     if other:
         raise _err(src, f"controllers.{other[0]}", "a tuned file sets only controllers.wheel (the "
                    "tuned gains); set other controllers in the problem file or with --set")  # fmt: skip
-    wheel_raw = ctrl.get("wheel")
-    if wheel_raw is None:
-        wheel_raw = {}
+    wheel_raw = _given(ctrl, "wheel")
     if not isinstance(wheel_raw, dict):
         raise _err(src, "controllers.wheel", f"expected a mapping of {', '.join(WHEEL)}, not {wheel_raw!r}")
     wheel = _section(src, "controllers.wheel", wheel_raw, WHEEL, partial=True)
-    params_raw = data.get("parameters")
-    if params_raw is None:
-        params_raw = {}
+    params_raw = _given(data, "parameters")
     if not isinstance(params_raw, dict):
         raise _err(src, "parameters", f"expected a mapping such as {{K_drag: 0.001}}, not {params_raw!r}")
     params = _section(src, "parameters", params_raw, MONOPOD_PARAMETERS, partial=True)
