@@ -170,11 +170,36 @@ def json_text(obj: Any) -> str:
     return json.dumps(clean(obj), indent=2, sort_keys=False) + "\n"
 
 
+# Every file a case folder can hold (what write_case writes, and animate's default GIF):
+# the names write_case removes when its run does not write them, so that a folder never
+# mixes two runs.  Anything else in the folder (a user's notes, stability/) is left alone.
+CASE_FILES = (
+    "trajectory.csv", "events.csv", "strides.csv", "overview.png", "animation.gif",
+    "metrics.json",
+)  # fmt: skip
+
+
+def _remove_case_files(outdir: Path, names) -> None:
+    for name in names:
+        path = outdir / name
+        if path.is_symlink() or path.is_file():  # a folder of that name is not ours
+            path.unlink(missing_ok=True)
+
+
 def write_case(res: CaseResult, outdir: Path, figures: bool = True) -> list[Path]:
-    """Write trajectory.csv, events.csv, metrics.json (and strides.csv) to outdir."""
+    """Write trajectory.csv, events.csv, metrics.json (and strides.csv, overview.png)
+    to outdir, each whole.  The folder then holds this run's outputs only: an earlier
+    run's files of :data:`CASE_FILES` that this run does not write are removed, with
+    the earlier metrics.json, before anything is written (metrics.json comes last: its
+    presence marks a complete case folder)."""
     outdir = Path(outdir)
+    trajectory = res.problem.outputs.get("trajectory", True)
+    overview = figures and res.problem.outputs.get("figures", True)
+    keep = {"events.csv", *(["trajectory.csv"] if trajectory else []),
+            *(["strides.csv"] if res.strides else []), *(["overview.png"] if overview else [])}  # fmt: skip
+    _remove_case_files(outdir, [n for n in CASE_FILES if n not in keep])
     written = []
-    if res.problem.outputs.get("trajectory", True):
+    if trajectory:
         cols, rows = trajectory_rows(res)
         atomic_write_text(outdir / "trajectory.csv", csv_text(cols, rows))
         written.append(outdir / "trajectory.csv")
@@ -187,7 +212,7 @@ def write_case(res: CaseResult, outdir: Path, figures: bool = True) -> list[Path
         rows = [[s[c] for c in cols] for s in res.strides]
         atomic_write_text(outdir / "strides.csv", csv_text(cols, rows))
         written.append(outdir / "strides.csv")
-    if figures and res.problem.outputs.get("figures", True):
+    if overview:
         from .figures import case_figures
 
         written += case_figures(res, outdir)

@@ -1,0 +1,62 @@
+"""What the commands leave behind: a case folder holds one run's outputs only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hopper_opt.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+STANDING = ROOT / "problems" / "standing.yaml"
+LOCOMOTION = ROOT / "problems" / "locomotion.yaml"
+
+
+def _simulate(problem: Path, case: str, out: Path, *sets: str) -> int:
+    args = ["simulate", str(problem), "--case", case, "--out", str(out), "--quiet"]
+    for s in sets:
+        args += ["--set", s]
+    return main(args)
+
+
+# ------------------------------------------------------------------ one run per case folder
+
+
+def test_a_case_folder_keeps_no_file_of_an_earlier_run(tmp_path, capsys):
+    folder = tmp_path / "reaction_wheel"
+    assert _simulate(STANDING, "reaction_wheel", tmp_path, "simulation.horizon=0.05") == 0
+    assert main(["animate", str(folder), "--quiet"]) == 0
+    assert {"trajectory.csv", "overview.png", "animation.gif"} <= {p.name for p in folder.iterdir()}
+    (folder / "notes.txt").write_text("mine\n")  # a user's files are not the run's
+    (folder / "stability").mkdir()
+    (folder / "stability" / "stability.json").write_text("{}\n")
+
+    assert _simulate(STANDING, "reaction_wheel", tmp_path, "simulation.horizon=0.1",
+                     "outputs.trajectory=false", "outputs.figures=false") == 0  # fmt: skip
+    names = {p.name for p in folder.iterdir()}
+    assert names == {"events.csv", "metrics.json", "notes.txt", "stability"}, names
+    assert (folder / "notes.txt").read_text() == "mine\n"
+    assert (folder / "stability" / "stability.json").exists()
+    assert not list(folder.glob(".*")), "no temporary file is left"
+    capsys.readouterr()
+    assert main(["animate", str(folder), "--quiet"]) == 2  # nothing stale to animate
+    assert "trajectory.csv: no such file" in capsys.readouterr().err
+
+
+def test_a_run_without_strides_removes_the_strides_of_an_earlier_one(tmp_path):
+    folder = tmp_path / "drag_pid"
+    assert _simulate(LOCOMOTION, "drag_pid", tmp_path, "simulation.horizon=0.6") == 0
+    assert (folder / "strides.csv").exists()
+    assert _simulate(LOCOMOTION, "drag_pid", tmp_path, "simulation.horizon=0.6",
+                     "parameters.m_b=100") == 3  # falls before its first apex  # fmt: skip
+    assert not (folder / "strides.csv").exists()
+    assert {"trajectory.csv", "events.csv", "metrics.json", "overview.png"} <= {
+        p.name for p in folder.iterdir()
+    }
+
+
+def test_a_folder_with_an_output_name_is_not_removed(tmp_path):
+    folder = tmp_path / "reaction_wheel"
+    (folder / "overview.png").mkdir(parents=True)  # not a file the project wrote
+    assert _simulate(STANDING, "reaction_wheel", tmp_path, "simulation.horizon=0.05",
+                     "outputs.figures=false") == 0  # fmt: skip
+    assert (folder / "overview.png").is_dir() and (folder / "metrics.json").is_file()
