@@ -318,7 +318,10 @@ def parse_set(assignments: list[str] | None, src: str = "--set") -> list[tuple[l
         keys = key.split(".")
         _check_set_keys(src, key, keys)
         try:
-            value = yaml.safe_load(val)
+            value = yaml.load(val, Loader=UniqueKeyLoader)
+        except DuplicateKeyError as e:
+            raise _set_error(src, key, key, f"duplicate key {e.path} in the value; each key "
+                             "may be given once") from None  # fmt: skip
         except (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError):
             value = val  # not YAML (PyYAML's scalar constructors raise ValueError too)
         out.append(Assignment(keys, value, src, key))
@@ -470,6 +473,79 @@ def _check_initial_monopod(src: str, path: str, s: dict, phase: str, params: dic
             )
 
 
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class DuplicateKeyError(yaml.constructor.ConstructorError):
+    """A YAML mapping that gives a key twice (PyYAML's SafeLoader keeps the last one
+    silently).  ``path``: the key's path in the document (``parameters.m_b``);
+    ``line``, ``column``, ``first_line``: 1-based, of the repeat and of the first."""
+
+    def __init__(self, path: str, first: yaml.Mark, mark: yaml.Mark):
+        self.path = path
+        self.line, self.column, self.first_line = mark.line + 1, mark.column + 1, first.line + 1
+        super().__init__(f"while reading the mapping that holds {path}", first,
+                         f"found the key {path} again", mark)  # fmt: skip
+
+
+class UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a mapping giving a key twice (DuplicateKeyError).
+    Keys are compared as the values they construct to (``1`` and ``0x1`` are one key);
+    a key given by a merge (``<<: *base``) may be overridden, as YAML allows."""
+
+    def construct_document(self, node):
+        self._check_unique_keys(node)
+        return super().construct_document(node)
+
+    def _check_unique_keys(self, root: yaml.Node) -> None:
+        seen_nodes: set[int] = set()
+        stack: list[tuple[yaml.Node, str]] = [(root, "")]
+        while stack:  # every node once, however often it is aliased
+            node, path = stack.pop()
+            if id(node) in seen_nodes:
+                continue
+            seen_nodes.add(id(node))
+            if isinstance(node, yaml.SequenceNode):
+                stack.extend((v, f"{path}[{i}]") for i, v in enumerate(node.value))
+            if not isinstance(node, yaml.MappingNode):
+                continue
+            first: dict[Any, yaml.Node] = {}
+            for k, v in node.value:
+                if k.tag == _MERGE_TAG or not isinstance(k, yaml.ScalarNode):
+                    stack.append((v, path))
+                    continue
+                key = self.construct_object(k)
+                here = f"{path}.{key}" if path else str(key)
+                try:
+                    if key in first:
+                        raise DuplicateKeyError(here, first[key].start_mark, k.start_mark)
+                    first[key] = k
+                except TypeError:  # unhashable: construct_mapping says so
+                    pass
+                stack.append((v, here))
+
+
+def load_yaml(text: str, src: str) -> Any:
+    """The document of a YAML text, read with UniqueKeyLoader; a ProblemFileError naming
+    ``src`` (and the line) if it is not valid YAML or gives a key twice."""
+    try:
+        return yaml.load(text, Loader=UniqueKeyLoader)
+    except DuplicateKeyError as e:
+        raise _err(src, f"line {e.line}, column {e.column}",
+                   f"duplicate key {e.path} (first given at line {e.first_line}); each key may "
+                   "be given once (YAML would silently keep the last)") from None  # fmt: skip
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        why = " ".join(str(getattr(e, "problem", None) or e).split())  # one line
+        raise _err(src, where, f"is not valid YAML ({why})") from None
+    except (ValueError, TypeError, OverflowError) as e:
+        # PyYAML's scalar constructors: a date like 2001-13-01, !!int abc, !!float x
+        raise _err(src, "", f"is not valid YAML ({' '.join(str(e).split())})") from None
+    except RecursionError:
+        raise _err(src, "", "is nested too deeply") from None
+
+
 def read_input(path: Path, encoding: str = "utf-8") -> str:
     """The text of an input file, or a ProblemFileError saying why it cannot be read."""
     try:
@@ -495,19 +571,7 @@ def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile
                    f"{MAX_BYTES:.0e}")  # fmt: skip
     if not text.strip():
         raise _err(src, "", "is empty (expected a mapping with the keys version, name, model, ...)")
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        why = " ".join(str(getattr(e, "problem", None) or e).split())  # one line
-        raise _err(src, where, f"is not valid YAML ({why})") from None
-    except (ValueError, TypeError, OverflowError) as e:
-        # PyYAML's scalar constructors: a date like 2001-13-01, !!int abc, !!float x
-        raise _err(src, "", f"is not valid YAML ({' '.join(str(e).split())})") from None
-    except RecursionError:
-        raise _err(src, "", "is nested too deeply") from None
-    return resolve(data, src, parse_set(sets))
+    return resolve(load_yaml(text, src), src, parse_set(sets))
 
 
 def _expanded_size(data: Any, limit: int) -> int:

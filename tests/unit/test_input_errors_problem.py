@@ -204,3 +204,64 @@ def test_overrides_read_from_a_file_are_blamed_on_that_file():
     assert msg.startswith("tuned.yaml: controllers.wheel.k_p: gains are magnitudes"), msg
     good = parse_set(["controllers.wheel.k_p=30"], src="tuned.yaml")
     assert _error(GOOD, [*good, "simulation.horizon=abc"]).startswith("--set simulation.horizon: ")
+
+
+# ------------------------------------------------------------------ a key given twice
+
+TWICE = """\
+version: 1
+name: twice
+model: monopod
+parameters:
+  k: 15000
+  d: 100
+  m_rw: 1
+  m_b: 3 kg
+  m_b: 4 kg
+  m_t: 0.2
+  I_rw: 0.002
+  I_b: 0.013
+  rho_0: 0.2236068
+initial_state: {phase: flight, y_b: 0, z_b: 0.3, y_t: 0.1, z_t: 0.1}
+controllers: {wheel: {law: pd, k_p: 40, k_d: 20}, hip: {law: standing_pd, k_p: 40, k_d: 1}}
+simulation: {horizon: 1}
+"""
+
+
+def test_a_key_given_twice_is_refused_naming_the_file_line_and_key(tmp_path, capsys):
+    path = tmp_path / "twice.yaml"
+    path.write_text(TWICE)
+    out = tmp_path / "out"
+    assert main(["simulate", str(path), "--out", str(out)]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith(f"error: {path}: line 9, column 3: duplicate key parameters.m_b "
+                           "(first given at line 8); each key may be given once"), line  # fmt: skip
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("text, says", [
+    ("cases:\n  a: {}\n  b: {}\n  a: {}\n", "line 4, column 3: duplicate key cases.a (first given at line 2)"),
+    ("cases:\n  a:\n    simulation: {horizon: 1, horizon: 2}\n",
+     "line 3, column 30: duplicate key cases.a.simulation.horizon (first given at line 3)"),
+    ("simulation: {horizon: 1}\nsimulation: {horizon: 2}\n", "line 2, column 1: duplicate key simulation "),
+    ("cases:\n  a: {simulation: {stiff_modes: [{x: 1, x: 2}]}}\n",
+     "line 2, column 41: duplicate key cases.a.simulation.stiff_modes[0].x (first given at line 2)"),
+])  # fmt: skip
+def test_a_key_given_twice_anywhere_is_refused(tmp_path, text, says):
+    path = tmp_path / "twice.yaml"
+    path.write_text(text + GOOD.read_text().replace("simulation: {horizon: 1}\n", ""))
+    msg = _error(path)
+    assert msg.startswith(f"{path}: {says}"), msg
+
+
+def test_a_merge_key_may_still_be_overridden(tmp_path):
+    path = tmp_path / "merge.yaml"
+    path.write_text(GOOD.read_text().replace("simulation: {horizon: 1}\n", "")
+                    + "simulation: &sim {horizon: 1, dt: 1 ms}\n"
+                    + "cases:\n  a: {simulation: {<<: *sim, horizon: 2}}\n")  # fmt: skip
+    assert load_problem(path).case("a").simulation.horizon == 2.0
+
+
+def test_a_set_value_giving_a_key_twice_is_refused():
+    msg = _error(GOOD, ["controllers.wheel={law: pd, k_p: 40, k_p: 50}"])
+    assert msg.startswith("--set controllers.wheel: duplicate key k_p in the value"), msg
