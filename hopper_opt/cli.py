@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -64,9 +65,14 @@ def simulate_file(
 
     gains = getattr(args, "gains", None)
     if gains:  # the tuned gains, on the case they were tuned for (and only that one)
-        from .tune import load_tuned, read_tuned
+        from .tune import load_tuned, read_tuned, sets_text, tuned_on_another_case
 
-        _, pf, case = load_tuned(path, read_tuned(gains), sets, case)
+        tuned = read_tuned(gains)
+        _, pf, case = load_tuned(path, tuned, sets, case)
+        quiet = getattr(args, "quiet", False)
+        if not quiet and tuned_on_another_case(path, tuned, sets or [], case, tuning=False):
+            print(f"note: {gains} was tuned with {sets_text(tuned.sets)}, simulated with "
+                  f"{sets_text(sets)}", file=sys.stderr)  # fmt: skip
     else:
         pf = load_problem(path, sets)
     cases = [pf.case(case)] if case is not None else list(pf.cases.values())
@@ -303,17 +309,42 @@ def check_outputs(args) -> None:
         check_out_dir(DEFAULT_OUT[args.command], "output folder")
 
 
+# stdout closed by its reader (`hopper-opt show --json | head -1`): the exit status of a
+# command killed by SIGPIPE, as 130 is SIGINT's
+EXIT_BROKEN_PIPE = 128 + 13
+
+
+def _stdout_to_devnull() -> None:
+    """Point the stdout file descriptor at /dev/null, so that the interpreter's last
+    flush of what is still buffered for the closed pipe does not fail again."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # not a file (captured in a test)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        check_outputs(args)
-        return int(args.func(args) or 0)
-    except HopperOptError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return e.exit_code
-    except KeyboardInterrupt:
-        print("\ninterrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        try:
+            check_outputs(args)
+            code = int(args.func(args) or 0)
+        except HopperOptError as e:
+            print(f"error: {e}", file=sys.stderr)
+            code = e.exit_code
+        except KeyboardInterrupt:
+            print("\ninterrupted", file=sys.stderr)
+            code = EXIT_INTERRUPTED
+        sys.stdout.flush()  # here rather than at exit, so that a closed pipe is caught below
+        return code
+    except BrokenPipeError:  # the reader of stdout has gone: stop quietly
+        _stdout_to_devnull()
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -94,10 +94,12 @@ def criterion_integrand(xs: dict, pv: dict, tau_rw: SX, smooth_eps: float = 0.0)
     """Integrand of the tuning criterion (tune.py), J' [1]:
 
     w_alpha alpha^2 + w_omega (beta'/omega_max)^2 + w_tau (tau_rw/tau_max)^2
-    + w_drag K_drag |beta'|^3, weights and limits are the ``crit.*`` parameters.
+    + w_drag K_drag |alpha' + beta'|^3 (the drag power, models.Monopod.tau_drag),
+    weights and limits are the ``crit.*`` parameters.
     """
     w = xs["dbeta"]
-    aw = ca.sqrt(w * w + smooth_eps**2) if smooth_eps > 0 else ca.fabs(w)
+    wa = xs["dalpha"] + w
+    aw = ca.sqrt(wa * wa + smooth_eps**2) if smooth_eps > 0 else ca.fabs(wa)
     w_om, w_tau = pv["crit.w_omega"], pv["crit.w_tau"]
     # a term whose weight is 0 is exactly 0, even with its limit left at 0
     return (

@@ -228,7 +228,10 @@ def plot_apex(results: dict[str, CaseResult]):
     a2.set_xlabel("stride")
     for a in (a1, a2):
         a.grid(alpha=0.3)
-        a.legend(fontsize=8)
+        if target:
+            a.legend(fontsize=8)
+    if not target:  # a run shorter than its first stride
+        a1.text(0.5, 0.5, "no complete stride", ha="center", va="center", transform=a1.transAxes)
     return fig, (a1, a2)
 
 

@@ -295,9 +295,21 @@ class Monopod(_NamedParameters):
         kn["F_spring"] = -q["k"] * (kn["rho"] - q["rho_0"]) - q["d"] * kn["drho"]
         return kn
 
+    def wheel_rate(self) -> SX:
+        """The wheel's absolute angular rate alpha' + beta' [rad/s]: its rate against the air."""
+        s = self.s()
+        return s["dalpha"] + s["dbeta"]
+
     def tau_drag(self) -> SX:
-        """Signed drag torque K_drag sgn(beta') beta'^2 of (5.2) [N m]."""
-        return self.par()["K_drag"] * signed_square(self.s()["dbeta"], self.smooth_eps)
+        """Signed drag torque K_drag sgn(w) w^2 of (5.2) on the wheel [N m], w = alpha' + beta'.
+
+        (5.2) prints beta', the rate relative to the body; the blades move
+        against the still air at the absolute rate w, and the air takes the
+        reaction (the body row of (5.4)/(5.5) has no drag term), so the drag
+        power tau_drag*w = K_drag |w|^3 is never negative.  In the thesis's
+        runs the body is held level, alpha' ~ 0, and the two agree.
+        """
+        return self.par()["K_drag"] * signed_square(self.wheel_rate(), self.smooth_eps)
 
     def mass_matrix(self, phase: str) -> tuple[SX, SX]:
         """M and f of M x = f (4.5) for one phase; f is (5.4) or (5.5).
@@ -435,14 +447,14 @@ class Monopod(_NamedParameters):
 
         hip: tau_hip*theta' (the motor between body and leg); wheel motor:
         tau_rw*beta'; damper: d rho'^2; drag: the drag torque times the wheel's
-        absolute rate alpha' + beta' (the air takes the reaction).
+        absolute rate alpha' + beta' (the air takes the reaction), K_drag |w|^3 >= 0.
         """
         s, q, kn = self.s(), self.par(), self.kin()
         return {
             "hip": self.tau_hip * kn["dtheta"],
             "wheel": self.tau_rw * s["dbeta"],
             "damper": q["d"] * kn["drho"] ** 2,
-            "drag": self.tau_drag() * (s["dalpha"] + s["dbeta"]),
+            "drag": self.tau_drag() * self.wheel_rate(),
         }
 
     def angular_momentum_body_wheel(self) -> SX:

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from .closed_loop import HybridSystem
+from .simulate import SigintFlag
 
 SX, MX = ca.SX, ca.MX
 
@@ -58,7 +59,7 @@ class OrbitBound:
     implies rho(B) <= r, since rho(B)^q <= ||B^q|| for any norm; it tends to
     rho(B) <= r as q grows (conservative by the eigenvector condition number to
     the power 1/q).  The wheel speed is not in B: with drag its multiplier is
-    ~exp(-2 K_drag |beta'| T / I_rw), checked on the exact map after the solve.
+    ~exp(-2 K_drag |alpha' + beta'| T / I_rw), checked on the exact map after the solve.
     """
 
     phases: list[Phase]
@@ -506,7 +507,16 @@ class MultiPhaseOcp:
         args = {"x0": w0, "lbx": self.lbw, "ubx": self.ubw, "lbg": lbg, "ubg": ubg}
         if warm is not None:
             args.update({"x0": warm.w, "lam_x0": warm.lam_x, "lam_g0": warm.lam_g})
-        res = solver(**args)
+        # Ctrl-C stops IPOPT at its next iteration (the callback asks it to), then raises
+        # KeyboardInterrupt here: a KeyboardInterrupt inside CasADi's callback would
+        # only end the solve as a failure (NonIpopt_Exception_Thrown)
+        cb.sigint = SigintFlag()
+        try:
+            res = solver(**args)
+        finally:
+            cb.sigint.restore()
+        if cb.sigint.raised:
+            raise KeyboardInterrupt
         wall = time.perf_counter() - t0
         st = solver.stats()
         wopt = np.asarray(res["x"]).ravel()
@@ -584,6 +594,7 @@ class _Recorder(ca.Callback):
         ca.Callback.__init__(self)
         self.history, self.user, self.ocp = history, user, ocp
         self.lbg, self.ubg = ocp.lbg, ocp.ubg  # the bounds of the solve under way
+        self.sigint: SigintFlag | None = None  # Ctrl-C during the solve under way
         self.nx, self.ng = ocp.w.numel(), ocp.g.numel()
         self.construct("recorder", {})
 
@@ -627,4 +638,4 @@ class _Recorder(ca.Callback):
             u = np.asarray(d["x"]).ravel()[: len(self.ocp.names)]
             pd = self.ocp.p_lo + self.ocp.p_span * u
             self.user(len(self.history["objective"]) - 1, f, inf, dict(zip(self.ocp.names, pd)))
-        return [0]
+        return [1 if self.sigint is not None and self.sigint.raised else 0]  # 1: IPOPT stops

@@ -159,4 +159,28 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
         m["energy_final"] = float(out["energy"][-1])
         m["drag_energy"] = float(run.column("E_drag")[-1])
         m["hip_work"] = float(run.column("W_hip")[-1])
+        m.update(contact_metrics(run, problem.simulation.dt))
     return m
+
+
+def contact_metrics(run: SimulationResult, dt: float) -> dict[str, float]:
+    """Where the monopod's flight/stance model asks the ground for what it cannot do.
+
+    ``ground_pull_peak`` [N]: the largest pull, -F_z^ground, the pinned toe needs in
+    stance (0 when the ground only pushes); ``ground_pull_time`` [s]: the time in
+    stance with F_z^ground < 0, on the output grid of step dt; ``toe_below_ground_peak``
+    [m]: the deepest the toe goes below the ground in flight (0 if never).  (A guard
+    fires on a falling crossing, so a stance entered with F_z^ground < 0, or a flight
+    whose toe first moves down, keeps its mode: see the README's contact model.)
+    """
+    grid = ~run.is_event
+    stance = run.mode == run.system.modes.index("stance")
+    F = run.outputs()["F_ground_z"]
+    z_t = run.column("z_t")
+    pull = F[stance]
+    below = z_t[~stance]
+    return {
+        "ground_pull_peak": float(max(0.0, -pull.min())) if pull.size else 0.0,
+        "ground_pull_time": float(np.count_nonzero(grid & stance & (F < 0)) * dt),
+        "toe_below_ground_peak": float(max(0.0, -below.min())) if below.size else 0.0,
+    }

@@ -12,7 +12,7 @@ the way a competent SciPy user would write it from the README's conventions:
   toe)/rho = (-sin phi, cos phi), e_perp = (cos phi, sin phi);
 * body + wheel: (m_b + m_rw) b'' = F - (m_b + m_rw) g; toe m_t t'' = -F - m_t g
   in flight, pinned in stance; I_b alpha'' = -tau_rw - tau_hip; I_rw (beta'' +
-  alpha'') = tau_rw - K_drag sgn(beta') beta'^2;
+  alpha'') = tau_rw - K_drag sgn(w) w^2 with the wheel's absolute rate w = alpha' + beta';
 * controllers (hopper_opt/controllers.py): wheel pd/pid on the reaction
   (tau_rw = k_p alpha + k_d alpha' + k_i int alpha); hip standing_pd
   -k_p phi - k_d phi', constant_angle_pd -k_p (phi - phi_des) - k_d phi', gait:
@@ -141,7 +141,8 @@ class PeerModel:
             fy = -F_s * s - th * c
             fz = F_s * c - th * s
             ddalpha = (-tau_rw - tau_hip) / I_b
-            ddbeta = (tau_rw - K * dbeta * abs(dbeta)) / I_rw - ddalpha
+            w = dalpha + dbeta  # the wheel's rate against the air
+            ddbeta = (tau_rw - K * w * abs(w)) / I_rw - ddalpha
             if flight:
                 return array([dy_b, dz_b, dy_t, dz_t, dbeta, dalpha, fy / M, fz / M - g,
                               -fy / m_t, -fz / m_t - g, ddbeta, ddalpha, alpha, 0.0])  # fmt: skip
@@ -189,7 +190,8 @@ class PeerModel:
             fy = -F_s * s - th * c
             fz = F_s * c - th * s
             ddalpha = (-tau_rw - tau_hip) / I_b
-            ddbeta = (tau_rw - K * dbeta * np.abs(dbeta)) / I_rw - ddalpha
+            w = dalpha + dbeta  # the wheel's rate against the air
+            ddbeta = (tau_rw - K * w * np.abs(w)) / I_rw - ddalpha
             zero = 0.0 * alpha
             if flight:
                 rows = [dy_b, dz_b, dy_t, dz_t, dbeta, dalpha, fy / M, fz / M - g,

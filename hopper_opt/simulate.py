@@ -50,7 +50,7 @@ SX = ca.SX
 MAX_NUM_STEPS = 100000  # integrator steps per output interval
 
 
-class _SigintFlag:
+class SigintFlag:
     """While a run lasts, Ctrl-C sets a flag that the loop checks between integrator calls.
 
     A KeyboardInterrupt raised inside CasADi's Python wrapper is sometimes lost, or
@@ -476,7 +476,7 @@ class Simulator:
         stop = "horizon"
         N = self.n_window
         wall0 = time.perf_counter()
-        sigint = _SigintFlag()
+        sigint = SigintFlag()
         try:
             while k_next <= n_grid:
                 if sigint.raised:

@@ -4,11 +4,12 @@ The performance criterion (Sec. 6.2 asks for one) is the time average over the
 tuning horizon [t_0, t_f] of
 
     L = w_alpha alpha^2 + w_omega (beta'/omega_max)^2 + w_tau (tau_rw/tau_max)^2
-        + w_drag K_drag |beta'|^3,
+        + w_drag K_drag |alpha' + beta'|^3,
 
 with the hard motor limits |beta'| <= omega_max and |tau_rw| <= tau_max at every
-shooting node.  The drag power K_drag |beta'|^3 is reported (``drag_energy``)
-and weighted only when w_drag > 0.
+shooting node.  The drag power K_drag |alpha' + beta'|^3 (the drag on the wheel's
+rate against the air, models.Monopod.tau_drag) is reported (``drag_energy``) and
+weighted only when w_drag > 0.
 
 How a tuning runs: (1) the empirical case is simulated by the event simulator;
 (2) its events give the phase plan (mode sequence, guards, stride commands:
@@ -65,7 +66,7 @@ OCP_STATES = (
 SMOOTH_EPS = 1e-3  # rad/s: smoothing of |beta'| in the NLP (models.signed_square)
 CRITERION = (
     "time average over the tuning horizon of w_alpha*alpha^2 + w_omega*(dbeta/omega_max)^2"
-    " + w_tau*(tau_rw/tau_max)^2 + w_drag*K_drag*|dbeta|^3, with the hard limits"
+    " + w_tau*(tau_rw/tau_max)^2 + w_drag*K_drag*|dalpha + dbeta|^3, with the hard limits"
     " |dbeta| <= omega_max and |tau_rw| <= tau_max"
 )
 
@@ -168,6 +169,11 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
         start = _number(src, path + ".start", spec.get("start", default), UNITS[name])
         if lo < 0 or not lo < hi:
             raise _err(src, path, f"bounds must satisfy 0 <= lower < upper, got [{lo}, {hi}]")
+        if not lo <= start <= hi and "start" not in spec:
+            what = f"parameters.K_drag = {start:g}" if name == "K_drag" else f"controllers.wheel.{name} = {start:g}"
+            drop = " (to tune the plain wheel, leave K_drag out of tune.variables)" if name == "K_drag" else ""
+            raise _err(src, path, f"the start, case {case}'s {what}, is outside the bounds "
+                       f"[{lo:g}, {hi:g}]: give {path}.start, or other bounds{drop}")  # fmt: skip
         if not lo <= start <= hi:
             raise _err(src, path + ".start", f"{start} is outside the bounds [{lo}, {hi}]")
         variables[SHORT[name]] = (lo, hi, start)
@@ -964,8 +970,13 @@ class TunedGains:
     def case_in(self, pf, case: str | None = None) -> str:
         """The case of the problem file ``pf`` these gains apply to: the recorded one
         (``case``, from --case, must be it), or ``case`` for a fragment that records
-        none.  ProblemFileError, naming this file, on any mismatch."""
+        none; a recorded problem name must be ``pf``'s.  ProblemFileError, naming this
+        file, on any mismatch."""
         of = f" of {self.problem}" if self.problem else ""
+        if self.problem is not None and self.problem != pf.name:
+            raise _err(self.source, "", f"tuned for problem {self.problem!r}, not {pf.name!r} "
+                       f"({pf.source}); to try these gains there, give them with --set: "
+                       f"{' '.join(self.as_sets())}")  # fmt: skip
         if self.case is not None:
             if self.case not in pf.cases:
                 raise _err(self.source, "", f"tuned for case {self.case!r}{of}; {pf.source} has no such "
@@ -1316,6 +1327,8 @@ def run_compare(args) -> int:
     path = Path(args.problem)
     sets = list(getattr(args, "set", None) or [])
     pf = load_problem(path, sets)
+    if getattr(args, "case", None) is not None:
+        pf.case(args.case)  # an unknown case is named before any file is looked for
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     tuned_path = Path(args.tuned) if args.tuned else outdir / "tuned.yaml"
     if not tuned_path.exists():
@@ -1330,9 +1343,9 @@ def run_compare(args) -> int:
     _, tuned_pf, case = load_tuned(path, tuned, sets, case)
     spec = parse_tune(pf, str(path), case=case)
     check_out_dir(outdir)
-    if list(tuned.sets) != sets and not getattr(args, "quiet", False):
-        print(f"note: {tuned_path} was tuned with {_sets_text(tuned.sets)}, compared with "
-              f"{_sets_text(sets)}", file=sys.stderr)  # fmt: skip
+    if not getattr(args, "quiet", False) and tuned_on_another_case(path, tuned, sets, case):
+        print(f"note: {tuned_path} was tuned with {sets_text(tuned.sets)}, compared with "
+              f"{sets_text(sets)}", file=sys.stderr)  # fmt: skip
     emp_prob, tun_prob = pf.cases[case], tuned_pf.cases[case]
     rows = {}
     results = {}
@@ -1355,7 +1368,31 @@ def run_compare(args) -> int:
     return 0
 
 
-def _sets_text(sets) -> str:
+def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: str,
+                          tuning: bool = True) -> bool:  # fmt: skip
+    """Whether ``case`` of the problem file at ``path`` with ``sets`` is another system
+    than the one the gains were tuned on (the file with the tuning's recorded --set
+    overrides): other parameters, initial state, controllers (the wheel gains aside)
+    or disturbance, and with ``tuning`` also another tune section.  The same values
+    count as the same, however written."""
+    if list(tuned.sets) == list(sets):
+        return False
+    try:
+        then = load_problem(path, list(tuned.sets)).cases[case]
+    except (ProblemFileError, KeyError):  # the recorded overrides no longer apply
+        return True
+    now = load_problem(path, sets).cases[case]
+
+    def system(p: Problem) -> tuple:
+        ctrl = {k: v for k, v in p.controllers.items() if k != "wheel"}
+        key = (p.parameters, p.initial_state, p.initial_phase, ctrl, p.disturbance)
+        return key + (p.tune,) if tuning else key
+
+    return system(then) != system(now)
+
+
+def sets_text(sets) -> str:
+    """--set overrides as the command line gives them ("no --set" for none)."""
     return " ".join(f"--set {a}" for a in sets) if sets else "no --set"
 
 

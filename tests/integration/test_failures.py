@@ -192,7 +192,7 @@ def test_ctrl_c_inside_the_simulation(tmp_path, capfd, monkeypatch):
 
 
 def test_sigint_handler_restored_after_a_run():
-    """The simulator takes SIGINT over only while it runs (simulate._SigintFlag)."""
+    """The simulator takes SIGINT over only while it runs (simulate.SigintFlag)."""
     before = signal.getsignal(signal.SIGINT)
     assert _simulate_quietly() == 0
     assert signal.getsignal(signal.SIGINT) is before
@@ -206,31 +206,21 @@ def _simulate_quietly() -> int:
     return 0 if simulate_problem(prob).ok else 1
 
 
-@pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGINT")
-def test_sigint_to_the_command(tmp_path):
-    """A real SIGINT to ``hopper-opt simulate`` once it reports progress (on a pty).
-
-    Regression: before simulate._SigintFlag, about 1 run in 4 ignored the SIGINT (it
-    was raised inside CasADi's wrapper and lost: exit 0 after the whole horizon) or
-    reported it as "integrator failure ... You have: '(Function,str:np.array(float))'"
-    (exit 6).
-    """
+def _run_on_a_pty_and_interrupt(cmd: list[str], ready: bytes) -> tuple[int, str]:
+    """Run cmd with stdout on a pseudo-terminal, send SIGINT once ``ready`` is printed;
+    the exit code and stderr."""
     import pty
 
-    out = tmp_path / "out"
     master, slave = pty.openpty()
-    cmd = [sys.executable, "-m", "hopper_opt.cli", "simulate", str(ROOT / "problems/locomotion.yaml"),
-           "--case", "drag_pid", "--out", str(out), "--set", "simulation.horizon=600",
-           "--set", "outputs.figures=false"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, text=True)
     os.close(slave)
     seen, t0 = b"", time.monotonic()
     try:
-        while b"t = " not in seen and time.monotonic() - t0 < 60:
-            seen += os.read(master, 1024)  # the progress line: the simulation runs
-        assert b"t = " in seen, seen
+        while ready not in seen and time.monotonic() - t0 < 120:
+            seen += os.read(master, 1024)
+        assert ready in seen, seen
         proc.send_signal(signal.SIGINT)
-        while proc.poll() is None and time.monotonic() - t0 < 120:  # keep the pty drained
+        while proc.poll() is None and time.monotonic() - t0 < 180:  # keep the pty drained
             if select.select([master], [], [], 0.1)[0]:
                 try:
                     os.read(master, 4096)
@@ -241,7 +231,43 @@ def test_sigint_to_the_command(tmp_path):
         if proc.poll() is None:
             proc.kill()
         os.close(master)
-    assert proc.returncode == EXIT_INTERRUPTED, err
+    return proc.returncode, err
+
+
+@pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGINT")
+def test_sigint_to_a_tuning(tmp_path, short_locomotion):
+    """A real SIGINT while IPOPT iterates (its live line on a pty) ends ``hopper-opt tune``
+    as interrupted (130), at once and with nothing written.
+
+    Regression: the KeyboardInterrupt was raised inside CasADi's iteration callback,
+    IPOPT ended with NonIpopt_Exception_Thrown, and the command went on to re-simulate
+    and reported a failed tuning (exit 4) with its tune.json.
+    """
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hopper_opt.cli", "tune", str(short_locomotion()), "--out", str(out)]
+    t0 = time.monotonic()
+    code, err = _run_on_a_pty_and_interrupt(cmd, b"iter ")
+    assert code == EXIT_INTERRUPTED, err
+    assert "Traceback" not in err and err.strip().endswith("interrupted")
+    assert not (out / "tune.json").exists() and not (out / "tuned.yaml").exists()
+    assert time.monotonic() - t0 < 100
+
+
+@pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGINT")
+def test_sigint_to_the_command(tmp_path):
+    """A real SIGINT to ``hopper-opt simulate`` once it reports progress (on a pty).
+
+    Regression: before simulate.SigintFlag, about 1 run in 4 ignored the SIGINT (it
+    was raised inside CasADi's wrapper and lost: exit 0 after the whole horizon) or
+    reported it as "integrator failure ... You have: '(Function,str:np.array(float))'"
+    (exit 6).
+    """
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hopper_opt.cli", "simulate", str(ROOT / "problems/locomotion.yaml"),
+           "--case", "drag_pid", "--out", str(out), "--set", "simulation.horizon=600",
+           "--set", "outputs.figures=false"]  # fmt: skip
+    code, err = _run_on_a_pty_and_interrupt(cmd, b"t = ")  # the progress line: it runs
+    assert code == EXIT_INTERRUPTED, err
     assert "Traceback" not in err and err.strip().endswith("interrupted")
     m = _stopped_case(out, "drag_pid", 600.0, "interrupted at t = ", figures=False)
     assert m["t_final"] > 0

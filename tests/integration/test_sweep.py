@@ -54,11 +54,11 @@ def test_rows_are_the_simulate_runs_and_the_drag_wheel_bounds_the_speed(referenc
     row = rows[5]
     for k in ("alpha_rms", "alpha_mean_abs_last_2s", "dbeta_peak", "drag_energy", "hip_work"):
         assert float(row[k]) == res.metrics[k]  # deterministic: same inputs, same code
-    # mean drag power against K_drag*|beta'|^3 averaged over the trajectory; 1 % covers
-    # the trapezoid rule on the 1 ms grid and the drag power's absolute wheel rate
+    # mean drag power against K_drag*|alpha' + beta'|^3 averaged over the trajectory; 1 %
+    # covers the trapezoid rule on the 1 ms grid
     run = res.run
     grid = ~run.is_event
-    t, w = run.t[grid], run.column("dbeta")[grid]
+    t, w = run.t[grid], (run.column("dalpha") + run.column("dbeta"))[grid]
     mean_power = np.trapezoid(4e-4 * np.abs(w) ** 3, t) / t[-1]
     assert float(row["drag_power_mean"]) == pytest.approx(mean_power, rel=0.01)
     # the plain wheel keeps speeding up; every drag wheel settles

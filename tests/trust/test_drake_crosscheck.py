@@ -26,8 +26,9 @@ body origin (free length rho_0, stiffness k, damping d: F = k (l - l0) + d l' al
 line, the README's F_s with its sign), not a joint coordinate, so the leg geometry is
 Drake's.  Body and wheel are disks centred on the hip (Ixx = Iyy = Izz/2); the hip
 torque is an actuator on the leg-body revolute joint (+tau_hip on the leg), the wheel
-motor an actuator on the wheel joint, the drag -K_drag beta'|beta'| an externally
-applied torque on the wheel alone (the air takes the reaction, (5.2)).  The
+motor an actuator on the wheel joint, the drag -K_drag w|w| an externally
+applied torque on the wheel alone, w its absolute rate alpha' + beta' (the air takes the
+reaction, (5.2)).  The
 controllers are written here again from the README ((4.12)/(4.14)/(5.7) on the
 reaction, (4.13), (5.6) on the error, (2.17) with k_w), with the PID integral as a
 continuous state of the controller system.  Drake integrates with its error-controlled
@@ -323,7 +324,8 @@ class MonopodControl(LeafSystem):
         out.SetFromVector([tau_hip if self.m.phase == "flight" else -tau_hip, tau_rw])
 
     def _drag(self, ctx, out):
-        w = self.m.angles(self.get_input_port(0).Eval(ctx))[4]
+        _, _, _, dalpha, dbeta = self.m.angles(self.get_input_port(0).Eval(ctx))
+        w = dalpha + dbeta
         f = ExternallyAppliedSpatialForce()
         f.body_index = self.m.wheel.index()
         f.p_BoBq_B = np.zeros(3)

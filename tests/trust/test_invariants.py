@@ -9,7 +9,8 @@ Here: conservation to 1e-9 relative with damping, drag and every torque off (mon
 through touchdowns and liftoffs, and the free pendulum); the energy balance of the gait
 controller in the loop (its stance law (3.18), its virtual-toe reset and its stride
 commands changing the parameters at each apex); the pendulum's balance
-E - E0 = W_motor + W_dist; and the drag wheel's closed-form spin-down.  Every energy and
+E - E0 = W_motor + W_dist; the drag wheel's closed-form spin-down; and what the contact
+model asks of the ground (the statics of the constant-angle start).  Every energy and
 closed form is written here, not taken from the package.
 """
 
@@ -181,32 +182,81 @@ def test_disturbance_work_alone_balances():
 # ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("w0", [200.0, -150.0])
-def test_drag_wheel_spin_down_closed_form(w0):
-    """No motor and no hip torque: alpha'' = 0 and I_rw beta'' = -K sgn(beta') beta'^2.
+@pytest.mark.parametrize("omega, w0", [(3.0, 200.0), (3.0, -150.0), (-5.0, 2.0)])
+def test_drag_wheel_spin_down_closed_form(omega, w0):
+    """No motor and no hip torque: alpha'' = 0 and I_rw (alpha'' + beta'') = -K sgn(W) W^2.
 
-    With the body's rate alpha' = Omega constant, the relative wheel speed decays as
-    beta'(t) = w0/(1 + K|w0| t/I_rw), beta(t) = sgn(w0) (I_rw/K) ln(1 + K|w0| t/I_rw)
-    (for the held body, Omega = 0, that is the wheel's absolute speed), and the drag's
-    work on the wheel's absolute rate is the drop of the wheel's absolute kinetic
-    energy, E_drag = I_rw/2 ((Omega + w0)^2 - (Omega + beta')^2).  Flight, ballistic
-    (leg at rest length, toe moving with the body), falling from 6 m: no event in 1 s.
+    The drag acts on the wheel's absolute rate W = alpha' + beta', its rate against
+    the air.  With the body's rate alpha' = Omega constant, W decays as
+    W(t) = W0/(1 + K|W0| t/I_rw), W0 = Omega + w0, so beta' = W - Omega and
+    beta(t) = sgn(W0) (I_rw/K) ln(1 + K|W0| t/I_rw) - Omega t, and the drag's work is
+    the drop of the wheel's kinetic energy, E_drag = I_rw/2 (W0^2 - W^2) >= 0.  The
+    last case turns the wheel against the body (W0 = -3 rad/s): the drag slows the
+    wheel's absolute rate while its speed relative to the body grows from 2 to ~5
+    rad/s.  Flight, ballistic (leg at rest length, toe moving with the body), falling
+    from 6 m: no event in 1 s.
     """
     K, I = 4e-4, TABLE_5_1["I_rw"]
     sys = monopod(d=100.0, K_drag=K)
-    rho_0, omega = TABLE_5_1["rho_0"], 3.0
+    rho_0 = TABLE_5_1["rho_0"]
     x0 = state(sys, z_b=6.0, z_t=6.0 - rho_0, dz_b=-0.1, dz_t=-0.1, dy_b=0.5, dy_t=0.5,
                dalpha=omega, dbeta=w0)  # fmt: skip
     run = Simulator(sys, SimulationOptions(horizon=1.0, **TIGHT)).run(x0, "flight", {})
     assert run.stop_reason == "horizon" and run.events == []
     t = run.t
-    a = K * abs(w0) / I
-    w = w0 / (1 + a * t)
-    beta = math.copysign(I / K, w0) * np.log1p(a * t)
-    assert w[-1] / w0 < 0.1  # a real spin-down: 200 rad/s -> 5 rad/s within the second
-    assert np.max(np.abs(run.column("dbeta") - w)) < 1e-9 * abs(w0)
+    W0 = omega + w0
+    a = K * abs(W0) / I
+    W = W0 / (1 + a * t)
+    beta = math.copysign(I / K, W0) * np.log1p(a * t) - omega * t
+    if abs(W0) > 100:
+        assert W[-1] / W0 < 0.1  # a real spin-down: 203 rad/s -> 9.5 rad/s within the second
+    assert np.max(np.abs(run.column("dbeta") - (W - omega))) < 1e-9 * abs(W0)
     assert np.max(np.abs(run.column("beta") - beta)) < 1e-9 * np.max(np.abs(beta))
     # the body does not feel the drag (the air takes its reaction, (5.2))
-    assert np.max(np.abs(run.column("dalpha") - omega)) < 1e-12 * omega
-    E_drag = 0.5 * I * ((omega + w0) ** 2 - (omega + w) ** 2)
+    assert np.max(np.abs(run.column("dalpha") - omega)) < 1e-12 * abs(omega)
+    E_drag = 0.5 * I * (W0**2 - W**2)
+    assert np.all(np.diff(run.column("E_drag")) >= 0)  # the drag only ever takes energy
     assert np.max(np.abs(run.column("E_drag") - E_drag)) < 1e-9 * E_drag[-1]
+
+
+# ----------------------------------------------------------------------------
+# what the flight/stance contact model asks of the ground
+# ----------------------------------------------------------------------------
+
+
+def test_ground_pull_of_the_constant_angle_start_is_the_hip_kick_statics():
+    """At the constant-angle start everything is at rest, so the leg force on the body
+    is F_s e_r - (tau/rho) e_perp with F_s = -k (rho - rho_0) (the spring 1e-5 m from
+    its rest length, no damping), e_r = (-sin phi, cos phi), e_perp = (cos phi, sin phi),
+    and the pinned toe's statics give F_z^ground = m_t g + F_s cos(phi) - (tau/rho)
+    sin(phi), tau = -k_p (phi - phi_des) (5.6): a pull of ~450 N, which metrics.json
+    reports as ``ground_pull_peak``."""
+    prob = load_problem(PROBLEMS / "constant_angle.yaml", ["simulation.horizon=0.05"])
+    case = prob.case("drag_wheel")
+    res = simulate_problem(case)
+    s0, p = case.initial_state, case.parameters
+    ly, lz = s0["y_t"] - s0["y_b"], s0["z_t"] - s0["z_b"]
+    rho, phi = math.hypot(ly, lz), math.atan2(ly, -lz)
+    hip = case.controllers["hip"]
+    tau = -hip["k_p"] * (phi - hip["angle"])
+    F_s = -p["k"] * (rho - p["rho_0"])
+    F_gz = p["m_t"] * p["g"] + F_s * math.cos(phi) - tau / rho * math.sin(phi)
+    assert F_gz < -400
+    assert res.metrics["ground_pull_peak"] == pytest.approx(-F_gz, rel=1e-9)
+    assert 0 < res.metrics["ground_pull_time"] < 0.01
+    assert res.metrics["toe_below_ground_peak"] == 0.0  # the toe never leaves the ground
+
+
+def test_toe_dips_below_the_ground_after_liftoff_in_forward_running():
+    """After liftoff the flight PD swings the leg forward (a behind-angled leg of fixed
+    length lowers its toe as it turns), and a touchdown guard that starts at 0 cannot
+    see the toe go down: the dip is reported, and it stays sub-millimetre."""
+    prob = load_problem(PROBLEMS / "locomotion.yaml", ["simulation.horizon=1"])
+    res = simulate_problem(prob.case("drag_pid"))
+    run = res.run
+    stance = run.mode == run.system.modes.index("stance")
+    z_t = run.column("z_t")
+    assert np.all(z_t[stance] == 0.0)
+    assert res.metrics["toe_below_ground_peak"] == pytest.approx(-z_t[~stance].min())
+    assert 1e-4 < res.metrics["toe_below_ground_peak"] < 1e-3
+    assert res.metrics["ground_pull_peak"] == 0.0  # the gait's stances only push

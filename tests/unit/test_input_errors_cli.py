@@ -216,7 +216,22 @@ def test_gains_of_another_problem_are_refused(tmp_path, capsys, no_work, tuned_f
     flag = "--gains" if cmd == "simulate" else "--tuned"
     assert main([cmd, str(STANDING), flag, str(f), "--out", str(tmp_path / "o")]) == 2
     line = _one_error(capsys)
-    assert f"{f}: tuned for case 'drag_pid' of locomotion; {STANDING} has no such case" in line
+    assert f"{f}: tuned for problem 'locomotion', not 'standing' ({STANDING})" in line
+
+
+@pytest.mark.parametrize("cmd", ["simulate", "compare"])
+def test_gains_of_another_problem_with_the_same_case_name_are_refused(tmp_path, capsys, no_work,
+                                                                     cmd):  # fmt: skip
+    """standing and constant_angle both have a case reaction_wheel: the recorded
+    problem name tells them apart (the error gives the gains as --set, to try them
+    there deliberately)."""
+    f = ROOT / "results" / "standing" / "tune" / "tuned.yaml"
+    flag = "--gains" if cmd == "simulate" else "--tuned"
+    args = [cmd, str(ROOT / "problems" / "constant_angle.yaml"), flag, str(f), "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    line = _one_error(capsys)
+    assert f"{f}: tuned for problem 'standing', not 'constant_angle'" in line
+    assert "--set: controllers.wheel.law=pd controllers.wheel.k_p=" in line
 
 
 BAD_TUNED = {
@@ -397,3 +412,43 @@ def test_reproduce_checks_every_output_before_the_first_run(tmp_path, capsys, mo
     assert main(["reproduce", "--out", str(out), "--quiet"]) == 2
     assert _one_error(capsys) == f"error: output folder {out / 'standing'}: exists and is not a folder"
     assert sorted(p.name for p in out.iterdir()) == ["standing"]  # pendulum (the first) not run
+
+
+SETS_TUNED = """\
+problem: locomotion
+case: drag_pid
+sets: ["parameters.m_b=6.5", "tune.horizon.strides=1"]
+controllers:
+  wheel: {law: pid, k_p: 91.7, k_d: 35.6, k_i: 1715.9}
+parameters:
+  K_drag: 0.001
+"""
+
+
+@pytest.mark.parametrize("sets, noted", [
+    ([], True),  # m_b is the file's 6 kg, not the tuned 6.5 kg
+    (["parameters.m_b=6500 g"], False),  # the same value, written otherwise
+    (["parameters.m_b=6.5", "simulation.horizon=0.2"], False),  # the same system
+])  # fmt: skip
+def test_simulate_gains_notes_a_system_other_than_the_tuned_one(tmp_path, capsys, tuned_file,
+                                                                sets, noted):  # fmt: skip
+    f = tuned_file(SETS_TUNED)
+    args = ["simulate", str(LOCOMOTION), "--gains", str(f), "--out", str(tmp_path / "o")]
+    args += [a for s in sets + ["simulation.horizon=0.2"] for a in ("--set", s)]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert (f"note: {f} was tuned with --set parameters.m_b=6.5" in err) == noted, err
+
+
+def test_compare_names_an_unknown_case_before_looking_for_the_tuned_file(tmp_path, capsys,
+                                                                         no_work):  # fmt: skip
+    assert main(["compare", str(LOCOMOTION), "--case", "nope", "--out", str(tmp_path / "o")]) == 2
+    line = _one_error(capsys)
+    assert "no case 'nope'; the cases are rw_pd, rw_pid, drag_pid" in line
+
+
+def test_tuning_a_plain_wheel_case_says_how(tmp_path, capsys, no_work):
+    assert main(["tune", str(LOCOMOTION), "--case", "rw_pid", "--out", str(tmp_path / "o")]) == 2
+    line = _one_error(capsys)
+    assert "tune.variables.K_drag: the start, case rw_pid's parameters.K_drag = 0, is outside" in line
+    assert "leave K_drag out of tune.variables" in line

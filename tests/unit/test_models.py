@@ -196,11 +196,12 @@ def lagrangian_monopod(phase: str) -> ca.Function:
     drho = J_rho @ dq
     phi = ca.atan2(y_t - y_b, z_b - z_t)
     wheel_abs = al + be
+    w = dal + dbe  # the wheel's rate against the still air
     Q = (
         -P["d"] * drho * J_rho.T
         + tau_hip * ca.jacobian(phi - al, q).T
         + tau_rw * ca.jacobian(be, q).T
-        - P["K_drag"] * ca.sign(dbe) * dbe**2 * ca.jacobian(wheel_abs, q).T
+        - P["K_drag"] * ca.sign(w) * w**2 * ca.jacobian(wheel_abs, q).T
     )
     qdd = _euler_lagrange(q, dq, T, V, Q)
     zero = SX(0)
