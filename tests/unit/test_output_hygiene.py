@@ -1,9 +1,15 @@
-"""What the commands leave behind: a case folder holds one run's outputs only."""
+"""What the commands leave behind and print: a case folder holds one run's outputs only,
+and output cut short by a closed pipe ends the command quietly."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
+
+from hopper_opt import cli
 from hopper_opt.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -60,3 +66,30 @@ def test_a_folder_with_an_output_name_is_not_removed(tmp_path):
     assert _simulate(STANDING, "reaction_wheel", tmp_path, "simulation.horizon=0.05",
                      "outputs.figures=false") == 0  # fmt: skip
     assert (folder / "overview.png").is_dir() and (folder / "metrics.json").is_file()
+
+
+# ------------------------------------------------------------------ a closed pipe
+
+
+@pytest.mark.parametrize("args", [["show", str(STANDING), "--json"], ["show", str(STANDING)]],
+                         ids=["json", "table"])  # fmt: skip
+def test_a_reader_that_stops_reading_ends_the_command_quietly(args):
+    """As `hopper-opt show PROBLEM --json | head -1`, with the pipe closed before the
+    first write: no traceback, and the exit status of a command killed by SIGPIPE."""
+    code = "import sys; from hopper_opt.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == "", err
+
+
+def test_a_broken_pipe_in_any_command_is_its_exit_status(monkeypatch, capsys):
+    def write_to_a_closed_pipe(args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(cli, "cmd_show", write_to_a_closed_pipe)  # the parser takes it
+    assert main(["show", str(STANDING)]) == cli.EXIT_BROKEN_PIPE == 141
+    assert capsys.readouterr().err == ""
