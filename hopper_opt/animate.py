@@ -13,10 +13,11 @@ thesis's snapshot figures (Figs 4.7, 4.13, 5.2) draw once:
 
 A result folder does not hold the problem's drawing sizes b_l, b_w, r_rw (or
 the pendulum's rho_rw).  They are read from ``metrics.json`` when it carries
-them (top level or under ``parameters``); otherwise they default to sizes
-scaled to the leg length at the start (b_l = 0.95 rho, b_w = 0.2 rho,
-r_rw = 0.25 rho, the proportions of Tables 4.4, 4.5 and 5.1) and a pendulum of
-unit length.  As in hopper_opt.figures.draw_hopper, the wheel is drawn with
+them (top level or under ``parameters``); otherwise, or without a
+metrics.json, they default to sizes scaled to the leg length at the start
+(b_l = 0.95 rho, b_w = 0.2 rho, r_rw = 0.25 rho, the proportions of Tables 4.4,
+4.5 and 5.1) and a pendulum of unit length.  A metrics.json that is not a JSON
+object, or gives a size that is not a positive number, is refused (exit 2).  As in hopper_opt.figures.draw_hopper, the wheel is drawn with
 radius r_rw/2.
 
 Frames are sampled from the trajectory every ``speed/fps`` seconds of
@@ -94,28 +95,59 @@ def _read_csv(path: Path, needed: tuple[str, ...], text_cols: tuple[str, ...] = 
     return out
 
 
+SIZE_KEYS = ("b_l", "b_w", "r_rw", "rho_rw")
+
+
+def _read_metrics(path: Path) -> dict | None:
+    """The object of a case's metrics.json, None if there is none; ProblemFileError
+    naming the file (and the line, or the key) if it cannot be read, is not JSON or
+    holds a drawing size that is not a positive number."""
+    src = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ProblemFileError(src, "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+    try:
+        m = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ProblemFileError(src, f"line {e.lineno}, column {e.colno}", f"is not valid JSON "
+                               f"({e.msg}); expected the metrics.json of hopper-opt simulate "
+                               "(simulate the case again, or delete it to draw with the default sizes)") from None  # fmt: skip
+    except (ValueError, RecursionError) as e:  # numbers too long, nesting too deep
+        raise ProblemFileError(src, "", f"is not valid JSON ({e})") from None
+    if not isinstance(m, dict):
+        raise ProblemFileError(src, "", f"expected a JSON object (the metrics of a case), not "
+                               f"a {type(m).__name__}")  # fmt: skip
+    params = m.get("parameters", {})
+    if not isinstance(params, dict):
+        raise ProblemFileError(src, "parameters", f"expected an object of the case's values, "
+                               f"not {params!r:.40}")  # fmt: skip
+    for where, values in (("", m), ("parameters.", params)):
+        for k in SIZE_KEYS:
+            v = values.get(k)
+            if k in values and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                    and math.isfinite(v) and v > 0):  # fmt: skip
+                raise ProblemFileError(src, where + k, f"expected a drawing size in m (a "
+                                       f"positive number), not {v!r:.40}")  # fmt: skip
+    return m
+
+
 def _sizes(folder: Path, model: str, leg: float) -> dict[str, float]:
     """Drawing sizes: from metrics.json if it holds them, else scaled defaults."""
     if model == "pendulum":
         sizes = {"rho_rw": 1.0, "r_rw": 0.15}
     else:
         sizes = {"b_l": 0.95 * leg, "b_w": 0.2 * leg, "r_rw": 0.25 * leg}
-    mpath = folder / "metrics.json"
-    if mpath.exists():
-        try:
-            m = json.loads(mpath.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            m = {}
-        if isinstance(m, dict):
-            found = {}
-            for src in (m, m.get("parameters") if isinstance(m.get("parameters"), dict) else {}):
-                for k in ("b_l", "b_w", "r_rw", "rho_rw"):
-                    v = src.get(k)
-                    if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
-                        found[k] = float(v)
-            if model == "pendulum" and "rho_rw" in found and "r_rw" not in found:
-                found["r_rw"] = 0.15 * found["rho_rw"]
-            sizes.update({k: v for k, v in found.items() if k in sizes})
+    m = _read_metrics(folder / "metrics.json")
+    if m is not None:
+        found = {}
+        for src in (m, m.get("parameters", {})):
+            found.update({k: float(src[k]) for k in SIZE_KEYS if k in src})
+        if model == "pendulum" and "rho_rw" in found and "r_rw" not in found:
+            found["r_rw"] = 0.15 * found["rho_rw"]
+        sizes.update({k: v for k, v in found.items() if k in sizes})
     return sizes
 
 

@@ -1,8 +1,10 @@
-"""What the commands leave behind and print: a case folder holds one run's outputs only,
-and output cut short by a closed pipe ends the command quietly."""
+"""What the commands leave behind, read and print: a case folder holds one run's outputs
+only, a result folder with a broken metrics.json is refused, and output cut short by a
+closed pipe ends the command quietly."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -66,6 +68,60 @@ def test_a_folder_with_an_output_name_is_not_removed(tmp_path):
     assert _simulate(STANDING, "reaction_wheel", tmp_path, "simulation.horizon=0.05",
                      "outputs.figures=false") == 0  # fmt: skip
     assert (folder / "overview.png").is_dir() and (folder / "metrics.json").is_file()
+
+
+# ------------------------------------------------------------------ animate's metrics.json
+
+
+@pytest.fixture(scope="module")
+def standing_case(tmp_path_factory):
+    out = tmp_path_factory.mktemp("animate")
+    assert _simulate(STANDING, "reaction_wheel", out, "simulation.horizon=0.05",
+                     "outputs.figures=false") == 0  # fmt: skip
+    return out / "reaction_wheel"
+
+
+def _copy(case: Path, to: Path, metrics: str | None) -> Path:
+    to.mkdir()
+    for name in ("trajectory.csv", "events.csv"):
+        (to / name).write_bytes((case / name).read_bytes())
+    if metrics is not None:
+        (to / "metrics.json").write_text(metrics)
+    return to
+
+
+@pytest.mark.parametrize("metrics, says", [
+    ('{"case": "reaction_wheel",\n  "ok": tru', "line 2, column 9: is not valid JSON (Expecting value)"),
+    ("", "line 1, column 1: is not valid JSON (Expecting value)"),
+    ("[1, 2]", "expected a JSON object (the metrics of a case), not a list"),
+    ('{"parameters": [0.2]}', "parameters: expected an object of the case's values"),
+    ('{"parameters": {"b_l": "wide"}}', "parameters.b_l: expected a drawing size in m (a positive number), not 'wide'"),
+    ('{"parameters": {"r_rw": -0.05}}', "parameters.r_rw: expected a drawing size in m"),
+    ('{"b_w": NaN}', "b_w: expected a drawing size in m"),
+], ids=["truncated", "empty", "list", "parameters", "text", "negative", "nan"])  # fmt: skip
+def test_animate_refuses_a_metrics_json_it_cannot_use(standing_case, tmp_path, capsys, metrics,
+                                                      says):  # fmt: skip
+    folder = _copy(standing_case, tmp_path / "case", metrics)
+    assert main(["animate", str(folder), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {folder / 'metrics.json'}: {says}"), err
+    assert not (folder / "animation.gif").exists()
+
+
+def test_animate_without_metrics_json_draws_with_the_default_sizes(standing_case, tmp_path):
+    folder = _copy(standing_case, tmp_path / "case", None)
+    assert main(["animate", str(folder), "--quiet"]) == 0
+    assert (folder / "animation.gif").stat().st_size > 0
+
+
+def test_animate_reads_the_sizes_of_a_good_metrics_json(standing_case, tmp_path):
+    from hopper_opt.animate import _sizes
+
+    given = json.loads((standing_case / "metrics.json").read_text())["parameters"]
+    sizes = _sizes(standing_case, "monopod", 0.2)
+    assert sizes == {k: given[k] for k in ("b_l", "b_w", "r_rw")}, sizes
+    folder = _copy(standing_case, tmp_path / "case", '{"parameters": {"b_l": 0.3, "r_rw": 1}}')
+    assert _sizes(folder, "monopod", 0.2) == {"b_l": 0.3, "b_w": 0.2 * 0.2, "r_rw": 1.0}
 
 
 # ------------------------------------------------------------------ a closed pipe
