@@ -52,6 +52,7 @@ from .problem import (
     _number,
     _section,
     load_problem,
+    load_yaml,
     read_input,
 )
 from .results import atomic_savefig, atomic_write_text, json_text
@@ -508,11 +509,11 @@ def _start_state(prob: Problem, res: CaseResult, spec: TuneSpec):
     if spec.strides is None:
         return 0.0, np.array([prob.initial_state.get(n, 0.0) for n in OCP_STATES]), None
     apexes = [e for e in res.run.events if e.name == "apex"]
-    if len(apexes) < spec.strides + 1:
-        raise TuningError(
-            f"the empirical simulation has only {max(len(apexes) - 1, 0)} complete strides; "
-            f"the tuning horizon needs {spec.strides} (lengthen simulation.horizon)"
-        )
+    if len(apexes) < spec.strides + 1:  # the run reached its horizon: too short for them
+        raise _err(prob.source, "tune.horizon.strides",
+                   f"{spec.strides} strides, but the case's {prob.simulation.horizon:g} s "
+                   f"(simulation.horizon) hold {max(len(apexes) - 1, 0)} complete ones: ask "
+                   "fewer, or lengthen simulation.horizon")  # fmt: skip
     a0 = apexes[0]
     x0 = np.array([a0.x_post[names.index(n)] for n in OCP_STATES])
     return a0.t, x0, a0
@@ -1016,17 +1017,7 @@ def read_tuned(path: Path) -> TunedGains:
     or ``sets`` key) are read as before."""
     src = str(path)
     text = read_input(Path(path))
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        why = " ".join(str(getattr(e, "problem", None) or e).split())
-        raise _err(src, where, f"is not valid YAML ({why})") from None
-    except (ValueError, TypeError, OverflowError) as e:  # !!int abc, a bad date, ...
-        raise _err(src, "", f"is not valid YAML ({' '.join(str(e).split())})") from None
-    except RecursionError:
-        raise _err(src, "", "is nested too deeply") from None
+    data = load_yaml(text, src)  # a key given twice is an error too
     what = "a tuned.yaml fragment: a mapping with case, controllers: {wheel: ...} and parameters"
     if not isinstance(data, dict):
         raise _err(src, "", f"expected {what}")
@@ -1355,7 +1346,10 @@ def run_compare(args) -> int:
               "weights": {"w_alpha": spec.w_alpha, "w_omega": spec.w_omega, "w_tau": spec.w_tau,
                           "w_drag": spec.w_drag, "omega_max": spec.omega_max, "tau_max": spec.tau_max},
               "empirical": rows["empirical"], "tuned": rows["tuned"],
-              "tuned_file": str(tuned_path), "sets": sets, "tuned_sets": list(tuned.sets)}  # fmt: skip
+              "tuned_file": str(tuned_path), "sets": sets, "tuned_sets": list(tuned.sets),
+              "bounds": {_short(n): [v[0], v[1]]
+                         for n, v in spec.variables.items()},
+              "robustness": robustness(emp_prob, tun_prob, spec)}  # fmt: skip
     outdir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(outdir / "compare.json", json_text(report))
     atomic_write_text(outdir / "compare.md", compare_table(report, spec))
@@ -1394,6 +1388,88 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
 def sets_text(sets) -> str:
     """--set overrides as the command line gives them ("no --set" for none)."""
     return " ".join(f"--set {a}" for a in sets) if sets else "no --set"
+
+
+STEADY_S = 2.0  # s: compare's steady state, the end of the full run
+# compare's robustness rows: one change at a time, (label, section, name, factor, offset)
+ROBUSTNESS = (
+    ("I_b -10 %", "parameters", "I_b", 0.9, 0.0),
+    ("I_b +10 %", "parameters", "I_b", 1.1, 0.0),
+    ("m_b -10 %", "parameters", "m_b", 0.9, 0.0),
+    ("m_b +10 %", "parameters", "m_b", 1.1, 0.0),
+    ("start tilted, alpha +0.05 rad", "initial_state", "alpha", 1.0, 0.05),
+)
+
+
+def perturbed(prob: Problem, section: str, name: str, factor: float, offset: float) -> Problem:
+    """The case with one value of ``parameters`` or ``initial_state`` changed to
+    factor*value + offset (SI)."""
+    values = dict(getattr(prob, section))
+    values[name] = factor * values.get(name, 0.0) + offset
+    return dataclasses.replace(prob, **{section: values})
+
+
+def robustness(emp: Problem, tun: Problem, spec: TuneSpec) -> list[dict[str, Any]]:
+    """Both gain sets re-simulated under each change of ROBUSTNESS: the criterion over
+    the changed run's own tuning horizon, and the peaks over the whole run against
+    the limits (on the output grid, simulation.dt)."""
+    rows = []
+    for label, section, name, factor, offset in ROBUSTNESS:
+        row: dict[str, Any] = {"change": label}
+        for side, prob in (("empirical", emp), ("tuned", tun)):
+            res = simulate_problem(perturbed(prob, section, name, factor, offset),
+                                   overrides=criterion_values(spec))  # fmt: skip
+            r: dict[str, Any] = {"ok": res.ok, "stop_reason": res.run.stop_reason}
+            if res.ok:
+                try:
+                    t0, _, _ = _start_state(prob, res, spec)
+                    _, t1 = phase_plan(res, spec, t0)
+                    r["criterion"] = criterion_of_run(res, t0, t1)["criterion"]
+                except (ProblemFileError, TuningError) as err:  # fewer strides than asked
+                    r["criterion"], r["stop_reason"] = None, str(err)
+            r["tau_rw_peak_ratio"] = res.metrics["tau_rw_peak"] / spec.tau_max
+            r["dbeta_peak_ratio"] = res.metrics["dbeta_peak"] / spec.omega_max
+            row[side] = r
+        rows.append(row)
+    return rows
+
+
+def _robustness_lines(report: dict, spec: TuneSpec) -> list[str]:
+    rows = report.get("robustness")
+    if not rows:
+        return []
+
+    def cell(r: dict) -> str:
+        if r.get("criterion") is None:
+            return f"stopped: {r['stop_reason']}"
+        flag = " **over**" if r["tau_rw_peak_ratio"] > 1 or r["dbeta_peak_ratio"] > 1 else ""
+        return f"{r['criterion']:.4g} / {r['tau_rw_peak_ratio']:.3f} / {r['dbeta_peak_ratio']:.3f}{flag}"
+
+    lines = ["", "Robustness: each gain set re-simulated with one change (criterion over the "
+             "run's tuning horizon / peak |tau_rw| / tau_max / peak |dbeta| / omega_max, the "
+             "peaks over the whole run on the output grid; **over**: a limit exceeded):", "",
+             "| change | empirical | tuned |", "|---|---|---|"]  # fmt: skip
+    lines += [f"| {r['change']} | {cell(r['empirical'])} | {cell(r['tuned'])} |" for r in rows]
+    return lines
+
+
+def _bound_lines(report: dict) -> list[str]:
+    """A sentence naming the tuned values that sit on a bound of their search range."""
+    at = []
+    for name, (lo, hi) in (report.get("bounds") or {}).items():
+        v = report["tuned"]["gains"].get(name)
+        if v is None:
+            continue
+        tol = 1e-6 * (hi - lo)
+        if abs(v - lo) <= tol:
+            at.append(f"{name} = {v:.4g} (lower bound)")
+        elif abs(v - hi) <= tol:
+            at.append(f"{name} = {v:.4g} (upper bound)")
+    if not at:
+        return []
+    return ["", f"On a bound of the search range: {', '.join(at)}. There the bound, not the "
+            "criterion, sets the value: widen it (tune.variables) to see where the criterion "
+            "would take it."]
 
 
 def compare_row(prob: Problem, spec: TuneSpec, label: str) -> tuple[dict[str, Any], CaseResult]:
@@ -1441,10 +1517,22 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
         "limit_check_dt": spec.limit_check_dt,
         "full_horizon_metrics": m,
     }
+    # the steady state: the last STEADY_S of the full run, well past the start-up
+    # transient that the tuning horizon holds
+    T = float(run.t[-1])
+    ts = max(T - STEADY_S, 0.0)
+    steady = (run.t >= ts) & ~run.is_event
+    out["steady_s"] = [ts, T]
+    out["steady_criterion"] = criterion_of_run(res, ts, T)["criterion"]
+    out["steady_alpha_rms"] = float(np.sqrt(np.mean(run.column("alpha")[steady] ** 2)))
+    out["steady_tau_rw_peak"] = float(np.max(np.abs(run.outputs()["tau_rw"][steady])))
     if res.strides:
         st = [s for s in res.strides if t0 - 1e-9 <= s["t_apex"] <= t1]
         w = [s["dbeta_apex"] for s in st]
-        out["dbeta_growth_per_stride"] = float(np.mean(np.diff(w))) if len(w) > 1 else 0.0
+        # the mean change of the apex wheel speed over the horizon (its spin-up from
+        # rest included), and over the full run's last 5 strides (a drift)
+        out["dbeta_change_per_stride_horizon"] = float(np.mean(np.diff(w))) if len(w) > 1 else 0.0
+        out["dbeta_growth_per_stride"] = m.get("dbeta_growth_per_stride")
         g = prob.controllers["gait"]
         h = [s["apex_height"] for s in st[1:]] or [math.nan]
         v = [s["apex_speed"] for s in st[1:]] or [math.nan]
@@ -1452,6 +1540,7 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
         out["apex_speed_max_rel_err"] = float(np.max(np.abs(np.array(v) / g["apex_speed"] - 1)))
     else:
         d = run.column("dbeta")[sel]
+        out["dbeta_change_per_stride_horizon"] = None
         out["dbeta_growth_per_stride"] = None
         out["dbeta_drift_last_s"] = (
             float(np.polyfit(run.t[sel][-1000:], d[-1000:], 1)[0]) if d.size > 2 else 0.0
@@ -1481,7 +1570,8 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
     keys = [
         ("criterion", "criterion"), ("alpha_rms", "RMS body angle [rad]"), ("alpha_peak", "peak body angle [rad]"),
         ("dbeta_peak", "peak wheel speed [rad/s]"), ("dbeta_final", "final wheel speed [rad/s]"),
-        ("dbeta_growth_per_stride", "wheel-speed growth per stride [rad/s]"), ("tau_rw_peak", "peak wheel torque [N m]"),
+        ("dbeta_change_per_stride_horizon", "apex wheel-speed change per stride, spin-up included [rad/s]"),
+        ("tau_rw_peak", "peak wheel torque [N m]"),
         ("drag_energy", "drag energy over the horizon [J]"), ("drag_energy_per_stride", "drag energy per stride [J]"), ("apex_height_max_rel_err", "apex height error (max, rel.)"),
         ("apex_speed_max_rel_err", "apex speed error (max, rel.)"),
     ]  # fmt: skip
@@ -1492,6 +1582,21 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
             ch = f"{100 * (b / a - 1):+.1f} %"
         lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
     lines.append(f"| limits met | {e['limits_ok']} | {t['limits_ok']} | |")
+    if "steady_s" in e:
+        lines += ["", f"Steady state, the last {e['steady_s'][1] - e['steady_s'][0]:g} s of the "
+                  f"{e['steady_s'][1]:g} s run (the tuning horizon holds the start-up from rest):",
+                  "", "| | empirical | tuned | change |", "|---|---|---|---|"]  # fmt: skip
+        steady = [("steady_criterion", "criterion"), ("steady_alpha_rms", "RMS body angle [rad]"),
+                  ("steady_tau_rw_peak", "peak wheel torque [N m]"),
+                  ("dbeta_growth_per_stride", "apex wheel-speed drift per stride, last 5 [rad/s]")]  # fmt: skip
+        for k, lab in steady:
+            a, b = e.get(k), t.get(k)
+            if a is None and b is None:
+                continue
+            ch = f"{100 * (b / a - 1):+.1f} %" if isinstance(a, float) and isinstance(b, float) and a else "-"
+            lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
+    lines += _bound_lines(report)
+    lines += _robustness_lines(report, spec)
     w = report.get("weights", {})
     lines += ["", "Criterion: " + report["criterion_definition"]
               + (" (" + ", ".join(f"{k} = {v:g}" for k, v in w.items()) + ")" if w else "") + ".", ""]  # fmt: skip

@@ -452,3 +452,21 @@ def test_tuning_a_plain_wheel_case_says_how(tmp_path, capsys, no_work):
     line = _one_error(capsys)
     assert "tune.variables.K_drag: the start, case rw_pid's parameters.K_drag = 0, is outside" in line
     assert "leave K_drag out of tune.variables" in line
+
+
+def test_more_strides_than_the_simulation_holds_is_an_input_error(tmp_path, capsys):
+    out = tmp_path / "o"
+    args = ["tune", str(LOCOMOTION), "--set", "tune.horizon.strides=100", "--set",
+            "simulation.horizon=1", "--out", str(out)]  # fmt: skip
+    assert main(args) == 2
+    line = _one_error(capsys)
+    assert f"{LOCOMOTION}: tune.horizon.strides: 100 strides, but the case's 1 s" in line
+    assert "hold 3 complete ones: ask fewer, or lengthen simulation.horizon" in line
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_tuned_file_giving_a_key_twice_is_refused(tmp_path, capsys, no_work, tuned_file):
+    f = tuned_file(LOCOMOTION_TUNED + "parameters:\n  K_drag: 0.0005\n")
+    assert main(["simulate", str(LOCOMOTION), "--gains", str(f), "--out", str(tmp_path / "o")]) == 2
+    line = _one_error(capsys)
+    assert f"{f}: line 7, column 1: duplicate key parameters (first given at line 5)" in line
