@@ -9,7 +9,7 @@ import pytest
 
 from hopper_opt.cli import main
 from hopper_opt.problem import load_problem
-from hopper_opt.tune import LIMIT_GAP, limit_peaks, parse_tune
+from hopper_opt.tune import LIMIT_GAP, ROBUSTNESS, limit_peaks, parse_tune
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -59,7 +59,44 @@ def test_tune_then_compare(tmp_path, short_locomotion):
     cmp_ = json.loads((out / "compare.json").read_text())
     assert cmp_["tuned"]["criterion"] < 0.8 * cmp_["empirical"]["criterion"]
     assert cmp_["tuned"]["gains"]["k_p"] == pytest.approx(rep["tuned"]["k_p"], rel=1e-12)
-    assert "| criterion |" in (out / "compare.md").read_text()
+    md = (out / "compare.md").read_text()
+    assert "| criterion |" in md
+    # the steady state is the last 2 s of the 1 s run's whole (so all of it), and a
+    # robustness row per change, each with both sides
+    for side in ("empirical", "tuned"):
+        assert cmp_[side]["steady_s"] == [0.0, 1.0]
+        assert cmp_[side]["steady_alpha_rms"] > 0
+    assert [r["change"] for r in cmp_["robustness"]] == [r[0] for r in ROBUSTNESS]
+    assert all(r[s]["ok"] and r[s]["tau_rw_peak_ratio"] > 0 for r in cmp_["robustness"]
+               for s in ("empirical", "tuned"))  # fmt: skip
+    assert "Robustness: each gain set re-simulated with one change" in md
+
+
+def test_robustness_without_a_change_is_the_compared_run(monkeypatch, short_locomotion):
+    """A robustness 'change' that changes nothing gives compare's own criterion and
+    peaks: the perturbed runs use the same horizon logic as the compared one."""
+    import hopper_opt.tune as T
+
+    prob = short_locomotion()
+    pf = load_problem(prob)
+    spec = parse_tune(pf, str(prob))
+    case = pf.cases[spec.case]
+    row, res = T.compare_row(case, spec, "empirical")
+    monkeypatch.setattr(T, "ROBUSTNESS", (("none", "parameters", "I_b", 1.0, 0.0),))
+    rob = T.robustness(case, case, spec)[0]["empirical"]
+    assert rob["criterion"] == row["criterion"]
+    assert rob["tau_rw_peak_ratio"] == res.metrics["tau_rw_peak"] / spec.tau_max
+
+
+def test_a_tuned_value_on_a_bound_is_named():
+    from hopper_opt.tune import _bound_lines
+
+    rep = {"bounds": {"k_p": [1.0, 400.0], "K_drag": [1e-4, 1e-3]},
+           "tuned": {"gains": {"k_p": 200.0, "K_drag": 1e-3 * (1 - 1e-9)}}}  # fmt: skip
+    text = " ".join(_bound_lines(rep))
+    assert "K_drag = 0.001 (upper bound)" in text and "k_p" not in text
+    rep["tuned"]["gains"]["K_drag"] = 5e-4
+    assert _bound_lines(rep) == []
 
 
 def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion):
