@@ -74,7 +74,10 @@ def simulate_file(
             print(f"note: {gains} was tuned with {sets_text(tuned.sets)}, simulated with "
                   f"{sets_text(sets)}", file=sys.stderr)  # fmt: skip
     else:
-        pf = load_problem(path, sets)
+        pf = load_problem(path, sets, case=case)
+    from .tune import check_tune_section
+
+    check_tune_section(pf, str(path))
     cases = [pf.case(case)] if case is not None else list(pf.cases.values())
     # tuned gains go beside, not over, the empirical results
     default = Path("results") / pf.name / ("tuned" if gains else "")

@@ -556,11 +556,14 @@ def read_input(path: Path, encoding: str = "utf-8") -> str:
         raise _err(str(path), "", f"cannot be read ({e.__class__.__name__}: {e})") from None
 
 
-def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile:
+def load_problem(path: str | Path, sets: list[str] | None = None,
+                 case: str | None = None) -> ProblemFile:  # fmt: skip
     """Read, validate and resolve every case of a problem file.
 
     ``sets`` are 'key.path=value' overrides applied to every case (or
     Assignments from parse_set, whose errors name their own source).
+    ``case``: the case a command works on, validated first, so that an error
+    every case shares is named in it.
     Raises ProblemFileError (and nothing else) for any bad input.
     """
     path = Path(path)
@@ -571,7 +574,7 @@ def load_problem(path: str | Path, sets: list[str] | None = None) -> ProblemFile
                    f"{MAX_BYTES:.0e}")  # fmt: skip
     if not text.strip():
         raise _err(src, "", "is empty (expected a mapping with the keys version, name, model, ...)")
-    return resolve(load_yaml(text, src), src, parse_set(sets))
+    return resolve(load_yaml(text, src), src, parse_set(sets), case)
 
 
 def _expanded_size(data: Any, limit: int) -> int:
@@ -640,11 +643,14 @@ def _locate(e: ProblemFileError, src: str, case: str, named: bool, base: dict, o
     return ProblemFileError(src, e.path, e.expected)
 
 
-def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None) -> ProblemFile:
+def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None,
+            first: str | None = None) -> ProblemFile:  # fmt: skip
     """Validate a parsed problem document (see load_problem).
 
     ``sets`` (from parse_set) override the values of every case; each error
     names where the bad value was given: the override, the case or the file.
+    The case ``first`` (if there is one) is validated first; the cases keep the
+    file's order.
     """
     for a in sets or []:
         _check_set_keys(*_set_origin(a), list(a[0]))
@@ -673,7 +679,9 @@ def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None
         raise _err(src, "cases", "expected a non-empty mapping of case names to overrides "
                    "(leave the key out for a single run)")  # fmt: skip
     cases: dict[str, Problem] = {}
-    for cname, over in cases_raw.items():
+    order = sorted(cases_raw, key=lambda c: c != first)  # stable: the file's order otherwise
+    for cname in order:
+        over = cases_raw[cname]
         if not isinstance(cname, str) or not cname or "/" in cname or cname.startswith("."):
             raise _err(src, f"cases.{cname}", "a case name must be a text without '/'")
         if over is None:
@@ -691,4 +699,4 @@ def resolve(data: Any, src: str, sets: list[tuple[list[str], Any]] | None = None
         except ProblemFileError as e:
             named = data.get("cases") is not None
             raise _locate(e, src, cname, named, base, over, merged, sets or []) from None
-    return ProblemFile(name=name, source=src, cases=cases)
+    return ProblemFile(name=name, source=src, cases={c: cases[c] for c in cases_raw})

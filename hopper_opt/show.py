@@ -199,7 +199,10 @@ def _set_by(assignments: list[tuple[tuple[str, ...], Any]], path: tuple[str, ...
 def resolve_origins(path: str | Path, case: str | None = None, sets: list[str] | None = None) -> dict[str, Any]:
     """The resolved case with every value's unit, origin and comment."""
     path = Path(path)
-    pf = load_problem(path, sets)  # validates: any bad input raises ProblemFileError
+    from .tune import check_tune_section
+
+    pf = load_problem(path, sets, case=case)  # validates: any bad input raises ProblemFileError
+    check_tune_section(pf, str(path))  # its keys and units; what depends on the case: a note
     prob = pf.case(case)
     text = path.read_text(encoding="utf-8")
     pos = _Positions(text)

@@ -631,6 +631,7 @@ def run_stability(args) -> int:
     """`hopper-opt stability PROBLEM.yaml [--case NAME | --tuned FILE] [--out DIR]`."""
     from .problem import load_problem, parse_set
     from .results import atomic_write_text, json_text
+    from .tune import check_tune_section
 
     sets = []
     if args.tuned is not None:
@@ -638,7 +639,8 @@ def run_stability(args) -> int:
 
         # a bad tuned value is named in the tuned file, not in the problem file
         sets = parse_set(gains_as_sets(args.tuned), src=str(args.tuned))
-    pf = load_problem(Path(args.problem), (args.set or []) + sets)
+    pf = load_problem(Path(args.problem), (args.set or []) + sets, case=args.case)
+    check_tune_section(pf, args.problem)
     case = args.case
     if args.tuned is not None:
         import yaml

@@ -810,8 +810,11 @@ def plan_sweep(args) -> SweepPlan:
     section with --tune), the options and an earlier sweep.csv in --out."""
     path = Path(args.problem)
     sets = list(getattr(args, "set", None) or [])
-    pf = load_problem(path, sets)
+    from .tune import check_tune_section
+
+    pf = load_problem(path, sets, case=getattr(args, "case", None))
     src = str(path)
+    check_tune_section(pf, src)
     text = read_input(path)
     case = _choose_case(pf, getattr(args, "case", None))
     prob = pf.cases[case]
@@ -847,7 +850,7 @@ def plan_sweep(args) -> SweepPlan:
     for p in points:
         point_sets = [axes[k].assignments[i] for k, i in enumerate(p)]
         try:
-            ppf = resolve(copy.deepcopy(data), src, parse_set(sets + point_sets))
+            ppf = resolve(copy.deepcopy(data), src, parse_set(sets + point_sets), case)
             if mode == "tune":
                 _tune_spec(ppf, src, case, held)
         except ProblemFileError as e:

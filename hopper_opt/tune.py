@@ -106,9 +106,14 @@ def _given(raw: dict, key: str) -> Any:
     return {} if v is None else v
 
 
-def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
+def parse_tune(problem_file, src: str, case: str | None = None, structural: bool = False) -> TuneSpec:
     """Validate the tune section of a loaded problem file (see the README) for the
-    case ``case`` (``hopper-opt tune --case``), else ``tune.case``, else the first."""
+    case ``case`` (``hopper-opt tune --case``), else ``tune.case``, else the first.
+
+    ``structural``: only what holds whatever the case's values (keys, units, numbers,
+    the named case): how the commands that do not tune check a tune section; the
+    checks against the case (its wheel law, hip law, horizon, output step, the starts
+    inside the bounds) are left to tune and compare.  The spec is then not for use."""
     first = next(iter(problem_file.cases.values()))
     raw = first.tune
     if raw is None:
@@ -139,7 +144,7 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
     if prob.model != "monopod":
         raise _err(src, "tune", "tuning is defined for the monopod")
     wheel = prob.controllers["wheel"]
-    if wheel["law"] == "none":
+    if wheel["law"] == "none" and not structural:
         raise _err(src, where, f"case {case} has no wheel controller (controllers.wheel.law is none): "
                    "there are no wheel gains to tune")  # fmt: skip
     vars_raw = raw.get("variables")
@@ -154,14 +159,14 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
         path = f"tune.variables.{name}"
         if name not in SHORT:
             raise _err(src, path, f"unknown variable; the tunable ones are {', '.join(SHORT)}")
-        if name == "k_i" and wheel["law"] != "pid":
+        if name == "k_i" and wheel["law"] != "pid" and not structural:
             raise _err(src, path, f"k_i needs the wheel law pid (case {case} has {wheel['law']})")
-        if name in ("k_p", "k_d") and wheel["law"] == "none":
+        if name in ("k_p", "k_d") and wheel["law"] == "none" and not structural:
             raise _err(src, path, f"case {case} has no wheel controller")
         spec = {} if spec is None else spec  # `k_p:` alone: the default bounds
         if not isinstance(spec, dict) or [k for k in spec if k not in ("lower", "upper", "start")]:
             raise _err(src, path, "expected a mapping with lower, upper and start")
-        default = prob.parameters["K_drag"] if name == "K_drag" else wheel[name]
+        default = prob.parameters["K_drag"] if name == "K_drag" else wheel.get(name, 0.0)
         lo_d, hi_d = (1e-4, 1e-3) if name == "K_drag" else (0.0, None)
         lo = _number(src, path + ".lower", spec.get("lower", lo_d), UNITS[name])
         if "upper" not in spec and hi_d is None:
@@ -170,12 +175,14 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
         start = _number(src, path + ".start", spec.get("start", default), UNITS[name])
         if lo < 0 or not lo < hi:
             raise _err(src, path, f"bounds must satisfy 0 <= lower < upper, got [{lo}, {hi}]")
-        if not lo <= start <= hi and "start" not in spec:
+        if structural:
+            pass
+        elif not lo <= start <= hi and "start" not in spec:
             what = f"parameters.K_drag = {start:g}" if name == "K_drag" else f"controllers.wheel.{name} = {start:g}"
             drop = " (to tune the plain wheel, leave K_drag out of tune.variables)" if name == "K_drag" else ""
             raise _err(src, path, f"the start, case {case}'s {what}, is outside the bounds "
                        f"[{lo:g}, {hi:g}]: give {path}.start, or other bounds{drop}")  # fmt: skip
-        if not lo <= start <= hi:
+        elif not lo <= start <= hi:
             raise _err(src, path + ".start", f"{start} is outside the bounds [{lo}, {hi}]")
         variables[SHORT[name]] = (lo, hi, start)
     crit = _given(raw, "criterion")
@@ -219,13 +226,13 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
             raise _err(
                 src, "tune.horizon.strides", "expected a whole number of strides from 1 to 100"
             )
-        if prob.controllers["hip"]["law"] != "gait":
+        if prob.controllers["hip"]["law"] != "gait" and not structural:
             raise _err(
                 src, "tune.horizon.strides", "strides need the gait controller; give a time instead"
             )
     else:
         time = _number(src, "tune.horizon.time", hz["time"], "s")
-        if not 0 < time <= prob.simulation.horizon:
+        if not 0 < time <= (math.inf if structural else prob.simulation.horizon):
             raise _err(
                 src,
                 "tune.horizon.time",
@@ -258,13 +265,13 @@ def parse_tune(problem_file, src: str, case: str | None = None) -> TuneSpec:
         if not v > 0:
             raise _err(src, f"tune.resimulation.{k}", f"must be positive ({unit}), got {v!r}")
     check_dt = _number(src, "tune.resimulation.limit_check_dt", rs.get("limit_check_dt", 1e-5), "s")
-    if not 1e-7 <= check_dt <= prob.simulation.dt:
+    if not 1e-7 <= check_dt <= (math.inf if structural else prob.simulation.dt):
         raise _err(src, "tune.resimulation.limit_check_dt",
                    f"must be in [1e-7, {prob.simulation.dt:g}] s (at most the case's output step)")  # fmt: skip
     refinements = rs.get("limit_refinements", 3)
     if isinstance(refinements, bool) or not isinstance(refinements, int) or not 0 <= refinements <= 10:
         raise _err(src, "tune.resimulation.limit_refinements", "expected a whole number from 0 to 10")
-    max_rho, power = _parse_stability(src, raw.get("stability"), prob, variables)
+    max_rho, power = _parse_stability(src, raw.get("stability"), prob, variables, structural)
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
         w_tau=cv["w_tau"], w_drag=cv["w_drag"], omega_max=cv["omega_max"], tau_max=cv["tau_max"],
@@ -450,8 +457,10 @@ def _check_one_ipopt_option(src: str, name: str, value: Any) -> None:
     raise _err(src, path, f"IPOPT does not accept {value!r}: {err[-200:]}")
 
 
-def _parse_stability(src: str, st: Any, prob: Problem, variables: dict) -> tuple[float | None, int]:
-    """``tune.stability: {max_spectral_radius: r, power: q}`` -> (r or None, q)."""
+def _parse_stability(src: str, st: Any, prob: Problem, variables: dict,
+                     structural: bool = False) -> tuple[float | None, int]:  # fmt: skip
+    """``tune.stability: {max_spectral_radius: r, power: q}`` -> (r or None, q); with
+    ``structural``, its keys and numbers only (see parse_tune)."""
     path = "tune.stability"
     if st is None:
         return None, 64
@@ -467,6 +476,8 @@ def _parse_stability(src: str, st: Any, prob: Problem, variables: dict) -> tuple
         power & (power - 1)
     ):
         raise _err(src, path + ".power", "expected a power of two from 2 to 1024")
+    if structural:
+        return r, power
     if prob.controllers["hip"]["law"] != "gait":
         raise _err(src, path, "a stride map needs the gait controller (controllers.hip.law gait)")
     if prob.controllers["wheel"]["law"] == "none":
@@ -477,6 +488,14 @@ def _parse_stability(src: str, st: Any, prob: Problem, variables: dict) -> tuple
                    "gains (it drifts by a fixed amount each stride): bound the spectral radius with "
                    "the drag wheel (K_drag > 0, or tune K_drag with a positive lower bound)")  # fmt: skip
     return r, power
+
+
+def check_tune_section(problem_file, src: str) -> None:
+    """The tune section of a problem file, if it has one, checked as far as it holds
+    whatever the case's values (parse_tune's ``structural``): for the commands that
+    simulate or analyse a file without tuning it.  ProblemFileError if bad."""
+    if next(iter(problem_file.cases.values())).tune is not None:
+        parse_tune(problem_file, src, structural=True)
 
 
 def criterion_values(spec: TuneSpec) -> dict[str, float]:
@@ -1317,7 +1336,7 @@ def run_compare(args) -> int:
 
     path = Path(args.problem)
     sets = list(getattr(args, "set", None) or [])
-    pf = load_problem(path, sets)
+    pf = load_problem(path, sets, case=getattr(args, "case", None))
     if getattr(args, "case", None) is not None:
         pf.case(args.case)  # an unknown case is named before any file is looked for
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"

@@ -470,3 +470,52 @@ def test_a_tuned_file_giving_a_key_twice_is_refused(tmp_path, capsys, no_work, t
     assert main(["simulate", str(LOCOMOTION), "--gains", str(f), "--out", str(tmp_path / "o")]) == 2
     line = _one_error(capsys)
     assert f"{f}: line 7, column 1: duplicate key parameters (first given at line 5)" in line
+
+
+@pytest.mark.parametrize("cmd", [
+    ["simulate", str(STANDING)],
+    ["show", str(STANDING)],
+    ["stability", str(LOCOMOTION), "--case", "drag_pid"],
+    ["sweep", str(LOCOMOTION), "--vary", "K_drag=1e-4:1e-3:2"],
+])  # fmt: skip
+@pytest.mark.parametrize("bad, words", [
+    ("tune.foo=1", "tune.foo: unknown key; the keys of tune are case,"),
+    ("tune.case=nope", "tune.case: no case 'nope'; the cases are"),
+    ("tune.criterion.omega_max=12000 kg", "tune.criterion.omega_max: unit 'kg' is not a unit of rad/s"),
+])  # fmt: skip
+def test_every_command_checks_the_tune_section(tmp_path, capsys, cmd, bad, words):
+    args = cmd + ["--set", bad] + (["--out", str(tmp_path / "o")] if cmd[0] != "show" else [])
+    assert main(args) == 2
+    assert words in _one_error(capsys)
+
+
+def test_a_tune_section_is_not_held_to_a_case_it_does_not_tune(tmp_path, capsys):
+    """What the tune section asks of its case (a wheel controller to tune) binds tune and
+    compare only: the same file still simulates with the wheel switched off."""
+    args = ["simulate", str(STANDING), "--case", "reaction_wheel", "--set", "controllers.wheel.law=none",
+            "--set", "simulation.horizon=0.05", "--out", str(tmp_path / "o"), "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    args = ["tune", str(STANDING), "--set", "controllers.wheel.law=none", "--out", str(tmp_path / "t")]
+    assert main(args) == 2
+    assert "has no wheel controller" in _one_error(capsys)
+
+
+@pytest.mark.parametrize("cmd, case", [
+    (["simulate", str(STANDING), "--case", "no_wheel_control"], "no_wheel_control"),
+    (["simulate", str(STANDING), "--case", "reaction_wheel"], "reaction_wheel"),
+    (["sweep", str(LOCOMOTION), "--case", "rw_pid", "--vary", "K_drag=1e-4:1e-3:2"], "rw_pid"),
+])  # fmt: skip
+def test_an_error_every_case_shares_is_named_in_the_case_worked_on(tmp_path, capsys, cmd, case):
+    args = cmd + ["--set", "controllers.wheel.k_p=-1", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    line = _one_error(capsys)
+    assert "--set controllers.wheel.k_p: gains are magnitudes" in line and f"(in case {case})" in line
+
+
+def test_a_bad_sweep_point_is_named_in_the_swept_case(tmp_path, capsys):
+    """The sweep's case is tune.case (drag_pid), not the file's first case (rw_pd)."""
+    args = ["sweep", str(LOCOMOTION), "--vary", "K_drag=-1e-4:1e-3:2", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    line = _one_error(capsys)
+    assert line.startswith("error: --vary K_drag=-0.0001: --set parameters.K_drag: must be >= 0")
+    assert line.endswith("(in case drag_pid)")
