@@ -1420,6 +1420,48 @@ ROBUSTNESS = (
 )
 
 
+def sampled_radius(T: float, I_b: float, k_p: float, k_d: float, k_i: float = 0.0) -> float:
+    """Spectral radius of the body-attitude loop with the wheel law run as a sampled
+    controller: tau_rw = k_p alpha + k_d alpha' + k_i int(alpha) measured every T [s]
+    and held (zero-order hold) on I_b alpha'' = -tau_rw - tau_hip [kg m^2].
+
+    Exact for the monopod's hip laws, which act on the absolute leg angle: tau_hip
+    does not depend on the attitude (an input to this loop), and neither does the
+    drag.  The state (alpha, alpha'[, int alpha]) steps by exp of the augmented
+    matrix [[A T, B T], [0, 0]]; the integral is left out when k_i = 0."""
+    from scipy.linalg import expm
+
+    n = 3 if k_i else 2
+    A = np.zeros((n, n))
+    A[0, 1] = 1.0
+    if k_i:
+        A[2, 0] = 1.0
+    B = np.zeros((n, 1))
+    B[1, 0] = -1.0 / I_b
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n:] = A * T, B * T
+    E = expm(M)
+    K = np.array([[k_p, k_d, k_i][:n]])
+    return float(np.max(np.abs(np.linalg.eigvals(E[:n, :n] + E[:n, n:] @ K))))
+
+
+def sampled_period_limit(I_b: float, k_p: float, k_d: float, k_i: float = 0.0) -> float | None:
+    """The longest sampling period [s] (to 1e-3 relative) for which the sampled wheel
+    law keeps the attitude loop stable (:func:`sampled_radius` < 1); None if the
+    continuous loop is not asymptotically stable (no period is short enough), inf if
+    every period up to 10 s is."""
+    stable = lambda T: sampled_radius(T, I_b, k_p, k_d, k_i) < 1.0  # noqa: E731
+    lo, hi = 1e-7, 10.0
+    if not stable(lo):
+        return None
+    if stable(hi):
+        return math.inf
+    while hi / lo > 1.001:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
 def perturbed(prob: Problem, section: str, name: str, factor: float, offset: float) -> Problem:
     """The case with one value of ``parameters`` or ``initial_state`` changed to
     factor*value + offset (SI)."""
@@ -1472,6 +1514,22 @@ def _robustness_lines(report: dict, spec: TuneSpec) -> list[str]:
     return lines
 
 
+def _sampling_lines(e: dict, t: dict) -> list[str]:
+    """A sentence on the longest zero-order-hold sampling period of each wheel law."""
+    if "sampling_period_max_s" not in e:
+        return []
+
+    def ms(v) -> str:
+        return "none (unstable)" if v is None else ("any" if math.isinf(v) else f"{1e3 * v:.3g} ms")
+
+    te, tt = e["sampling_period_max_s"], t["sampling_period_max_s"]
+    s = (f"Run as a sampled controller (zero-order hold), the wheel law keeps the attitude loop "
+         f"stable up to a period of {ms(te)} (empirical), {ms(tt)} (tuned)")  # fmt: skip
+    if tt is not None and tt < 1e-3:
+        s += ": the tuned gains need a controller faster than 1 kHz"
+    return ["", s + " (exact for the attitude loop: the hip torque does not depend on it)."]
+
+
 def _bound_lines(report: dict) -> list[str]:
     """A sentence naming the tuned values that sit on a bound of their search range."""
     at = []
@@ -1519,8 +1577,12 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
     n_str = sum(e.name == "touchdown" for e in run.events if t0 < e.t <= t1)
     E = run.column("E_drag")
     e_drag = float(np.interp(t1, run.t, E) - np.interp(t0, run.t, E))
+    w = prob.controllers["wheel"]
+    k_i = w["k_i"] if w["law"] == "pid" else 0.0
+    T_max = sampled_period_limit(prob.parameters["I_b"], w["k_p"], w["k_d"], k_i)
     out = {
         "gains": gains,
+        "sampling_period_max_s": T_max,
         "criterion": crit["criterion"],
         "horizon_s": [t0, t1],
         "alpha_rms": float(np.sqrt(np.mean(alpha**2))),
@@ -1615,6 +1677,7 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
             ch = f"{100 * (b / a - 1):+.1f} %" if isinstance(a, float) and isinstance(b, float) and a else "-"
             lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
     lines += _bound_lines(report)
+    lines += _sampling_lines(e, t)
     lines += _robustness_lines(report, spec)
     w = report.get("weights", {})
     lines += ["", "Criterion: " + report["criterion_definition"]
