@@ -1,13 +1,13 @@
 # Tuned by hopper-opt tune from problems/locomotion.yaml, case drag_pid.
-# Criterion 0.510247 (OCP), 0.51024 re-simulated; empirical 4.9055.
+# Criterion 0.510123 (OCP), 0.510116 re-simulated; empirical 4.90525.
 # Load with: hopper-opt simulate PROBLEM.yaml --gains tuned.yaml (applied to its case only)
 case: drag_pid
 problem: locomotion
 controllers:
   wheel:
     law: pid
-    k_p: 91.7129593993713
-    k_d: 35.66970417736837
-    k_i: 1715.9064017151409
+    k_p: 91.71272626278004
+    k_d: 35.66970862886189
+    k_i: 1715.9176028953752
 parameters:
   K_drag: 0.001
