@@ -1448,14 +1448,14 @@ def sampled_radius(T: float, I_b: float, k_p: float, k_d: float, k_i: float = 0.
 def sampled_period_limit(I_b: float, k_p: float, k_d: float, k_i: float = 0.0) -> float | None:
     """The longest sampling period [s] (to 1e-3 relative) for which the sampled wheel
     law keeps the attitude loop stable (:func:`sampled_radius` < 1); None if the
-    continuous loop is not asymptotically stable (no period is short enough), inf if
+    continuous loop is not asymptotically stable (no period is short enough), 10 s if
     every period up to 10 s is."""
     stable = lambda T: sampled_radius(T, I_b, k_p, k_d, k_i) < 1.0  # noqa: E731
     lo, hi = 1e-7, 10.0
     if not stable(lo):
         return None
     if stable(hi):
-        return math.inf
+        return hi
     while hi / lo > 1.001:
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if stable(mid) else (lo, mid)
@@ -1520,7 +1520,7 @@ def _sampling_lines(e: dict, t: dict) -> list[str]:
         return []
 
     def ms(v) -> str:
-        return "none (unstable)" if v is None else ("any" if math.isinf(v) else f"{1e3 * v:.3g} ms")
+        return "none (unstable)" if v is None else f"{1e3 * v:.3g} ms"
 
     te, tt = e["sampling_period_max_s"], t["sampling_period_max_s"]
     s = (f"Run as a sampled controller (zero-order hold), the wheel law keeps the attitude loop "
