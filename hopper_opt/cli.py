@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import select
 import sys
 from pathlib import Path
 
@@ -317,6 +318,19 @@ def check_outputs(args) -> None:
 EXIT_BROKEN_PIPE = 128 + 13
 
 
+def _stdout_closed() -> bool:
+    """Whether stdout is a pipe whose reader has gone (poll reports an error on it).
+    Where that cannot be asked (stdout not a file descriptor, no poll), True: a
+    BrokenPipeError is then taken to be stdout's."""
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+    except (AttributeError, OSError, ValueError):
+        return True
+    poller.register(fd, select.POLLOUT)
+    return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+
+
 def _stdout_to_devnull() -> None:
     """Point the stdout file descriptor at /dev/null, so that the interpreter's last
     flush of what is still buffered for the closed pipe does not fail again."""
@@ -345,8 +359,10 @@ def main(argv: list[str] | None = None) -> int:
             code = EXIT_INTERRUPTED
         sys.stdout.flush()  # here rather than at exit, so that a closed pipe is caught below
         return code
-    except BrokenPipeError:  # the reader of stdout has gone: stop quietly
-        _stdout_to_devnull()
+    except BrokenPipeError:
+        if not _stdout_closed():  # another pipe (a worker's, a cluster's): not for us to hide
+            raise
+        _stdout_to_devnull()  # the reader of stdout has gone: stop quietly
         return EXIT_BROKEN_PIPE
 
 

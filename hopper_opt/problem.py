@@ -505,14 +505,17 @@ class UniqueKeyLoader(yaml.SafeLoader):
             if id(node) in seen_nodes:
                 continue
             seen_nodes.add(id(node))
+            # children pushed last first: nodes are visited in document order, so an
+            # anchored mapping is named by the path where it is written, not by an alias
             if isinstance(node, yaml.SequenceNode):
-                stack.extend((v, f"{path}[{i}]") for i, v in enumerate(node.value))
+                stack.extend(reversed([(v, f"{path}[{i}]") for i, v in enumerate(node.value)]))
             if not isinstance(node, yaml.MappingNode):
                 continue
             first: dict[Any, yaml.Node] = {}
+            kids: list[tuple[yaml.Node, str]] = []
             for k, v in node.value:
                 if k.tag == _MERGE_TAG or not isinstance(k, yaml.ScalarNode):
-                    stack.append((v, path))
+                    kids.append((v, path))
                     continue
                 key = self.construct_object(k)
                 here = f"{path}.{key}" if path else str(key)
@@ -522,7 +525,8 @@ class UniqueKeyLoader(yaml.SafeLoader):
                     first[key] = k
                 except TypeError:  # unhashable: construct_mapping says so
                     pass
-                stack.append((v, here))
+                kids.append((v, here))
+            stack.extend(reversed(kids))
 
 
 def load_yaml(text: str, src: str) -> Any:

@@ -29,6 +29,19 @@ class CaseResult:
     def ok(self) -> bool:
         return self.run.ok
 
+    @property
+    def interrupted(self) -> bool:
+        """Whether Ctrl-C stopped the run (the simulator returns the rows so far)."""
+        return self.run.stop_reason.startswith("interrupted")
+
+
+def uninterrupted(res: CaseResult) -> CaseResult:
+    """``res``, or KeyboardInterrupt if Ctrl-C stopped its run: for the commands that
+    use a run only when it is whole (tune, compare), not keeping partial ones."""
+    if res.interrupted:
+        raise KeyboardInterrupt
+    return res
+
 
 @lru_cache(maxsize=32)
 def _system(model: str, laws: tuple[str, ...]) -> HybridSystem:

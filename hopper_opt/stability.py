@@ -629,27 +629,18 @@ def _figure(report: StabilityReport, path: Path) -> None:
 
 def run_stability(args) -> int:
     """`hopper-opt stability PROBLEM.yaml [--case NAME | --tuned FILE] [--out DIR]`."""
-    from .problem import load_problem, parse_set
+    from .problem import load_problem
     from .results import atomic_write_text, json_text
     from .tune import check_tune_section
 
-    sets = []
-    if args.tuned is not None:
-        from .tune import gains_as_sets
-
-        # a bad tuned value is named in the tuned file, not in the problem file
-        sets = parse_set(gains_as_sets(args.tuned), src=str(args.tuned))
-    pf = load_problem(Path(args.problem), (args.set or []) + sets, case=args.case)
-    check_tune_section(pf, args.problem)
     case = args.case
-    if args.tuned is not None:
-        import yaml
+    if args.tuned is not None:  # the gains on the case they were tuned for, as simulate --gains
+        from .tune import load_tuned, read_tuned
 
-        tuned_case = (yaml.safe_load(Path(args.tuned).read_text()) or {}).get("case")
-        if case is not None and tuned_case is not None and case != tuned_case:
-            raise ProblemFileError(str(args.tuned), "case",
-                                   f"the gains were tuned for case {tuned_case!r}, not {case!r}")  # fmt: skip
-        case = case or tuned_case
+        _, pf, case = load_tuned(Path(args.problem), read_tuned(args.tuned), args.set or [], case)
+    else:
+        pf = load_problem(Path(args.problem), args.set or [], case=case)
+    check_tune_section(pf, args.problem)
     if case is None:
         tune = next(iter(pf.cases.values())).tune
         tune_case = tune.get("case") if isinstance(tune, dict) else None

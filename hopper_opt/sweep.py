@@ -359,16 +359,12 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _interrupted(res) -> bool:
-    return str(res.metrics.get("stop_reason", "")).startswith("interrupted")
-
-
 def run_point(task: PointTask) -> dict[str, Any]:
     """Compute one point (in a worker process, a Dask worker or in-process):
     load the case with the point's values, simulate it (or tune, then simulate
     the tuned values over the horizon); returns the row's values by column.
     A tuning that fails gives a row with ``ok`` false and the reason."""
-    from .runner import simulate_problem
+    from .runner import simulate_problem, uninterrupted
 
     t_start = time.perf_counter()
     pf = resolve(yaml.safe_load(task.text), task.source, parse_set(list(task.sets)))
@@ -378,16 +374,12 @@ def run_point(task: PointTask) -> dict[str, Any]:
         row = _tune_point(pf, task)
         overrides = row.pop("_overrides", None)
         if overrides is not None:
-            res = simulate_problem(prob, overrides=overrides)
-            if _interrupted(res):
-                raise KeyboardInterrupt
+            res = uninterrupted(simulate_problem(prob, overrides=overrides))
             sim = point_row(res, task.omega_max)
             sim["ok"] = bool(sim["ok"] and row["tune_ok"])
             row = sim | row | {"ok": sim["ok"]}
     else:
-        res = simulate_problem(prob)
-        if _interrupted(res):
-            raise KeyboardInterrupt
+        res = uninterrupted(simulate_problem(prob))
         row = point_row(res, task.omega_max)
     row["point_time_s"] = time.perf_counter() - t_start
     return row

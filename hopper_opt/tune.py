@@ -48,6 +48,7 @@ from .problem import (
     MONOPOD_PARAMETERS,
     WHEEL,
     Problem,
+    ProblemFile,
     _err,
     _number,
     _section,
@@ -56,7 +57,7 @@ from .problem import (
     read_input,
 )
 from .results import atomic_savefig, atomic_write_text, json_text
-from .runner import CaseResult, laws_of, parameter_values, simulate_problem
+from .runner import CaseResult, laws_of, parameter_values, simulate_problem, uninterrupted
 
 SHORT = {"k_p": "wheel.k_p", "k_d": "wheel.k_d", "k_i": "wheel.k_i", "K_drag": "K_drag"}
 UNITS = {"k_p": "N m/rad", "k_d": "N m s/rad", "k_i": "N m/rad s", "K_drag": "N m s^2"}
@@ -64,7 +65,7 @@ OCP_STATES = (
     "y_b", "z_b", "y_t", "z_t", "beta", "alpha", "dy_b", "dz_b", "dy_t", "dz_t",
     "dbeta", "dalpha", "int_alpha", "y_v",
 )  # fmt: skip
-SMOOTH_EPS = 1e-3  # rad/s: smoothing of |beta'| in the NLP (models.signed_square)
+SMOOTH_EPS = 1e-3  # rad/s: smoothing of |alpha' + beta'| in the NLP (models.signed_square)
 CRITERION = (
     "time average over the tuning horizon of w_alpha*alpha^2 + w_omega*(dbeta/omega_max)^2"
     " + w_tau*(tau_rw/tau_max)^2 + w_drag*K_drag*|dalpha + dbeta|^3, with the hard limits"
@@ -175,8 +176,8 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         start = _number(src, path + ".start", spec.get("start", default), UNITS[name])
         if lo < 0 or not lo < hi:
             raise _err(src, path, f"bounds must satisfy 0 <= lower < upper, got [{lo}, {hi}]")
-        if structural:
-            pass
+        if structural and "start" not in spec:
+            pass  # the start is the case's value: checked by tune and compare
         elif not lo <= start <= hi and "start" not in spec:
             what = f"parameters.K_drag = {start:g}" if name == "K_drag" else f"controllers.wheel.{name} = {start:g}"
             drop = " (to tune the plain wheel, leave K_drag out of tune.variables)" if name == "K_drag" else ""
@@ -476,13 +477,17 @@ def _parse_stability(src: str, st: Any, prob: Problem, variables: dict,
         power & (power - 1)
     ):
         raise _err(src, path + ".power", "expected a power of two from 2 to 1024")
-    if structural:
+    if not structural:  # what the case must be
+        if prob.controllers["hip"]["law"] != "gait":
+            raise _err(src, path, "a stride map needs the gait controller (controllers.hip.law gait)")
+        if prob.controllers["wheel"]["law"] == "none":
+            raise _err(src, path, f"case {prob.case} has no wheel controller")
+    if "K_drag" in variables:
+        k_lo = variables["K_drag"][0]
+    elif structural:  # the case's own K_drag: for tune and compare to check
         return r, power
-    if prob.controllers["hip"]["law"] != "gait":
-        raise _err(src, path, "a stride map needs the gait controller (controllers.hip.law gait)")
-    if prob.controllers["wheel"]["law"] == "none":
-        raise _err(src, path, f"case {prob.case} has no wheel controller")
-    k_lo = variables["K_drag"][0] if "K_drag" in variables else prob.parameters["K_drag"]
+    else:
+        k_lo = prob.parameters["K_drag"]
     if k_lo <= 0:
         raise _err(src, path, "with K_drag = 0 the wheel speed has the multiplier 1 whatever the "
                    "gains (it drifts by a fixed amount each stride): bound the spectral radius with "
@@ -610,7 +615,7 @@ def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult
     prob = dataclasses.replace(
         prob, simulation=dataclasses.replace(prob.simulation, horizon=horizon)
     )
-    return simulate_problem(prob, overrides=gains)
+    return uninterrupted(simulate_problem(prob, overrides=gains))
 
 
 def with_output_dt(prob: Problem, dt: float) -> Problem:
@@ -730,7 +735,7 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     """Run the whole tuning (see the module docstring)."""
     prob = problem_file.cases[spec.case]
     start = {n: v[2] for n, v in spec.variables.items()}
-    base = simulate_problem(prob, overrides=start | criterion_values(spec))
+    base = uninterrupted(simulate_problem(prob, overrides=start | criterion_values(spec)))
     if not base.ok:
         raise TuningError(
             f"the simulation at the start values did not complete: {base.run.stop_reason}"
@@ -1091,9 +1096,9 @@ def load_tuned(path: Path, tuned: TunedGains, sets: list[str] | None = None,
     """The problem file at ``path`` (with ``sets``) and the case the tuned gains are
     for (:meth:`TunedGains.case_in`), the gains applied to that case only:
     (plain ProblemFile, ProblemFile with the tuned case replaced, case)."""
-    plain = load_problem(path, sets)
+    plain = load_problem(path, sets, case=case)
     case = tuned.case_in(plain, case)
-    with_gains = load_problem(path, list(sets or []) + tuned.as_sets())
+    with_gains = load_problem(path, list(sets or []) + tuned.as_sets(), case=case)
     cases = dict(plain.cases)
     cases[case] = with_gains.cases[case]
     return plain, dataclasses.replace(plain, cases=cases), case
@@ -1385,23 +1390,28 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
                           tuning: bool = True) -> bool:  # fmt: skip
     """Whether ``case`` of the problem file at ``path`` with ``sets`` is another system
     than the one the gains were tuned on (the file with the tuning's recorded --set
-    overrides): other parameters, initial state, controllers (the wheel gains aside)
-    or disturbance, and with ``tuning`` also another tune section.  The same values
-    count as the same, however written."""
+    overrides): other parameters, initial state, controllers (the wheel controller
+    aside) or disturbance, and with ``tuning`` also another tuning (the validated tune
+    section).  The same values count as the same, however written."""
     if list(tuned.sets) == list(sets):
         return False
     try:
-        then = load_problem(path, list(tuned.sets)).cases[case]
+        then_pf = load_problem(path, list(tuned.sets), case=case)
+        then_pf.cases[case]  # noqa: B018 (KeyError: the case is gone)
     except (ProblemFileError, KeyError):  # the recorded overrides no longer apply
         return True
-    now = load_problem(path, sets).cases[case]
+    now_pf = load_problem(path, sets, case=case)
 
-    def system(p: Problem) -> tuple:
+    def system(pf: ProblemFile) -> tuple:
+        p = pf.cases[case]
         ctrl = {k: v for k, v in p.controllers.items() if k != "wheel"}
         key = (p.parameters, p.initial_state, p.initial_phase, ctrl, p.disturbance)
-        return key + (p.tune,) if tuning else key
+        return key + (parse_tune(pf, str(path), case=case),) if tuning else key
 
-    return system(then) != system(now)
+    try:
+        return system(then_pf) != system(now_pf)
+    except ProblemFileError:  # the tuning's own tune section no longer validates
+        return True
 
 
 def sets_text(sets) -> str:
@@ -1447,15 +1457,26 @@ def sampled_radius(T: float, I_b: float, k_p: float, k_d: float, k_i: float = 0.
 
 def sampled_period_limit(I_b: float, k_p: float, k_d: float, k_i: float = 0.0) -> float | None:
     """The longest sampling period [s] (to 1e-3 relative) for which the sampled wheel
-    law keeps the attitude loop stable (:func:`sampled_radius` < 1); None if the
-    continuous loop is not asymptotically stable (no period is short enough), 10 s if
-    every period up to 10 s is."""
-    stable = lambda T: sampled_radius(T, I_b, k_p, k_d, k_i) < 1.0  # noqa: E731
-    lo, hi = 1e-7, 10.0
-    if not stable(lo):
+    law keeps the attitude loop stable (:func:`sampled_radius` < 1).  None if the
+    continuous loop is not asymptotically stable (Routh: I_b s^2 + k_d s + k_p, or
+    I_b s^3 + k_d s^2 + k_p s + k_i with k_d k_p > I_b k_i), so that no period is
+    short enough; 10 s if every period up to 10 s is stable.  The periods are scanned
+    down from 10 s by halves to the first stable one, then bisected."""
+    if k_i:
+        hurwitz = k_p > 0 and k_d > 0 and k_i > 0 and k_d * k_p > I_b * k_i
+    else:
+        hurwitz = k_p > 0 and k_d > 0
+    if not hurwitz:
         return None
+    stable = lambda T: sampled_radius(T, I_b, k_p, k_d, k_i) < 1.0  # noqa: E731
+    hi = 10.0
     if stable(hi):
         return hi
+    lo = hi / 2
+    while not stable(lo):
+        if lo < 1e-12:  # stable in continuous time, but below what a radius resolves
+            return lo
+        lo, hi = lo / 2, lo
     while hi / lo > 1.001:
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if stable(mid) else (lo, mid)
@@ -1478,8 +1499,8 @@ def robustness(emp: Problem, tun: Problem, spec: TuneSpec) -> list[dict[str, Any
     for label, section, name, factor, offset in ROBUSTNESS:
         row: dict[str, Any] = {"change": label}
         for side, prob in (("empirical", emp), ("tuned", tun)):
-            res = simulate_problem(perturbed(prob, section, name, factor, offset),
-                                   overrides=criterion_values(spec))  # fmt: skip
+            res = uninterrupted(simulate_problem(perturbed(prob, section, name, factor, offset),
+                                                 overrides=criterion_values(spec)))  # fmt: skip
             r: dict[str, Any] = {"ok": res.ok, "stop_reason": res.run.stop_reason}
             if res.ok:
                 try:
@@ -1520,7 +1541,9 @@ def _sampling_lines(e: dict, t: dict) -> list[str]:
         return []
 
     def ms(v) -> str:
-        return "none (unstable)" if v is None else f"{1e3 * v:.3g} ms"
+        if v is None:
+            return "none (the continuous loop is unstable)"
+        return "10 s or more" if v >= 10.0 else f"{1e3 * v:.3g} ms"
 
     te, tt = e["sampling_period_max_s"], t["sampling_period_max_s"]
     s = (f"Run as a sampled controller (zero-order hold), the wheel law keeps the attitude loop "
@@ -1553,7 +1576,7 @@ def compare_row(prob: Problem, spec: TuneSpec, label: str) -> tuple[dict[str, An
     """One side of ``compare``: the case simulated with the criterion's weights, its
     metrics over the tuning horizon, the limits checked on the fine grid
     (:func:`limit_peaks`); and the simulation.  Raises TuningError if either run stops."""
-    res = simulate_problem(prob, overrides=criterion_values(spec))
+    res = uninterrupted(simulate_problem(prob, overrides=criterion_values(spec)))
     if not res.ok:
         raise TuningError(f"the {label} simulation did not complete: {res.run.stop_reason}")
     t0, _, _ = _start_state(prob, res, spec)

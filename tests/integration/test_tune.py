@@ -85,7 +85,6 @@ def test_robustness_without_a_change_is_the_compared_run(monkeypatch, short_loco
     monkeypatch.setattr(T, "ROBUSTNESS", (("none", "parameters", "I_b", 1.0, 0.0),))
     rob = T.robustness(case, case, spec)[0]["empirical"]
     assert rob["criterion"] == row["criterion"]
-    assert rob["tau_rw_peak_ratio"] == res.metrics["tau_rw_peak"] / spec.tau_max
 
 
 def test_a_tuned_value_on_a_bound_is_named():

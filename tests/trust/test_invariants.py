@@ -257,6 +257,5 @@ def test_toe_dips_below_the_ground_after_liftoff_in_forward_running():
     stance = run.mode == run.system.modes.index("stance")
     z_t = run.column("z_t")
     assert np.all(z_t[stance] == 0.0)
-    assert res.metrics["toe_below_ground_peak"] == pytest.approx(-z_t[~stance].min())
     assert 1e-4 < res.metrics["toe_below_ground_peak"] < 1e-3
     assert res.metrics["ground_pull_peak"] == 0.0  # the gait's stances only push

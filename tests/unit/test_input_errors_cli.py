@@ -219,7 +219,7 @@ def test_gains_of_another_problem_are_refused(tmp_path, capsys, no_work, tuned_f
     assert f"{f}: tuned for problem 'locomotion', not 'standing' ({STANDING})" in line
 
 
-@pytest.mark.parametrize("cmd", ["simulate", "compare"])
+@pytest.mark.parametrize("cmd", ["simulate", "compare", "stability"])
 def test_gains_of_another_problem_with_the_same_case_name_are_refused(tmp_path, capsys, no_work,
                                                                      cmd):  # fmt: skip
     """standing and constant_angle both have a case reaction_wheel: the recorded
@@ -519,3 +519,14 @@ def test_a_bad_sweep_point_is_named_in_the_swept_case(tmp_path, capsys):
     line = _one_error(capsys)
     assert line.startswith("error: --vary K_drag=-0.0001: --set parameters.K_drag: must be >= 0")
     assert line.endswith("(in case drag_pid)")
+
+
+@pytest.mark.parametrize("now, differs", [
+    (["tune.criterion.tau_max=15 N m"], False),  # the tuned 15, written with its unit
+    (["tune.criterion.tau_max=14"], True),
+    (["tune.criterion.tau_max=15", "parameters.m_b=6 kg"], False),  # the file's own m_b
+])  # fmt: skip
+def test_another_tuning_is_told_by_its_values(now, differs):
+    tuned = T.TunedGains(source="tuned.yaml", case="drag_pid", problem="locomotion",
+                         wheel={"k_p": 1.0}, parameters={}, sets=("tune.criterion.tau_max=15",))  # fmt: skip
+    assert T.tuned_on_another_case(LOCOMOTION, tuned, now, "drag_pid") is differs

@@ -262,6 +262,15 @@ def test_a_merge_key_may_still_be_overridden(tmp_path):
     assert load_problem(path).case("a").simulation.horizon == 2.0
 
 
+def test_a_key_given_twice_in_an_anchored_mapping_is_named_where_it_is_written(tmp_path):
+    path = tmp_path / "anchor.yaml"
+    path.write_text(GOOD.read_text().replace("simulation: {horizon: 1}\n", "")
+                    + "simulation: &sim {horizon: 1, horizon: 2}\n"
+                    + "cases:\n  a: {simulation: *sim}\n")  # fmt: skip
+    msg = _error(path)
+    assert "duplicate key simulation.horizon (first given at line" in msg, msg
+
+
 def test_a_set_value_giving_a_key_twice_is_refused():
     msg = _error(GOOD, ["controllers.wheel={law: pd, k_p: 40, k_p: 50}"])
     assert msg.startswith("--set controllers.wheel: duplicate key k_p in the value"), msg

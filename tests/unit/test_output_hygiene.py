@@ -149,3 +149,16 @@ def test_a_broken_pipe_in_any_command_is_its_exit_status(monkeypatch, capsys):
     monkeypatch.setattr(cli, "cmd_show", write_to_a_closed_pipe)  # the parser takes it
     assert main(["show", str(STANDING)]) == cli.EXIT_BROKEN_PIPE == 141
     assert capsys.readouterr().err == ""
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_not_hidden():
+    """A BrokenPipeError from another pipe (a worker's, a cluster's) while stdout is
+    open is an error of its own, not a reader that stopped reading."""
+    code = ("import sys, hopper_opt.cli as cli\n"
+            "def boom(args): raise BrokenPipeError(32, 'a worker went away')\n"
+            "cli.cmd_show = boom\n"
+            "sys.exit(cli.main(sys.argv[1:]))\n")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code, "show", str(STANDING)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode not in (0, cli.EXIT_BROKEN_PIPE)
+    assert "a worker went away" in proc.stderr
