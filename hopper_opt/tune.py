@@ -1085,12 +1085,6 @@ def read_tuned(path: Path) -> TunedGains:
                       sets=tuple(sets))  # fmt: skip
 
 
-def gains_as_sets(path: Path) -> list[str]:
-    """A tuned.yaml fragment (validated by :func:`read_tuned`) as --set assignments
-    (for every case: :func:`load_tuned` applies them to the tuned case only)."""
-    return read_tuned(path).as_sets()
-
-
 def load_tuned(path: Path, tuned: TunedGains, sets: list[str] | None = None,
                case: str | None = None):  # fmt: skip
     """The problem file at ``path`` (with ``sets``) and the case the tuned gains are
