@@ -17,8 +17,8 @@ them (top level or under ``parameters``); otherwise, or without a
 metrics.json, they default to sizes scaled to the leg length at the start
 (b_l = 0.95 rho, b_w = 0.2 rho, r_rw = 0.25 rho, the proportions of Tables 4.4,
 4.5 and 5.1) and a pendulum of unit length.  A metrics.json that is not a JSON
-object, or gives a size that is not a positive number, is refused (exit 2).  As in hopper_opt.figures.draw_hopper, the wheel is drawn with
-radius r_rw/2.
+object, or gives a size that is not a positive number, is refused (exit 2).  As
+in hopper_opt.figures.draw_hopper, the wheel is drawn with radius r_rw/2.
 
 Frames are sampled from the trajectory every ``speed/fps`` seconds of
 simulated time (the state of the last row at or before the frame's time), so a
