@@ -78,7 +78,7 @@ def simulate_file(
         pf = load_problem(path, sets, case=case)
     from .tune import check_tune_section
 
-    check_tune_section(pf, str(path))
+    check_tune_section(pf, str(path), sets)
     cases = [pf.case(case)] if case is not None else list(pf.cases.values())
     # tuned gains go beside, not over, the empirical results
     default = Path("results") / pf.name / ("tuned" if gains else "")

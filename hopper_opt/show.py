@@ -202,7 +202,7 @@ def resolve_origins(path: str | Path, case: str | None = None, sets: list[str] |
     from .tune import check_tune_section
 
     pf = load_problem(path, sets, case=case)  # validates: any bad input raises ProblemFileError
-    check_tune_section(pf, str(path))  # its keys and units; what depends on the case: a note
+    check_tune_section(pf, str(path), sets)  # its keys and units; what depends on the case: a note
     prob = pf.case(case)
     text = path.read_text(encoding="utf-8")
     pos = _Positions(text)

@@ -640,7 +640,7 @@ def run_stability(args) -> int:
         _, pf, case = load_tuned(Path(args.problem), read_tuned(args.tuned), args.set or [], case)
     else:
         pf = load_problem(Path(args.problem), args.set or [], case=case)
-    check_tune_section(pf, args.problem)
+    check_tune_section(pf, args.problem, args.set)
     if case is None:
         tune = next(iter(pf.cases.values())).tune
         tune_case = tune.get("case") if isinstance(tune, dict) else None

@@ -806,7 +806,7 @@ def plan_sweep(args) -> SweepPlan:
 
     pf = load_problem(path, sets, case=getattr(args, "case", None))
     src = str(path)
-    check_tune_section(pf, src)
+    check_tune_section(pf, src, sets)
     text = read_input(path)
     case = _choose_case(pf, getattr(args, "case", None))
     prob = pf.cases[case]

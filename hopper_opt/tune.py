@@ -52,6 +52,7 @@ from .problem import (
     _err,
     _number,
     _section,
+    _set_error,
     load_problem,
     load_yaml,
     read_input,
@@ -495,12 +496,21 @@ def _parse_stability(src: str, st: Any, prob: Problem, variables: dict,
     return r, power
 
 
-def check_tune_section(problem_file, src: str) -> None:
+def check_tune_section(problem_file, src: str, sets: list[str] | None = None) -> None:
     """The tune section of a problem file, if it has one, checked as far as it holds
     whatever the case's values (parse_tune's ``structural``): for the commands that
-    simulate or analyse a file without tuning it.  ProblemFileError if bad."""
-    if next(iter(problem_file.cases.values())).tune is not None:
+    simulate or analyse a file without tuning it.  ProblemFileError if bad, naming
+    the --set (of ``sets``, the last that gave the value) when one gave it."""
+    if next(iter(problem_file.cases.values())).tune is None:
+        return
+    try:
         parse_tune(problem_file, src, structural=True)
+    except ProblemFileError as e:
+        for a in reversed(sets or []):
+            key = a.split("=", 1)[0].strip()
+            if e.path == key or e.path.startswith(key + "."):
+                raise _set_error("--set", key, e.path, e.expected) from None
+        raise
 
 
 def criterion_values(spec: TuneSpec) -> dict[str, float]:

@@ -486,7 +486,8 @@ def test_a_tuned_file_giving_a_key_twice_is_refused(tmp_path, capsys, no_work, t
 def test_every_command_checks_the_tune_section(tmp_path, capsys, cmd, bad, words):
     args = cmd + ["--set", bad] + (["--out", str(tmp_path / "o")] if cmd[0] != "show" else [])
     assert main(args) == 2
-    assert words in _one_error(capsys)
+    line = _one_error(capsys)
+    assert line.startswith(f"error: --set {bad.split('=')[0]}: ") and words.split(": ", 1)[1] in line
 
 
 def test_a_tune_section_is_not_held_to_a_case_it_does_not_tune(tmp_path, capsys):
