@@ -83,6 +83,7 @@ def short_names(model: str) -> dict[str, str]:
         names.setdefault(k, f"initial_state.{k}")
     for k in SIMULATION:
         names.setdefault(k, f"simulation.{k}")
+    names.setdefault("stiff_modes", "simulation.stiff_modes")  # a list: not in SIMULATION's table
     for k in OUTPUTS:
         names.setdefault(k, f"outputs.{k}")
     return names
@@ -223,17 +224,37 @@ class Simulation:
 
     def plot(self, ax=None, var: str = "alpha"):
         """One variable against time (hopper_opt.figures.VARIABLES); (fig, ax)."""
-        from .figures import VARIABLES, plot_time
+        from .figures import plot_time
 
-        if var not in VARIABLES:
-            raise ProblemFileError("plot", var, f"unknown variable; the variables are {', '.join(VARIABLES)}")
-        return plot_time({self.problem.case: self.result}, var, ax=ax)
+        results = {self.problem.case: self.result}
+        _check_plot_variable(results, var)
+        return plot_time(results, var, ax=ax)
 
     def save(self, outdir: str | Path) -> list[Path]:
         """Write the case folder (trajectory.csv, events.csv, metrics.json, ...)."""
-        from .results import write_case
+        from .results import check_out_dir, write_case
 
+        check_out_dir(Path(outdir), "save")
         return write_case(self.result, Path(outdir))
+
+
+def _check_plot_variable(results: dict[str, CaseResult], var: str) -> None:
+    """ProblemFileError unless every run has the variable ``var`` (a monopod has no
+    pendulum angle, and the other way round), naming the ones they have."""
+    from .figures import VARIABLES, series
+
+    def has(v: str) -> bool:
+        try:
+            for res in results.values():
+                series(res, v)
+        except (KeyError, ValueError, IndexError):
+            return False
+        return True
+
+    if var not in VARIABLES or not has(var):
+        known = [v for v in VARIABLES if has(v)]
+        raise ProblemFileError("plot", str(var), f"not a variable of this run; its variables are "
+                               f"{', '.join(known)}")  # fmt: skip
 
 
 def simulate(problem: HopperProblem | Problem | str | Path, **values: Any) -> Simulation:
@@ -413,7 +434,9 @@ class Comparison:
         """One variable of both runs against time; (fig, ax)."""
         from .figures import plot_time
 
-        return plot_time({k: s.result for k, s in self.simulations.items()}, var, ax=ax, events=False)
+        results = {k: s.result for k, s in self.simulations.items()}
+        _check_plot_variable(results, var)
+        return plot_time(results, var, ax=ax, events=False)
 
 
 def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Path,
@@ -433,8 +456,18 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
         base = load(problem)
     spec = T.parse_tune(base.file, str(base.path))
     if isinstance(tuned, Tuning):
+        if not tuned.ok:
+            raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message}): "
+                                   "its values are no tuned gains to compare")  # fmt: skip
+        if tuned.problem.file.name != base.file.name:
+            raise ProblemFileError("api", "tuned", f"tuned for problem {tuned.problem.file.name!r}, "
+                                   f"not {base.file.name!r}")  # fmt: skip
+        if case is not None and case != tuned.spec.case:
+            raise ProblemFileError("api", "case", f"tuned for case {tuned.spec.case!r}, not {case!r}")
+        if base.path.resolve() == tuned.problem.path.resolve():
+            spec = tuned.spec  # the tuning's own horizon and criterion
         gains = _sets("monopod", tuned.tuned)
-        case = case or tuned.spec.case
+        case = tuned.spec.case
     elif isinstance(tuned, dict):
         bad = [k for k in tuned if k not in T.SHORT]
         if bad:
@@ -447,11 +480,6 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
     case = case or spec.case
     emp = _load(base.path, case, base.sets, True)
     tun = _load(base.path, case, base.sets + tuple(gains), True)
-    rows, sims = {}, {}
-    for label, hp in (("empirical", emp), ("tuned", tun)):
-        rows[label], res = T.compare_row(hp.problem, spec, label)
-        sims[label] = Simulation(res)
-    report = {"problem": base.file.name, "case": case, "criterion_definition": T.CRITERION,
-              "weights": {k: getattr(spec, k) for k in CRITERION_KEYS},
-              "empirical": rows["empirical"], "tuned": rows["tuned"]}  # fmt: skip
+    report, results = T.compare_report(base.file.name, case, spec, emp.problem, tun.problem)
+    sims = {label: Simulation(res) for label, res in results.items()}
     return Comparison(report=report, spec=spec, simulations=sims)

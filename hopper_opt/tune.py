@@ -1365,19 +1365,9 @@ def run_compare(args) -> int:
     if not getattr(args, "quiet", False) and tuned_on_another_case(path, tuned, sets, case):
         print(f"note: {tuned_path} was tuned with {sets_text(tuned.sets)}, compared with "
               f"{sets_text(sets)}", file=sys.stderr)  # fmt: skip
-    emp_prob, tun_prob = pf.cases[case], tuned_pf.cases[case]
-    rows = {}
-    results = {}
-    for label, prob in (("empirical", emp_prob), ("tuned", tun_prob)):
-        rows[label], results[label] = compare_row(prob, spec, label)
-    report = {"problem": pf.name, "case": case, "criterion_definition": CRITERION,
-              "weights": {"w_alpha": spec.w_alpha, "w_omega": spec.w_omega, "w_tau": spec.w_tau,
-                          "w_drag": spec.w_drag, "omega_max": spec.omega_max, "tau_max": spec.tau_max},
-              "empirical": rows["empirical"], "tuned": rows["tuned"],
-              "tuned_file": str(tuned_path), "sets": sets, "tuned_sets": list(tuned.sets),
-              "bounds": {_short(n): [v[0], v[1]]
-                         for n, v in spec.variables.items()},
-              "robustness": robustness(emp_prob, tun_prob, spec)}  # fmt: skip
+    report, results = compare_report(pf.name, case, spec, pf.cases[case], tuned_pf.cases[case])
+    report |= {"tuned_file": str(tuned_path), "sets": sets, "tuned_sets": list(tuned.sets)}
+    rows = {k: report[k] for k in ("empirical", "tuned")}
     outdir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(outdir / "compare.json", json_text(report))
     atomic_write_text(outdir / "compare.md", compare_table(report, spec))
@@ -1388,6 +1378,22 @@ def run_compare(args) -> int:
             f"{pf.name}/{case}: criterion {e:.6g} (empirical) vs {t:.6g} (tuned), {100 * (1 - t / e):.1f} % lower -> {outdir / 'compare.md'}"
         )
     return 0
+
+
+def compare_report(name: str, case: str, spec: TuneSpec, emp: Problem,
+                   tun: Problem) -> tuple[dict[str, Any], dict[str, CaseResult]]:  # fmt: skip
+    """compare.json (without the files' names) of a case with the empirical gains
+    (``emp``) and the tuned ones (``tun``), and the two simulations."""
+    rows, results = {}, {}
+    for label, prob in (("empirical", emp), ("tuned", tun)):
+        rows[label], results[label] = compare_row(prob, spec, label)
+    report = {"problem": name, "case": case, "criterion_definition": CRITERION,
+              "weights": {"w_alpha": spec.w_alpha, "w_omega": spec.w_omega, "w_tau": spec.w_tau,
+                          "w_drag": spec.w_drag, "omega_max": spec.omega_max, "tau_max": spec.tau_max},
+              "empirical": rows["empirical"], "tuned": rows["tuned"],
+              "bounds": {_short(n): [v[0], v[1]] for n, v in spec.variables.items()},
+              "robustness": robustness(emp, tun, spec)}  # fmt: skip
+    return report, results
 
 
 def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: str,

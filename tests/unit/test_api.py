@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import doctest
 from pathlib import Path
 
@@ -113,4 +114,37 @@ def test_tuning_and_comparison(example):
     # a dict of gains gives the same comparison
     c2 = ho.compare(t.problem, t.tuned)
     assert c2.report["tuned"]["criterion"] == pytest.approx(c.report["tuned"]["criterion"], rel=1e-12)
+    plt.close("all")
+
+
+def test_compare_checks_a_tuning_as_the_command_checks_a_tuned_file(example, tmp_path):
+    _, g = example
+    t, c = g["t"], g["c"]
+    L = t.problem.path
+    with pytest.raises(ProblemFileError, match="tuned for case 'drag_pid', not 'rw_pd'"):
+        ho.compare(L, t, case="rw_pd")
+    with pytest.raises(ProblemFileError, match="tuned for problem 'locomotion', not 'standing'"):
+        ho.compare(ROOT / "problems" / "standing.yaml", t)
+    failed = dataclasses.replace(t, outcome=dataclasses.replace(t.outcome, ok=False, message="no"))
+    with pytest.raises(ProblemFileError, match="the tuning did not succeed"):
+        ho.compare(L, failed)
+    # a loaded problem of the same file compares over the tuning's own horizon, as the path
+    c3 = ho.compare(t.problem, t)
+    assert c3.report["tuned"]["criterion"] == c.report["tuned"]["criterion"]
+    assert {"bounds", "robustness"} <= set(c3.report)  # as compare.json
+    assert "Robustness:" in c3.table()
+
+
+def test_plot_and_save_errors_are_one_line(example, tmp_path):
+    _, g = example
+    c = g["c"]
+    sim = c.simulations["tuned"]
+    with pytest.raises(ProblemFileError, match="theta_p: not a variable of this run; its variables are"):
+        sim.plot(var="theta_p")  # the pendulum's angle, on a monopod run
+    with pytest.raises(ProblemFileError, match="alpah: not a variable of this run"):
+        c.plot(var="alpah")
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    with pytest.raises(ProblemFileError, match="exists and is not a folder"):
+        sim.save(f)
     plt.close("all")
