@@ -377,6 +377,8 @@ def run_point(task: PointTask) -> dict[str, Any]:
             res = uninterrupted(simulate_problem(prob, overrides=overrides))
             sim = point_row(res, task.omega_max)
             sim["ok"] = bool(sim["ok"] and row["tune_ok"])
+            if not row["tune_ok"] and res.ok:  # the tuned values ran, the tuning did not succeed
+                sim["stop_reason"] = f"tuning failed: {row['tune_message']}"
             row = sim | row | {"ok": sim["ok"]}
     else:
         res = uninterrupted(simulate_problem(prob))

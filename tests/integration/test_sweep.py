@@ -156,3 +156,16 @@ def test_tune_sweep_holds_the_swept_tune_variable(short_locomotion, tmp_path, ca
     assert float(row["dbeta_peak"]) == res.metrics["dbeta_peak"]
     assert float(row["alpha_rms"]) == res.metrics["alpha_rms"]
     assert os.path.getsize(tmp_path / "sweep.png") > 10_000
+
+
+def test_a_tuning_that_fails_says_so_in_its_row(short_locomotion, tmp_path, capsys):
+    """IPOPT stopped after 2 iterations: the tuned values still simulate to the
+    horizon, and the row says the tuning, not the simulation, is why it is not ok."""
+    path = short_locomotion(ipopt={"max_iter": 2})
+    args = ["sweep", str(path), "--vary", "K_drag=2e-4", "--tune", "--jobs", "1", "--out",
+            str(tmp_path), "--set", "tune.discretisation.flight=6",
+            "--set", "tune.discretisation.stance=8"]  # fmt: skip
+    main(args)
+    (row,) = _table(tmp_path / "sweep.csv")
+    assert row["ok"] == "false" and row["tune_ok"] == "false"
+    assert row["stop_reason"].startswith("tuning failed: ") and "Maximum_Iterations" in row["stop_reason"]
