@@ -467,41 +467,52 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
     cyc = cyclic_states(J, scale)
     free = [j for j in range(len(names)) if j not in cyc]
     history = []
-    converged = False
-    for it in range(max_newton + 1):
-        r = (st.s_next - st.s)[free] / scale[free]
-        history.append(float(np.max(np.abs(r))))
-        if history[-1] < newton_tol:
-            converged = True
-            break
-        if it == max_newton:
-            break
-        A = (J[np.ix_(free, free)] - np.eye(len(free))) * scale[None, free] / scale[free, None]
-        try:
-            step = np.linalg.solve(A, -r) * scale[free]
-        except np.linalg.LinAlgError:
-            raise SimulationError(
-                f"the orbit search's Newton matrix dP/ds - I is singular at iteration {it}: the "
-                "apex map has a multiplier 1 in a direction that is not a cyclic state, so it "
-                "has no isolated periodic orbit"
-            ) from None
-        lam = 1.0
-        for _ in range(8):  # backtracking: keep the step if the residual does not grow
-            s_try = st.s.copy()
-            s_try[free] += lam * step
-            try:
-                st_try = rmap.stride(s_try)
-            except SimulationError:
-                lam *= 0.5
-                continue
-            r_try = (st_try.s_next - st_try.s)[free] / scale[free]
-            if np.max(np.abs(r_try)) < max(history[-1], 1e-14) or lam < 0.01:
+    # Newton in the units of the start stride's ranges; if the orbit's own ranges differ
+    # from them by more than 2x (the start apex was far from the orbit, e.g. the last apex
+    # of a diverging run), once more in the orbit's units, in which the tolerance and the
+    # FD check are meant
+    for rescaled in (False, True):
+        converged = False
+        for it in range(max_newton + 1):
+            r = (st.s_next - st.s)[free] / scale[free]
+            history.append(float(np.max(np.abs(r))))
+            if history[-1] < newton_tol:
+                converged = True
                 break
-            lam *= 0.5
-        st = st_try
+            if it == max_newton:
+                break
+            A = (J[np.ix_(free, free)] - np.eye(len(free))) * scale[None, free] / scale[free, None]
+            try:
+                step = np.linalg.solve(A, -r) * scale[free]
+            except np.linalg.LinAlgError:
+                raise SimulationError(
+                    f"the orbit search's Newton matrix dP/ds - I is singular at iteration {it}: the "
+                    "apex map has a multiplier 1 in a direction that is not a cyclic state, so it "
+                    "has no isolated periodic orbit"
+                ) from None
+            lam = 1.0
+            for _ in range(8):  # backtracking: keep the step if the residual does not grow
+                s_try = st.s.copy()
+                s_try[free] += lam * step
+                try:
+                    st_try = rmap.stride(s_try)
+                except SimulationError:
+                    lam *= 0.5
+                    continue
+                r_try = (st_try.s_next - st_try.s)[free] / scale[free]
+                if np.max(np.abs(r_try)) < max(history[-1], 1e-14) or lam < 0.01:
+                    break
+                lam *= 0.5
+            st = st_try
+            J = rmap.jacobian(st)
+        st = rmap.stride(st.s, keep_rows=True)
         J = rmap.jacobian(st)
-    st = rmap.stride(st.s, keep_rows=True)
-    J = rmap.jacobian(st)
+        orbit_scale = rmap.scale(st)
+        far = bool(np.any(np.abs(np.log(orbit_scale / scale)) > math.log(2.0)))
+        if far:
+            scale = orbit_scale
+        if rescaled or not far:
+            break
     fd_err = None
     if fd_check:
         fd_err = scaled_rel_err(J, rmap.fd_jacobian(st.s, scale, fd_step), scale)
