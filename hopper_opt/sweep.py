@@ -587,21 +587,25 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
                  max(r[n] for r, b in zip(rows, bounded) if b)] if any(bounded) else [])
             for n in names
         }  # fmt: skip
-    usable = [i for i, r in enumerate(rows) if r.get("ok")
-              and all(isinstance(r.get(o), float) and math.isfinite(r[o])
-                      for o in PARETO_OBJECTIVES)]  # fmt: skip
+    def value(r: dict, o: str) -> bool:
+        return isinstance(r.get(o), float) and math.isfinite(r[o])
+
+    # the objectives the model has (the pendulum has no drag power), then the rows with them
+    objectives = [o for o in PARETO_OBJECTIVES if any(r.get("ok") and value(r, o) for r in rows)]
+    usable = [i for i, r in enumerate(rows)
+              if objectives and r.get("ok") and all(value(r, o) for o in objectives)]
     front = []
     if usable:
-        pts = np.array([[rows[i][o] for o in PARETO_OBJECTIVES] for i in usable])
+        pts = np.array([[rows[i][o] for o in objectives] for i in usable])
         front = [usable[k] for k in pareto_front(pts)]
     out["pareto"] = {
-        "objectives": list(PARETO_OBJECTIVES), "rtol": PARETO_RTOL, "indices": front,
+        "objectives": objectives, "rtol": PARETO_RTOL, "indices": front,
         "points": [{n: rows[i][n] for n in names} for i in front],
         "conflict": len(front) > 1,
     }  # fmt: skip
     fb = [i for i in usable if bounded[i]]
     if fb:
-        pts = np.array([[rows[i][o] for o in PARETO_OBJECTIVES] for i in fb])
+        pts = np.array([[rows[i][o] for o in objectives] for i in fb])
         fb = [fb[k] for k in pareto_front(pts)]
     out["pareto"]["bounded_indices"] = fb  # the front among the bounded points
     t = [r["point_time_s"] for r in rows if isinstance(r.get("point_time_s"), float)]

@@ -169,3 +169,20 @@ def test_a_tuning_that_fails_says_so_in_its_row(short_locomotion, tmp_path, caps
     (row,) = _table(tmp_path / "sweep.csv")
     assert row["ok"] == "false" and row["tune_ok"] == "false"
     assert row["stop_reason"].startswith("tuning failed: ") and "Maximum_Iterations" in row["stop_reason"]
+
+
+def test_a_pendulum_sweep_has_a_pareto_front_over_its_own_objectives(tmp_path):
+    """The pendulum has no drag power: the front is over alpha_rms and dbeta_peak,
+    checked here against the dominance relation written out on the rows."""
+    args = ["sweep", str(ROOT / "problems" / "pendulum.yaml"), "--case", "pd", "--vary",
+            "k_d=3:5:3", "--out", str(tmp_path), "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((tmp_path / "sweep.json").read_text())
+    rows = _table(tmp_path / "sweep.csv")
+    assert summary["pareto"]["objectives"] == ["alpha_rms", "dbeta_peak"]
+    pts = [(float(r["alpha_rms"]), float(r["dbeta_peak"])) for r in rows]
+
+    def beaten(i):
+        return any(all(b <= a for a, b in zip(pts[i], q)) and q != pts[i] for q in pts)
+
+    assert summary["pareto"]["indices"] == [i for i in range(len(pts)) if not beaten(i)] != []
