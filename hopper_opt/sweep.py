@@ -893,8 +893,15 @@ def _check_resume(plan: SweepPlan) -> Existing | None:
     csv_path = plan.out / CSV_NAME
     existing = read_existing(csv_path, plan.columns, len(plan.axes))
     meta_path = plan.out / JSON_NAME
-    if existing is None or not meta_path.exists():
-        return existing
+    if existing is None:
+        return None
+    if not meta_path.exists():  # written before the first row: someone removed it
+        if not existing.lines:
+            return existing
+        n = len(existing.lines)
+        raise _bad(str(csv_path), f"holds {n} row{'s' * (n != 1)} but {meta_path} is gone, so "
+                   "what they were computed with cannot be checked: give another --out or "
+                   "delete the file")  # fmt: skip
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
         theirs = meta["identity"]

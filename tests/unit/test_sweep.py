@@ -303,6 +303,27 @@ def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
     assert "case 'drag_pid', not 'rw_pid'" in capsys.readouterr().err
 
 
+def test_rows_without_their_sweep_json_are_refused(tmp_path, capsys):
+    """sweep.json is written before the first row; without it the rows' values (the
+    --set, the case) cannot be checked, and reusing them could mix two sweeps."""
+    from hopper_opt.sweep import plan_sweep
+
+    class Args:
+        problem, vary, case, set, tune, jobs, scheduler, omega_max = (
+            str(LOCOMOTION), ["K_drag=1e-4,2e-4"], None, ["simulation.horizon=1"], False,
+            None, None, None)  # fmt: skip
+        out = tmp_path / "out"
+
+    plan = plan_sweep(Args)
+    out = tmp_path / "out"
+    out.mkdir()
+    row = ["0.0001"] + [""] * (len(plan.columns) - 1)
+    (out / "sweep.csv").write_text(",".join(plan.columns) + "\n" + ",".join(row) + "\n")
+    assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "simulation.horizon=2") == 2
+    err = capsys.readouterr().err
+    assert "holds 1 row but" in err and "sweep.json is gone" in err and "another --out" in err
+
+
 def test_no_speed_limit_unless_given():
     from hopper_opt.sweep import plan_sweep
 
