@@ -1407,8 +1407,9 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
         return False
     try:
         then_pf = load_problem(path, list(tuned.sets), case=case)
-        then_pf.cases[case]  # noqa: B018 (KeyError: the case is gone)
-    except (ProblemFileError, KeyError):  # the recorded overrides no longer apply
+    except ProblemFileError:  # the recorded overrides no longer apply
+        return True
+    if case not in then_pf.cases:
         return True
     now_pf = load_problem(path, sets, case=case)
 

@@ -280,8 +280,8 @@ def test_an_other_sweep_in_out_is_refused_untouched(tmp_path, capsys):
     assert (out / "sweep.csv").read_text() == text and sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
 
 
-def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
-    # the same columns, but begun with a 1 s horizon: its rows are not this sweep's
+def _one_second_plan(tmp_path):
+    """The plan of a 1 s K_drag sweep into tmp_path/out (made, empty), and that folder."""
     from hopper_opt.sweep import plan_sweep
 
     class Args:
@@ -291,8 +291,13 @@ def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
         out = tmp_path / "out"
 
     plan = plan_sweep(Args)
-    out = tmp_path / "out"
-    out.mkdir()
+    Args.out.mkdir()
+    return plan, Args.out
+
+
+def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
+    # the same columns, but begun with a 1 s horizon: its rows are not this sweep's
+    plan, out = _one_second_plan(tmp_path)
     (out / "sweep.csv").write_text(",".join(plan.columns) + "\n")
     (out / "sweep.json").write_text(json.dumps({"identity": plan.identity}))
     assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "simulation.horizon=2") == 2
@@ -306,17 +311,7 @@ def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
 def test_rows_without_their_sweep_json_are_refused(tmp_path, capsys):
     """sweep.json is written before the first row; without it the rows' values (the
     --set, the case) cannot be checked, and reusing them could mix two sweeps."""
-    from hopper_opt.sweep import plan_sweep
-
-    class Args:
-        problem, vary, case, set, tune, jobs, scheduler, omega_max = (
-            str(LOCOMOTION), ["K_drag=1e-4,2e-4"], None, ["simulation.horizon=1"], False,
-            None, None, None)  # fmt: skip
-        out = tmp_path / "out"
-
-    plan = plan_sweep(Args)
-    out = tmp_path / "out"
-    out.mkdir()
+    plan, out = _one_second_plan(tmp_path)
     row = ["0.0001"] + [""] * (len(plan.columns) - 1)
     (out / "sweep.csv").write_text(",".join(plan.columns) + "\n" + ",".join(row) + "\n")
     assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "simulation.horizon=2") == 2
