@@ -5,8 +5,8 @@ Exit codes (hopper_opt.errors):
 * 0 success;
 * 2 a bad problem file, tuned file, output folder or bad arguments (one line on
   stderr, nothing computed, nothing written);
-* 3 a simulation that did not reach its horizon because the hopper fell (or
-  an event handler stopped it);
+* 3 a simulation that did not reach its horizon because the hopper fell, its
+  state diverged (``simulation.state_limit``) or an event handler stopped it;
 * 4 a tuning that failed (IPOPT not converged, a limit violated, or the
   re-simulation disagreeing: ``tune.json`` says why, no ``tuned.yaml``; an
   earlier tuning in the folder is kept whole in its ``previous/``);

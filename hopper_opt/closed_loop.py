@@ -45,6 +45,9 @@ class HybridSystem:
     guards: tuple[Guard, ...]
     outputs: dict[str, dict[str, SX]]  # output name -> mode -> expression
     values: dict[str, float] = field(default_factory=dict)
+    # the mechanical state (positions, angles, rates), which SimulationOptions.state_limit
+    # bounds; the accumulated works and energies are not bounded (empty: every state)
+    mechanical: tuple[str, ...] = ()
 
     def param_vector(self, overrides: dict[str, float] | None = None) -> np.ndarray:
         vals = dict(self.values)
@@ -235,6 +238,7 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> Hyb
         rhs=rhs,
         guards=tuple(guards),
         outputs=outputs,
+        mechanical=names[: len(names) - len(MONOPOD_EXTRA)],
     )
 
 
@@ -280,4 +284,5 @@ def pendulum_system(law: str) -> HybridSystem:
         rhs={"free": rhs},
         guards=(),
         outputs={"tau": {"free": tau}, "energy": {"free": energy}},
+        mechanical=names[:4],
     )

@@ -50,6 +50,7 @@ EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 STOP_EXIT_CODES = (
     ("horizon", EXIT_OK),
     ("fall", EXIT_STOPPED),
+    ("diverged", EXIT_STOPPED),  # a state beyond simulation.state_limit
     ("chattering", EXIT_CHATTERING),
     ("integrator failure", EXIT_INTEGRATOR),
     ("interrupted", EXIT_INTERRUPTED),

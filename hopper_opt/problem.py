@@ -112,6 +112,7 @@ SIMULATION = {
     "chatter_events": (int, 20, "pos"),
     "chatter_window": ("s", 0.02, "pos"),
     "compile": (bool, True, "any"),
+    "state_limit": ("1", 1e6, "pos"),
 }
 OUTPUTS = {"figures": (bool, True, "any"), "trajectory": (bool, True, "any")}
 # simulation.reltol and abstol: finer than 1e-14 is beneath double precision (the integrator

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import re
 import signal
 import sys
 import threading
@@ -95,6 +96,9 @@ class SimulationOptions:
     # modes integrated by CasADi's linearly implicit "rosenbrock" instead of the explicit "erk":
     # for closed loops whose steps the explicit pair can only take at its stability limit
     stiff_modes: tuple[str, ...] = ()
+    # a state entry (SI units) larger in magnitude ends the run as "diverged": no robot of the
+    # model reaches 1e6 rad/s, m or J, and an unstable loop that does is not a result
+    state_limit: float = 1e6
 
 
 @dataclass
@@ -237,6 +241,7 @@ class _ModeIntegrator:
         self.dyn = np.asarray(dyn, dtype=int)
         self.held = np.asarray(held, dtype=int)
         self.nd = len(dyn)
+        self.limited = np.arange(len(dyn))  # the integrated entries bounded by state_limit
         nZ = F.size1_in(F.index_in("x0"))
         self.z0 = np.zeros(nZ)
         self.p = np.zeros(F.size1_in(F.index_in("p")))
@@ -267,11 +272,28 @@ class _ModeIntegrator:
         self.p[nP : nP + nh] = x[self.held]
         self.p[-2] = self.u[0] = delta
         self.p[-1] = self.u[1] = dt
-        self._eval()
+        if self.native is self.F:  # interpreted: its warnings are caught by the re-run
+            with contextlib.redirect_stderr(io.StringIO()):
+                self._eval()
+        else:
+            self._eval()
         if self.buf.ret() != 0:  # the interpreted call fails the same way, with CasADi's message
-            self.native(x0=self.z0, p=self.p, u=self.u.reshape(1, 2))
-            raise RuntimeError("integrator evaluation failed")
+            self._explain_failure()
         return self.out
+
+    def _explain_failure(self) -> None:
+        """Raise the failure of the last call with CasADi's reason: the interpreted twin is
+        run on the same arguments, its warnings (one per rejected step, possibly hundreds)
+        caught; a non-finite right-hand side is an unstable loop, named as such."""
+        said = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(said):
+                self.native(x0=self.z0, p=self.p, u=self.u.reshape(1, 2))
+        except RuntimeError:
+            if re.search(r"(Inf|NaN) detected", said.getvalue()):
+                raise RuntimeError(DIVERGED_RHS) from None
+            raise
+        raise RuntimeError("integrator evaluation failed")
 
     def reset(self, j: int, x: np.ndarray, pvec: np.ndarray) -> np.ndarray:
         """The state right after guard j's event, from the state x before it."""
@@ -295,6 +317,7 @@ class _ModeIntegrator:
         return self.buf.stats()
 
 
+DIVERGED_RHS = "diverged: the right-hand side became non-finite within the output window"
 EVENT_ROWS = 256  # output rows kept free for events before the row arrays grow
 
 
@@ -430,7 +453,10 @@ class Simulator:
         Fs = _compiled(natives) if opt.compile else natives
         for (k, native, guards, dyn, held), F in zip(built, Fs):
             self.F[k] = F
-            self._modes[k] = _ModeIntegrator(F, X, P, guards, dyn, held, opt.window, native)
+            mi = self._modes[k] = _ModeIntegrator(F, X, P, guards, dyn, held, opt.window, native)
+            if sys.mechanical:
+                mech = {sys.state_names.index(n) for n in sys.mechanical}
+                mi.limited = np.array([j for j, i in enumerate(dyn) if i in mech], dtype=int)
         self.n_window = opt.window
         self.nX = nX
 
@@ -448,7 +474,8 @@ class Simulator:
         ``handlers`` map a guard name to a function called after that event;
         it may return parameter overrides (new stride commands) or raise
         StopRun.  The result's stop_reason is 'horizon', 'fall (<guard>) at
-        t = ...', 'chattering: ...', 'integrator failure at t = ...: <why>',
+        t = ...', 'chattering: ...', 'diverged ...' (a mechanical state entry beyond
+        ``state_limit``, or a non-finite right-hand side), 'integrator failure at t = ...: <why>',
         'interrupted at t = ...' (Ctrl-C: the rows so far are returned) or
         the message of a StopRun.
         """
@@ -488,7 +515,13 @@ class Simulator:
                 except RuntimeError as err:
                     if sigint.raised or "KeyboardInterrupt" in str(err):  # Ctrl-C inside CasADi
                         raise KeyboardInterrupt from None
-                    stop = f"integrator failure at t = {t:.6g} s: {self._failure_reason(mode, err)}"
+                    if str(err) == DIVERGED_RHS:
+                        t_end = min(t + delta + (N - 1) * dt, horizon)
+                        stop = (f"diverged between t = {t:.6g} s and {t_end:.6g} s: the "
+                                "right-hand side became non-finite (an unstable loop)")
+                    else:
+                        why = self._failure_reason(mode, err)
+                        stop = f"integrator failure at t = {t:.6g} s: {why}"
                     break
                 nd = mi.nd
                 n_rows = Zf.shape[0]
@@ -496,6 +529,13 @@ class Simulator:
                     n_rows = int(np.argmin(np.isfinite(Zf[:, :nd]).all(axis=1)))
                     if n_rows == 0:
                         stop = f"integrator failure at t = {t:.6g} s: non-finite state"
+                        break
+                over = np.abs(Zf[:n_rows, mi.limited]) > opt.state_limit
+                if over.any():  # (a fired guard freezes the state: no row after it is beyond)
+                    j = int(np.argmax(over.any(axis=1)))
+                    if j <= n_grid - k_next:  # within the horizon: the rows before it are kept
+                        rows.add_grid(k_next, Zf[:j], mi, x, mode, len(pvecs) - 1)
+                        stop = self._diverged(mi, Zf[j], k_next + j)
                         break
                 # a fired guard freezes the state and keeps its index: the window's last
                 # row says whether one fired, and the first row with an index which
@@ -579,6 +619,15 @@ class Simulator:
             wall_time_s=wall,
             extra={"params": builder.params},
         )
+
+    def _diverged(self, mi: _ModeIntegrator, row: np.ndarray, k: int) -> str:
+        """The stop reason of a run whose output row k (window row ``row``) is beyond the
+        state limit: the largest entry, its value and the time of the row."""
+        names = [self.system.state_names[i] for i in mi.dyn[mi.limited]]
+        vals = row[mi.limited]
+        i = int(np.argmax(np.abs(vals)))
+        return (f"diverged by t = {k * self.options.dt:.6g} s: |{names[i]}| = {abs(vals[i]):.3g}"
+                f" > {self.options.state_limit:g} (SI units; simulation.state_limit)")
 
     def _failure_reason(self, mode: int, err: RuntimeError) -> str:
         """Why an integrator call failed: CasADi's message says only 'Evaluation failed'."""

@@ -6,6 +6,7 @@ kept, and no result file that could pass for a good one.
 | fall | standing, a spring of 50 N/m under 4 kg | 3 |
 | chattering | standing, k = 1e13 N/m: the leg rings at ~1 MHz in flight, apex after apex | 5 |
 | integrator failure | reltol = abstol = 1e-30: erk's 100000 steps do not reach 1 ms | 6 |
+| divergence | pendulum, a positive wheel-speed feedback k_w: the state grows beyond simulation.state_limit, or to Inf within one integrator call | 3 |
 | tuning not converged | IPOPT's max_iter 2 on the one-stride locomotion tuning | 4 |
 | Ctrl-C | KeyboardInterrupt inside the simulation (in-process), SIGINT (child process) | 130 |
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import select
 import signal
@@ -43,6 +45,7 @@ from hopper_opt.figures import THESIS_FIGURES
 
 ROOT = Path(__file__).resolve().parents[2]
 STANDING = ROOT / "problems" / "standing.yaml"
+PENDULUM = ROOT / "problems" / "pendulum.yaml"
 
 
 def _rows(path: Path) -> list[dict]:
@@ -135,6 +138,63 @@ def test_integrator_failure(tmp_path, capfd):
     assert 1 < len(rows) < 500 and float(rows[-1]["t"]) <= t_fail + 1e-12  # the rows up to the failure
     _one_error_line(capfd.readouterr().err, "standing/reaction_wheel", "integrator failure")
     assert not any(p.exists() for p in stale)
+
+
+def _diverging_pendulum(out: Path, k_w: float, *sets: str) -> int:
+    """The pendulum with the wheel-speed law and k_w > 0: the loop (2.17) feeds the wheel speed
+    back positively at the rate ~k_w / I_rw (50 1/s at k_w = 0.01), so the state grows."""
+    args = ["simulate", str(PENDULUM), "--case", "pd_wheel_speed", "--out", str(out), "--quiet",
+            "--set", f"controllers.pendulum.k_w={k_w}"]  # fmt: skip
+    for s in sets:
+        args += ["--set", s]
+    return main(args)
+
+
+def _diverged_at(m: dict) -> tuple[float, str, float]:
+    """(time, state name, |value|) of a 'diverged by t = T s: |name| = V > L ...' reason."""
+    head, rest = m["stop_reason"].split(": |", 1)
+    name, value = rest.split("| = ", 1)
+    return float(head.split("t = ")[1].split(" s")[0]), name, float(value.split(" >")[0])
+
+
+def test_diverging_run_stops_at_the_state_limit(tmp_path, capfd):
+    # before the limit existed, this run "reached its horizon" with |dbeta| ~ 5e112 rad/s and
+    # counted as a good point of a sweep
+    out = tmp_path / "out"
+    assert _diverging_pendulum(out, 0.01) == EXIT_STOPPED
+    m = _stopped_case(out, "pd_wheel_speed", 10.0, "diverged by t = ")
+    t_stop, name, value = _diverged_at(m)
+    assert name in ("theta", "beta", "dtheta", "dbeta") and value > 1e6
+    rows = _rows(out / "pd_wheel_speed" / "trajectory.csv")
+    mech = [[abs(float(r[k])) for k in ("theta", "beta", "dtheta", "dbeta")] for r in rows]
+    assert max(max(r) for r in mech) <= 1e6  # every row kept is within the limit ...
+    assert float(rows[-1]["t"]) == pytest.approx(t_stop - 1e-3)  # ... up to the row before
+    err = capfd.readouterr().err
+    _one_error_line(err, "pendulum/pd_wheel_speed", "diverged")
+    assert "CasADi" not in err
+    # the growth is exponential, dbeta ~ exp(lambda t): a limit 1000x higher is reached
+    # ln(1000) / lambda later, lambda measured on the rows of the first run
+    dbeta = [abs(float(r["dbeta"])) for r in rows[-101:]]
+    lam = (math.log(dbeta[-1]) - math.log(dbeta[0])) / 0.1
+    out2 = tmp_path / "out2"
+    assert _diverging_pendulum(out2, 0.01, "simulation.state_limit=1e9") == EXIT_STOPPED
+    t2, name2, _ = _diverged_at(json.loads((out2 / "pd_wheel_speed" / "metrics.json").read_text()))
+    assert name2 == name
+    assert t2 - t_stop == pytest.approx(math.log(1000) / lam, abs=2e-3)
+
+
+@pytest.mark.parametrize("compiled", ["true", "false"])
+def test_non_finite_right_hand_side_is_a_divergence_and_says_so_once(tmp_path, capfd, compiled):
+    # k_w = 1: ~5000 1/s, Inf within the first 0.1 s integrator call.  CasADi's integrator warns
+    # once per rejected step ("Inf detected"): before, hundreds of those lines reached stderr
+    out = tmp_path / "out"
+    assert _diverging_pendulum(out, 1, f"simulation.compile={compiled}") == EXIT_STOPPED
+    m = json.loads((out / "pd_wheel_speed" / "metrics.json").read_text())
+    assert m["ok"] is False
+    assert m["stop_reason"].startswith("diverged between t = 0 s and 0.1 s"), m["stop_reason"]
+    err = capfd.readouterr().err
+    _one_error_line(err, "pendulum/pd_wheel_speed", "non-finite")
+    assert "CasADi" not in err and "WARNING" not in err
 
 
 def test_first_stop_gives_the_exit_code_and_every_case_is_written(tmp_path, capfd):

@@ -469,3 +469,24 @@ def test_pendulum_wheel_speed_law_settles(name):
     if tau_d:
         assert w[-1] == pytest.approx(w_lin, rel=0.01)
         assert w_exact == pytest.approx(w_lin, rel=1e-6)  # asin(x) ~ x, x = 1e-3
+
+
+def test_state_limit_bounds_the_mechanical_state_only():
+    # constant angle with the drag wheel: in its first second |dbeta| stays below 300 rad/s
+    # while the drag takes more than 300 J; a limit of 300 bounds the rates and angles, not
+    # the accumulated energies
+    base = simulate_problem(_with_simulation("constant_angle", "drag_wheel", horizon=1.0)).run
+    lim = simulate_problem(
+        _with_simulation("constant_angle", "drag_wheel", horizon=1.0, state_limit=300.0)).run
+    assert base.ok and lim.ok
+    assert base.X[-1, base.system.index("E_drag")] > 300.0
+    np.testing.assert_array_equal(lim.X, base.X)
+    low = simulate_problem(
+        _with_simulation("constant_angle", "drag_wheel", horizon=1.0, state_limit=50.0)).run
+    assert low.stop_reason.startswith("diverged by t = ") and "|dbeta| = " in low.stop_reason
+    i = [low.system.index(n) for n in low.system.mechanical]
+    assert np.abs(low.X[:, i]).max() <= 50.0
+    # the first row beyond the limit is the one after the last kept
+    t_stop = float(low.stop_reason.split("t = ")[1].split(" s")[0])
+    assert base.X[np.searchsorted(base.t, t_stop), base.system.index("dbeta")] > 50.0
+    assert np.abs(base.X[base.t < t_stop - 1e-9][:, i]).max() <= 50.0
