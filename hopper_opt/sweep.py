@@ -14,7 +14,7 @@ The results go to ``sweep.csv``, one row per point, appended (one whole line,
 flushed) as each point finishes: the varied values first (SI, written as
 Python writes a float, or as whole numbers when LO and HI are whole numbers),
 then the metrics.  Running the same command again resumes: points already in
-``sweep.csv`` (matched on the varied values exactly as written) are skipped and
+``sweep.csv`` (matched on the varied values as numbers) are skipped and
 a truncated last line is dropped and redone.  ``sweep.json`` records what the
 rows were computed from (problem, case, mode, every other value of the case);
 a ``sweep.csv`` of other columns or other values is an error, never mixed.
@@ -465,12 +465,24 @@ def csv_line(values: list[str]) -> str:
     return buf.getvalue()
 
 
+def point_key(texts) -> tuple:
+    """The identity of a point: its varied values as numbers, so that a row written 20 by
+    one grid is the point 20.0 of another (a cell that is not a number stays its text)."""
+    out = []
+    for t in texts:
+        try:
+            out.append(float(t))
+        except ValueError:
+            out.append(t)
+    return tuple(out)
+
+
 @dataclass
 class Existing:
     """What an earlier run left in sweep.csv: the data lines by their varied
-    values (as written), in file order, and whether a truncated line was dropped."""
+    values (point_key), in file order, and whether a truncated line was dropped."""
 
-    lines: dict[tuple[str, ...], str]
+    lines: dict[tuple, str]
     truncated: bool
     size_ok: int  # bytes of the file up to the last complete line
 
@@ -499,17 +511,20 @@ def read_existing(path: Path, columns: tuple[str, ...], n_varied: int) -> Existi
         return Existing({}, truncated, 0)
     header = next(csv.reader([lines[0]]))
     if tuple(header) != tuple(columns):
-        theirs = ", ".join(header[:n_varied]) if header else "nothing"
-        raise _bad(str(path), f"holds a sweep with other columns (it starts {theirs}; this "
-                   f"command writes {', '.join(columns[:n_varied])}, {columns[n_varied]}, ...): "
-                   "give another --out or delete the file")  # fmt: skip
-    rows: dict[tuple[str, ...], str] = {}
+        j = next((j for j, (a, b) in enumerate(zip(header, columns)) if a != b),
+                 min(len(header), len(columns)))  # fmt: skip
+        there = repr(header[j]) if j < len(header) else "missing"
+        here = repr(columns[j]) if j < len(columns) else "none"
+        raise _bad(str(path), f"holds a sweep with other columns (column {j + 1} is {there} "
+                   f"there, {here} in this command's; the varied values are "
+                   f"{', '.join(columns[:n_varied])}): give another --out or delete the file")  # fmt: skip
+    rows: dict[tuple, str] = {}
     for i, line in enumerate(lines[1:], start=2):
         cells = next(csv.reader([line]))
         if len(cells) != len(columns):
             raise _bad(f"{path}:{i}", f"has {len(cells)} fields, expected {len(columns)}: delete "
                        "that line (it is redone) or the file")  # fmt: skip
-        rows.setdefault(tuple(cells[:n_varied]), line)
+        rows.setdefault(point_key(cells[:n_varied]), line)
     return Existing(rows, truncated, len(complete.encode("utf-8")))
 
 
@@ -577,9 +592,11 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"bounded": {"definition": BOUNDED_DEFINITION,
                                        "count": int(sum(bounded)),
                                        "indices": [i for i, b in enumerate(bounded) if b]}}  # fmt: skip
-    if len(axes) == 1:
-        vals = [r[names[0]] for r in rows]
-        out["bounded"]["ranges"] = [[vals[a], vals[b]] for a, b in _runs(bounded)]
+    if len(axes) == 1:  # contiguous in value, whatever order a list gave the values in
+        by_value = sorted(range(len(rows)), key=lambda i: rows[i][names[0]])
+        vals = [rows[i][names[0]] for i in by_value]
+        runs = _runs([bounded[i] for i in by_value])
+        out["bounded"]["ranges"] = [[vals[a], vals[b]] for a, b in runs]
         out["bounded"]["contiguous"] = len(out["bounded"]["ranges"]) <= 1
     else:
         out["bounded"]["ranges"] = {
@@ -890,29 +907,37 @@ def plan_sweep(args) -> SweepPlan:
 
 
 def _check_resume(plan: SweepPlan) -> Existing | None:
+    """The rows an earlier run of this sweep left in --out, checked to be of this sweep (its
+    problem, case, mode, limit, columns and values); None if there is no sweep.csv."""
     csv_path = plan.out / CSV_NAME
-    existing = read_existing(csv_path, plan.columns, len(plan.axes))
     meta_path = plan.out / JSON_NAME
-    if existing is None:
+    if not csv_path.exists():
         return None
-    if not meta_path.exists():  # written before the first row: someone removed it
+    theirs = None
+    if meta_path.exists():
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            theirs = meta["identity"]
+            if not isinstance(theirs, dict):
+                raise TypeError
+        except (OSError, ValueError, KeyError, TypeError):
+            raise _bad(str(meta_path), f"cannot be read as a sweep summary, so the rows of "
+                       f"{csv_path} cannot be checked: give another --out or delete both") from None  # fmt: skip
+        mine = plan.identity
+        # what the sweep is first: another mode also has other columns, and says so here
+        for k in ("problem", "case", "mode", "omega_max"):
+            if theirs.get(k) != mine[k]:
+                raise _bad(str(csv_path), f"holds a sweep with {k} {theirs.get(k)!r}, not "
+                           f"{mine[k]!r}: give another --out or delete the file")  # fmt: skip
+    existing = read_existing(csv_path, plan.columns, len(plan.axes))
+    if theirs is None:  # written before the first row: someone removed it
         if not existing.lines:
             return existing
         n = len(existing.lines)
         raise _bad(str(csv_path), f"holds {n} row{'s' * (n != 1)} but {meta_path} is gone, so "
                    "what they were computed with cannot be checked: give another --out or "
                    "delete the file")  # fmt: skip
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        theirs = meta["identity"]
-    except (OSError, ValueError, KeyError, TypeError):
-        raise _bad(str(meta_path), f"cannot be read as a sweep summary, so the rows of "
-                   f"{csv_path} cannot be checked: give another --out or delete both") from None  # fmt: skip
     mine = plan.identity
-    for k in ("problem", "case", "mode", "omega_max"):
-        if theirs.get(k) != mine[k]:
-            raise _bad(str(csv_path), f"holds a sweep with {k} {theirs.get(k)!r}, not "
-                       f"{mine[k]!r}: give another --out or delete the file")  # fmt: skip
     a, b = theirs.get("values") or {}, mine["values"]
     diff = sorted(set(a) ^ set(b)) + sorted(k for k in set(a) & set(b) if a[k] != b[k])
     if diff:
@@ -923,11 +948,12 @@ def _check_resume(plan: SweepPlan) -> Existing | None:
     return existing
 
 
-def _tasks(plan: SweepPlan, skip: set[tuple[str, ...]]) -> list[PointTask]:
+def _tasks(plan: SweepPlan, skip: set[tuple]) -> list[PointTask]:
+    """The points of the grid whose point_key is not in ``skip``."""
     tasks = []
     for n, p in enumerate(grid(list(plan.axes))):
         key = tuple(plan.axes[k].texts[i] for k, i in enumerate(p))
-        if key in skip:
+        if point_key(key) in skip:
             continue
         point_sets = tuple(plan.axes[k].assignments[i] for k, i in enumerate(p))
         tasks.append(PointTask(index=n, key=key, source=plan.source, text=plan.text,
@@ -1095,11 +1121,18 @@ def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTas
     existing = read_existing(csv_path, plan.columns, len(plan.axes))
     lines = existing.lines if existing else {}
     order = [tuple(plan.axes[k].texts[i] for k, i in enumerate(p)) for p in grid(list(plan.axes))]
-    extra = [k for k in lines if k not in set(order)]
-    body = "".join(lines[k] for k in order if k in lines) + "".join(lines[k] for k in extra)
+    in_grid = {point_key(k): k for k in order}
+    extra = [k for k in lines if k not in in_grid]
+
+    def as_in_grid(texts: tuple[str, ...]) -> str:  # a reused row's values written as this grid's
+        cells = next(csv.reader([lines[point_key(texts)]]))
+        return csv_line(list(texts) + cells[len(texts):])
+
+    body = ("".join(as_in_grid(k) for k in order if point_key(k) in lines)
+            + "".join(lines[k] for k in extra))
     atomic_write_text(csv_path, csv_line(list(plan.columns)) + body)
     _, table = read_table(csv_path)
-    keys = [k for k in order if k in lines]
+    keys = [k for k in order if point_key(k) in lines]
     rows = table[: len(keys)]  # the grid's rows come first
     summary = summarise(list(plan.axes), rows)
     meta.update({"complete": True, "done": len(rows), "ok": int(sum(bool(r.get("ok")) for r in rows)),

@@ -186,3 +186,26 @@ def test_a_pendulum_sweep_has_a_pareto_front_over_its_own_objectives(tmp_path):
         return any(all(b <= a for a, b in zip(pts[i], q)) and q != pts[i] for q in pts)
 
     assert summary["pareto"]["indices"] == [i for i in range(len(pts)) if not beaten(i)] != []
+
+
+def test_a_finer_grid_reuses_the_points_it_shares_whatever_their_writing(tmp_path, capsys):
+    """20:60:3 writes its points as whole numbers, 20:60:7 as floats (20.0, 26.666...): the
+    second run computes only the 4 new points and the file has each point once, written as
+    the second grid writes it."""
+    pend = str(ROOT / "problems" / "pendulum.yaml")
+    base = ["sweep", pend, "--case", "pd", "--set", "simulation.horizon=1", "--out",
+            str(tmp_path), "--jobs", "1"]  # fmt: skip
+    assert main(base + ["--vary", "k_p=20:60:3", "--quiet"]) == 0
+    first = {float(r["k_p"]): r for r in _table(tmp_path / "sweep.csv")}
+    capsys.readouterr()
+    assert main(base + ["--vary", "k_p=20:60:7"]) == 0
+    assert "7 points (3 already in" in capsys.readouterr().out
+    rows = _table(tmp_path / "sweep.csv")
+    assert [r["k_p"] for r in rows] == ["20.0", "26.6666666667", "33.3333333333", "40.0",
+                                        "46.6666666667", "53.3333333333", "60.0"]  # fmt: skip
+    for v, r in first.items():  # the reused rows as computed by the first run
+        again = next(q for q in rows if float(q["k_p"]) == v)
+        assert {k: x for k, x in again.items() if k != "k_p"} == {
+            k: x for k, x in r.items() if k != "k_p"}
+    meta = json.loads((tmp_path / "sweep.json").read_text())
+    assert meta["points_run"] == 4 and meta["rows_outside_grid"] == 0 and meta["done"] == 7

@@ -164,6 +164,25 @@ def test_summary_bounded_ranges_and_front():
     assert s["point_time_s"]["sum"] == pytest.approx(0.6, rel=1e-12)
 
 
+def test_bounded_ranges_are_runs_in_value_order_whatever_the_list_order():
+    # a list in another order than its values: 2e-4 and 4e-4 are neighbours in value, and
+    # the bounded range is [2e-4, 4e-4] however the list gave them
+    a = parse_vary("K_drag=4e-4,0,2e-4,1e-4", "monopod")
+    flags = {4e-4: True, 0.0: False, 2e-4: True, 1e-4: False}
+    rows = [{"K_drag": v, "ok": True, "wheel_speed_bounded": flags[v], "alpha_rms": 0.01,
+             "dbeta_peak": 1.0, "drag_power_mean": 1.0} for v in a.values]  # fmt: skip
+    s = summarise([a], rows)
+    assert s["bounded"]["ranges"] == [[2e-4, 4e-4]] and s["bounded"]["contiguous"]
+    assert s["bounded"]["indices"] == [0, 2]  # rows of sweep.csv, in grid (list) order
+    flags[1e-4] = True  # 1e-4, 2e-4, 4e-4 bounded, 0 not: one run from 1e-4
+    rows = [dict(r, wheel_speed_bounded=flags[r["K_drag"]]) for r in rows]
+    assert summarise([a], rows)["bounded"]["ranges"] == [[1e-4, 4e-4]]
+    flags[2e-4], flags[0.0] = False, True  # 0 and 1e-4, then 4e-4: two runs
+    rows = [dict(r, wheel_speed_bounded=flags[r["K_drag"]]) for r in rows]
+    s = summarise([a], rows)
+    assert s["bounded"]["ranges"] == [[0.0, 1e-4], [4e-4, 4e-4]] and not s["bounded"]["contiguous"]
+
+
 # --------------------------------------------------------------------------- sweep.csv
 
 
@@ -186,11 +205,11 @@ def test_read_existing_drops_a_truncated_last_line(tmp_path):
     cols = ("K_drag", "ok", "dbeta_peak")
     text = "K_drag,ok,dbeta_peak\n0.0001,true,348.3\n0.0002,true,25"
     ex = read_existing(_write(tmp_path / "sweep.csv", text), cols, 1)
-    assert list(ex.lines) == [("0.0001",)] and ex.truncated
+    assert list(ex.lines) == [(0.0001,)] and ex.truncated
     assert ex.size_ok == len("K_drag,ok,dbeta_peak\n0.0001,true,348.3\n")
     ex = read_existing(_write(tmp_path / "sweep.csv", text + "6.2\n"), cols, 1)
-    assert list(ex.lines) == [("0.0001",), ("0.0002",)] and not ex.truncated
-    assert ex.lines[("0.0002",)] == "0.0002,true,256.2\n"
+    assert list(ex.lines) == [(0.0001,), (0.0002,)] and not ex.truncated
+    assert ex.lines[(0.0002,)] == "0.0002,true,256.2\n"
     assert read_existing(tmp_path / "none.csv", cols, 1) is None
     ex = read_existing(_write(tmp_path / "sweep.csv", "K_drag,o"), cols, 1)
     assert ex.lines == {} and ex.size_ok == 0  # even the header was cut
@@ -200,6 +219,10 @@ def test_read_existing_refuses_other_columns_and_broken_lines(tmp_path):
     cols = ("K_drag", "ok", "dbeta_peak")
     p = _write(tmp_path / "sweep.csv", "k_p,ok,dbeta_peak\n40,true,1.0\n")
     with pytest.raises(ProblemFileError, match="other columns.*another --out or delete"):
+        read_existing(p, cols, 1)
+    # the first column that differs is named, not only the varied ones (which may agree)
+    p = _write(tmp_path / "sweep.csv", "K_drag,ok,tune_status\n40,true,x\n")
+    with pytest.raises(ProblemFileError, match="column 3 is 'tune_status' there, 'dbeta_peak'"):
         read_existing(p, cols, 1)
     p = _write(tmp_path / "sweep.csv", "K_drag,ok,dbeta_peak\n0.0001,true\n0.0002,true,1.0\n")
     with pytest.raises(ProblemFileError, match=r"sweep.csv:2: has 2 fields, expected 3"):
@@ -306,6 +329,28 @@ def test_a_sweep_of_other_values_is_refused(tmp_path, capsys):
     assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "simulation.horizon=1",
                   "--case", "rw_pid") == 2  # fmt: skip
     assert "case 'drag_pid', not 'rw_pid'" in capsys.readouterr().err
+
+
+def test_a_sweep_of_the_other_mode_is_refused_by_its_mode(tmp_path, capsys):
+    # a tune sweep has other columns too; the refusal names what differs first: the mode
+    plan, out = _one_second_plan(tmp_path)
+    (out / "sweep.csv").write_text(",".join(plan.columns) + "\n")
+    (out / "sweep.json").write_text(json.dumps({"identity": dict(plan.identity, mode="tune")}))
+    assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "simulation.horizon=1") == 2
+    err = capsys.readouterr().err
+    assert "mode 'tune', not 'simulate'" in err and "another --out" in err
+
+
+def test_rows_are_matched_on_their_values_as_numbers():
+    from hopper_opt.sweep import point_key
+
+    whole = parse_vary("k_p=20:60:3", "monopod")  # 20, 40, 60: written whole
+    finer = parse_vary("k_p=20:60:7", "monopod")  # 20.0, 26.66..., 33.33..., 40.0, ...
+    assert whole.texts == ("20", "40", "60") and finer.texts[0] == "20.0"
+    assert {point_key((t,)) for t in whole.texts} < {point_key((t,)) for t in finer.texts}
+    cm = parse_vary("rho_0=19 cm:21 cm:3", "monopod")
+    assert point_key(cm.texts[:1]) == point_key(("0.19",)) == (0.19,)
+    assert point_key(("x", "1e-4")) == ("x", 1e-4)
 
 
 def test_rows_without_their_sweep_json_are_refused(tmp_path, capsys):
