@@ -71,7 +71,15 @@ import numpy as np
 import yaml
 
 from .errors import HopperOptError, ProblemFileError
-from .problem import Problem, ProblemFile, load_problem, parse_set, read_input, resolve
+from .problem import (
+    Problem,
+    ProblemFile,
+    load_problem,
+    load_yaml,
+    parse_set,
+    read_input,
+    resolve,
+)
 from .units import UnitError, parse_unit, to_si
 
 CSV_NAME, JSON_NAME, PNG_NAME = "sweep.csv", "sweep.json", "sweep.png"
@@ -819,6 +827,25 @@ def _choose_case(pf: ProblemFile, case: str | None) -> str:
                f"{', '.join(pf.cases)}")  # fmt: skip
 
 
+def _case_of_text(path: Path) -> str | None:
+    """The case a sweep without --case works on, as the file's text gives it (tune.case, else
+    the only case), so that an error every case shares is named in it; None if the text
+    does not say (the loader's error about the file then comes first)."""
+    try:
+        data = load_yaml(read_input(path), str(path))
+    except ProblemFileError:
+        return None
+    cases = data.get("cases") if isinstance(data, dict) else None
+    if not isinstance(cases, dict):
+        return None
+    tune = data.get("tune")
+    tcase = tune.get("case") if isinstance(tune, dict) else None
+    if isinstance(tcase, str) and tcase in cases:
+        return tcase
+    only = next(iter(cases)) if len(cases) == 1 else None
+    return only if isinstance(only, str) else None
+
+
 def plan_sweep(args) -> SweepPlan:
     """Validate a sweep command completely (nothing is written): the problem,
     the case, every --vary, every point through the loader (and the tuner's
@@ -827,7 +854,7 @@ def plan_sweep(args) -> SweepPlan:
     sets = list(getattr(args, "set", None) or [])
     from .tune import check_tune_section
 
-    pf = load_problem(path, sets, case=getattr(args, "case", None))
+    pf = load_problem(path, sets, case=getattr(args, "case", None) or _case_of_text(path))
     src = str(path)
     check_tune_section(pf, src, sets)
     text = read_input(path)

@@ -395,3 +395,11 @@ def test_the_case_is_given_or_tune_case_or_the_only_one(tmp_path, capsys):
     assert _choose_case(load_problem(LOCOMOTION), None) == "drag_pid"  # tune.case
     assert _choose_case(load_problem(LOCOMOTION), "rw_pd") == "rw_pd"
     assert _choose_case(load_problem(ROOT / "tests/data/good_minimal.yaml"), None) == "default"
+
+
+def test_an_error_every_case_shares_is_named_in_the_swept_case(tmp_path, capsys):
+    # without --case the sweep works on tune.case (drag_pid), not on the file's first case
+    assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4", "--set", "parameters.m_b=-1") == 2
+    err = capsys.readouterr().err
+    assert "--set parameters.m_b" in err and "(in case drag_pid)" in err, err
+    assert not (tmp_path / "out").exists()
