@@ -312,6 +312,7 @@ class Tuning:
             "improvement": 1 - crit_t / out.empirical["criterion"],
             "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
             "resimulation": dict(out.resim),
+            "starts": list(out.starts),
         }  # fmt: skip
 
     def simulation(self) -> Simulation:
@@ -342,8 +343,8 @@ class Tuning:
                                 solves=self.outcome.resim.get("limit_refinements"))  # fmt: skip
 
 
-def _tune_sets(case, strides, time, criterion, ipopt) -> list[str]:
-    sets = []
+def _tune_sets(case, strides, time, criterion, ipopt, starts=None) -> list[str]:
+    sets = [] if starts is None else [f"tune.starts={_yaml_value(starts)}"]
     if case is not None:
         sets.append(f"tune.case={_yaml_value(case)}")
     if strides is not None and time is not None:
@@ -361,11 +362,12 @@ def _tune_sets(case, strides, time, criterion, ipopt) -> list[str]:
 
 def tune(problem: HopperProblem | str | Path, *, case: str | None = None, strides: int | None = None,
          time: float | None = None, ipopt: dict[str, Any] | None = None, verbose: bool = False,
-         **options: Any) -> Tuning:  # fmt: skip
+         starts: int | None = None, **options: Any) -> Tuning:  # fmt: skip
     """Tune the wheel gains and K_drag (hopper_opt.tune), as ``hopper-opt tune``.
 
-    ``strides``/``time`` replace the tune section's horizon, ``ipopt`` adds
-    IPOPT options, the criterion's keys (w_alpha, ..., omega_max, tau_max) set
+    ``strides``/``time`` replace the tune section's horizon, ``starts`` its
+    ``starts`` (solves from the start values and from points spread over the
+    bounds; the best is kept), ``ipopt`` adds IPOPT options, the criterion's keys (w_alpha, ..., omega_max, tau_max) set
     the criterion; other keywords are overrides of the problem (short names or
     key paths, e.g. ``horizon=1`` for the simulation horizon).  IPOPT prints
     nothing unless ``verbose``.  A failed tuning is returned (``ok`` False,
@@ -382,7 +384,8 @@ def tune(problem: HopperProblem | str | Path, *, case: str | None = None, stride
         base = load(problem)
     criterion = {k: options.pop(k) for k in list(options) if k in CRITERION_KEYS}
     extra = _sets(base.problem.model, options) if options else []
-    sets = base.sets + tuple(extra) + tuple(_tune_sets(case, strides, time, criterion, ipopt))
+    sets = base.sets + tuple(extra) + tuple(_tune_sets(case, strides, time, criterion, ipopt,
+                                                       starts))  # fmt: skip
     hp = _load(base.path, case, sets, base.case_given or case is not None)
     spec = parse_tune(hp.file, str(hp.path))
     if hp.case != spec.case:

@@ -449,10 +449,11 @@ class MultiPhaseOcp:
         bound = ca.log(ca.sumsqr(M) + 1e-300) / (2 * q)
         return ca.Function("radius_bound", [F], [bound, B])
 
-    def guess(self, durations: list[float]) -> np.ndarray:
-        """Initial guess by forward RK4 roll-out of the plan with the start gains."""
+    def guess(self, durations: list[float], params: dict[str, float] | None = None) -> np.ndarray:
+        """Initial guess by forward RK4 roll-out of the plan with the start gains (or
+        ``params``, long name -> value, for every decision variable)."""
         names = self.names
-        p0 = np.array([self.decision[n][2] for n in names])
+        p0 = np.array([self.decision[n][2] if params is None else params[n] for n in names])
         parts = [(p0 - self.p_lo) / self.p_span]
         x = np.concatenate([self.x0, [0.0]])
         for k, ph in enumerate(self.phases):

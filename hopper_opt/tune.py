@@ -98,6 +98,7 @@ class TuneSpec:
     stability_power: int = 64
     limit_check_dt: float = 1e-5  # s: output grid on which the re-simulated limits are checked
     limit_refinements: int = 3  # re-solves that fit the limit back-off to the measured peaks
+    starts: int = 1  # IPOPT runs: from the start values, then from Halton points of the box
 
 
 def _given(raw: dict, key: str) -> Any:
@@ -132,6 +133,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         "ipopt",
         "resimulation",
         "stability",
+        "starts",
     )
     bad = [k for k in raw if k not in allowed]
     if bad:
@@ -274,6 +276,10 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
     if isinstance(refinements, bool) or not isinstance(refinements, int) or not 0 <= refinements <= 10:
         raise _err(src, "tune.resimulation.limit_refinements", "expected a whole number from 0 to 10")
     max_rho, power = _parse_stability(src, raw.get("stability"), prob, variables, structural)
+    starts = raw.get("starts", 1)
+    if isinstance(starts, bool) or not isinstance(starts, int) or not 1 <= starts <= MAX_STARTS:
+        raise _err(src, "tune.starts", f"expected a whole number from 1 to {MAX_STARTS} (the "
+                   "solves from the start values and from points spread over the bounds)")  # fmt: skip
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
         w_tau=cv["w_tau"], w_drag=cv["w_drag"], omega_max=cv["omega_max"], tau_max=cv["tau_max"],
@@ -281,7 +287,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         intervals={"flight": dv["flight"], "stance": dv["stance"]}, steps=dv["steps"],
         ipopt=dict(ipopt), state_tol=state_tol, duration_tol=duration_tol,
         max_spectral_radius=max_rho, stability_power=power, limit_check_dt=check_dt,
-        limit_refinements=refinements,
+        limit_refinements=refinements, starts=starts,
     )  # fmt: skip
 
 
@@ -614,6 +620,7 @@ class TuneOutcome:
     ok: bool
     message: str
     stability: dict[str, Any] | None = None  # spectral radii at the empirical and tuned gains
+    starts: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # one row per start
 
 
 def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
@@ -716,6 +723,47 @@ def _solve_within_limits(ocp: MultiPhaseOcp, w0, ip: dict, progress, prob: Probl
     return chosen, peaks, records
 
 
+MAX_STARTS = 16
+START_TIE = 1e-6  # relative: criteria this close are one optimum (the earlier start is kept)
+_PRIMES = (2, 3, 5, 7, 11, 13)
+
+
+def halton(i: int, n: int) -> np.ndarray:
+    """Point i (1, 2, ...) of the n-dimensional Halton sequence in (0, 1)^n: the radical
+    inverses of i in the first n primes (point 1 is (1/2, 1/3, 1/5, ...))."""
+    out = np.zeros(n)
+    for d in range(n):
+        b, f, k, x = _PRIMES[d], 1.0, i, 0.0
+        while k > 0:
+            f /= b
+            x += f * (k % b)
+            k //= b
+        out[d] = x
+    return out
+
+
+def start_points(spec: TuneSpec) -> list[dict[str, float]]:
+    """The starts of the solves: the start values, then ``spec.starts - 1`` points of the
+    Halton sequence over the box of the bounds, lower + h_i (upper - lower), the same
+    every run (the NLP's own scaling of the variables is linear in the box too)."""
+    names = list(spec.variables)
+    lo = np.array([spec.variables[n][0] for n in names])
+    hi = np.array([spec.variables[n][1] for n in names])
+    pts = [{n: spec.variables[n][2] for n in names}]
+    for i in range(1, spec.starts):
+        u = lo + halton(i, len(names)) * (hi - lo)
+        pts.append({n: float(v) for n, v in zip(names, u)})
+    return pts
+
+
+def _log_of_start(ip: dict, k: int) -> dict:
+    """IPOPT's options of start k (0: the first) with its own log, ipopt.start<k+1>.log."""
+    if k == 0 or "ipopt.output_file" not in ip:
+        return ip
+    f = Path(ip["ipopt.output_file"])
+    return ip | {"ipopt.output_file": str(f.with_name(f"{f.stem}.start{k + 1}{f.suffix}"))}
+
+
 def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: list[Phase],
               h_lambda: float = 1.0) -> tuple[int, float]:  # fmt: skip
     """RK4 steps per shooting interval that resolve the stiffest closed loop the
@@ -741,8 +789,55 @@ def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: li
     return max(spec.steps, int(math.ceil(h_max * lam / h_lambda))), lam
 
 
-def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
-    """Run the whole tuning (see the module docstring)."""
+def _key(name: str) -> str:
+    """The short name of a tune variable as tune.json writes it (k_p, ..., K_drag)."""
+    return _short(name) if name != "K_drag" else name
+
+
+def choose_start(criteria: list[float | None]) -> int:
+    """The start whose solve is the answer: the least re-simulated criterion among those that
+    converged within the limits (None: did not), a later start only if it is lower by more
+    than START_TIE (one optimum reached twice keeps the first); 0 if none did."""
+    good = [k for k, c in enumerate(criteria) if c is not None]
+    if not good:
+        return 0
+    c_min = min(criteria[k] for k in good)
+    return next(k for k in good if criteria[k] <= c_min + START_TIE * abs(c_min))
+
+
+def starts_summary(starts: list[dict[str, Any]]) -> str:
+    """One line on the solves of a multi-start tuning: how many ended within the limits, at
+    how many distinct optima (criteria apart by more than START_TIE), which was chosen."""
+    ok = sorted(r["criterion_sim"] for r in starts if r["ok"])
+    optima = [c for i, c in enumerate(ok) if i == 0 or c > ok[i - 1] * (1 + START_TIE)]
+    chosen = next(r["start"] for r in starts if r["chosen"])
+    spread = (f", criterion {ok[0]:.6g} to {ok[-1]:.6g} at {len(optima)} distinct "
+              f"optim{'a' if len(optima) > 1 else 'um'}") if ok else ""  # fmt: skip
+    return (f"{len(starts)} starts: {len(ok)} converged within the limits{spread}; "
+            f"start {chosen} chosen")
+
+
+def _start_row(k: int, run: tuple, chosen: bool) -> dict[str, Any]:
+    """tune.json's record of start k: where it began, how its solves ended."""
+    p0, sol, peaks, _ = run
+    row: dict[str, Any] = {"start": k + 1, "from": {_key(n): v for n, v in p0.items()},
+                           "chosen": chosen}  # fmt: skip
+    if sol is None:
+        return row | {"status": "skipped: the roll-out of these values diverges", "ok": False}
+    return row | {
+        "status": sol.status, "ok": bool(sol.success and within_limits(peaks)),
+        "iterations": sol.iterations, "ipopt_s": sol.wall_time_s,
+        "tuned": {_key(n): v for n, v in sol.params.items()},
+        "criterion_sim": peaks.get("criterion"), "within_limits": within_limits(peaks),
+    }  # fmt: skip
+
+
+def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
+    """Run the whole tuning (see the module docstring).
+
+    With ``spec.starts`` > 1 the NLP is solved from each of start_points (each with its
+    limit re-solves) and the best re-simulated criterion among the solves that converged
+    within the limits is the answer; ``note(text)`` is told each start."""
     prob = problem_file.cases[spec.case]
     start = {n: v[2] for n, v in spec.variables.items()}
     base = uninterrupted(simulate_problem(prob, overrides=start | criterion_values(spec)))
@@ -777,10 +872,27 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
                         path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
                         horizon=(t1 - t0) if spec.time is not None else None,
                         orbit=orbit)  # fmt: skip
-    w0 = ocp.guess([p.duration_guess for p in phases])
     # sb: no IPOPT banner on stdout (``tune --json`` prints JSON only); an option can say otherwise
     ip = {f"ipopt.{k}": v for k, v in ({"sb": "yes"} | spec.ipopt).items()}
-    sol, peaks, refinements = _solve_within_limits(ocp, w0, ip, progress, prob, spec, t0, t1)
+    durations = [p.duration_guess for p in phases]
+    runs = []  # per start: (start values, solution, peaks, refinements) or a skipped start
+    for k, p0 in enumerate(start_points(spec)):
+        if note is not None and spec.starts > 1:
+            note(f"start {k + 1}/{spec.starts}: " + ", ".join(f"{_key(n)} = {v:.4g}"
+                                                             for n, v in p0.items()))  # fmt: skip
+        w0 = ocp.guess(durations, p0)
+        if not np.isfinite(w0).all():  # the roll-out of these gains diverges: no start
+            runs.append((p0, None, None, None))
+            continue
+        runs.append((p0, *_solve_within_limits(ocp, w0, _log_of_start(ip, k), progress, prob,
+                                               spec, t0, t1)))  # fmt: skip
+    best = choose_start([r[2]["criterion"] if r[1] is not None and r[1].success
+                         and within_limits(r[2]) else None for r in runs])  # fmt: skip
+    if runs[best][1] is None:
+        raise TuningError("the roll-out of the start values diverges (non-finite states): "
+                          "give other tune.variables.<name>.start values")  # fmt: skip
+    _, sol, peaks, refinements = runs[best]
+    starts = [_start_row(k, r, k == best) for k, r in enumerate(runs)]
     empirical = criterion_of_run(base, t0, t1)
     tuned_res = _resimulate(prob, sol.params | criterion_values(spec), t1)
     resim = check_resimulation(ocp, sol, tuned_res, spec, t0, t1 - t0)
@@ -846,7 +958,7 @@ def tune(problem_file, spec: TuneSpec, progress=None) -> TuneOutcome:
     resim["rk4_steps"] = steps
     resim["lambda_max"] = lam
     return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
-                       "; ".join(msgs) if msgs else "ok", stability)  # fmt: skip
+                       "; ".join(msgs) if msgs else "ok", stability, starts)  # fmt: skip
 
 
 def _stability(prob: Problem, gains: dict[str, float]):
@@ -1173,11 +1285,16 @@ TUNE_RESULTS = ("tuned.yaml", "tune.json", "convergence.png", "ocp_vs_resimulati
 PREVIOUS = "previous"  # OUT/previous/: the last good tuning, set aside while a new one runs
 
 
+# the logs of the re-solves (ipopt.1.log, ...) and of the other starts (ipopt.start2.log,
+# ipopt.start2.1.log, ...); ipopt.log itself is in TUNE_RESULTS
+IPOPT_LOG = re.compile(r"ipopt(\.start\d+)?(\.\d+)?\.log")
+
+
 def _tune_results(outdir: Path) -> list[Path]:
-    """The files of a tuning in ``outdir``: TUNE_RESULTS and the re-solves' ipopt.N.log."""
+    """The files of a tuning in ``outdir``: TUNE_RESULTS and the other solves' IPOPT logs."""
     files = [outdir / f for f in TUNE_RESULTS if (outdir / f).is_file()]
     return files + sorted(p for p in outdir.glob("ipopt.*.log")
-                          if p.stem.split(".")[-1].isdigit() and p.is_file())  # fmt: skip
+                          if IPOPT_LOG.fullmatch(p.name) and p.is_file())  # fmt: skip
 
 
 def _set_aside(outdir: Path) -> Path | None:
@@ -1263,6 +1380,8 @@ def run_tune(args) -> int:
         if out.ok:
             print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
                   f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
+        if len(out.starts) > 1:
+            print(f"  {starts_summary(out.starts)}")
     if not out.ok:
         kept = f"; the previous tuning is kept in {previous}" if previous is not None else ""
         raise TuningError(
@@ -1276,8 +1395,17 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
     log_path = outdir / "ipopt.log"
     spec = dataclasses.replace(spec, ipopt={"output_file": str(log_path), "print_level": 0,
                                             "file_print_level": 5, **spec.ipopt})  # fmt: skip
-    out = tune(pf, spec, progress=_progress(args))
-    if _progress(args) is not None:
+    show = _progress(args)
+    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
+
+    def note(text: str) -> None:
+        if not quiet:
+            print(("\n" if show is not None and note.said else "") + f"  {text}", flush=True)
+        note.said = True
+
+    note.said = False
+    out = tune(pf, spec, progress=show, note=note)
+    if show is not None:
         print()
     sol = out.solution
     grad = {_short(n) if n != "K_drag" else n: -sol.multipliers[n] for n in sol.params}
@@ -1327,6 +1455,9 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
             "jacobian_nonzeros": sol.jac_nnz,
         },
         "ipopt_log": log_path.name,
+        "starts": out.starts,  # one row per start (tune.starts), the chosen one marked
+        "iterations_all_starts": sum(r.get("iterations", 0) for r in out.starts),
+        "ipopt_s_all_starts": sum(r.get("ipopt_s", 0.0) for r in out.starts),
         "stability": out.stability,
         "sets": list(sets),  # the --set overrides of this tuning
         "problem": pf.name,

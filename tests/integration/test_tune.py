@@ -9,7 +9,7 @@ import pytest
 
 from hopper_opt.cli import main
 from hopper_opt.problem import load_problem
-from hopper_opt.tune import LIMIT_GAP, ROBUSTNESS, limit_peaks, parse_tune
+from hopper_opt.tune import LIMIT_GAP, ROBUSTNESS, _set_aside, limit_peaks, parse_tune
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -109,3 +109,31 @@ def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion):
     assert not (out / "tuned.yaml").exists()
     rep = json.loads((out / "tune.json").read_text())
     assert rep["ok"] is False
+
+
+def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_locomotion):
+    prob = short_locomotion()
+    out = tmp_path / "tune"
+    assert main(["tune", str(prob), "--out", str(out), "--set", "tune.starts=2"]) == 0
+    said = capsys.readouterr().out
+    assert "start 1/2: " in said and "start 2/2: " in said
+    assert "2 starts: 2 converged within the limits" in said
+    rep = json.loads((out / "tune.json").read_text())
+    rows = rep["starts"]
+    assert [r["start"] for r in rows] == [1, 2] and sum(r["chosen"] for r in rows) == 1
+    assert rows[0]["from"] == rep["start"]  # the first start is the start values
+    chosen = next(r for r in rows if r["chosen"])
+    assert chosen["tuned"] == rep["tuned"] and chosen["ok"]
+    # (on the limit check's fine grid; the report's on the case's 1 ms grid)
+    assert chosen["criterion_sim"] == pytest.approx(rep["criterion_tuned_resimulated"], rel=1e-6)
+    assert chosen["criterion_sim"] <= min(r["criterion_sim"] for r in rows if r["ok"]) * (1 + 1e-6)
+    assert rep["iterations_all_starts"] == sum(r["iterations"] for r in rows)
+    assert (out / "ipopt.log").stat().st_size > 0 and (out / "ipopt.start2.log").stat().st_size > 0
+    # the tuned file is the chosen start's
+    tuned = (out / "tuned.yaml").read_text()
+    assert f"{chosen['tuned']['k_d']!r}" in tuned or f"{chosen['tuned']['k_d']:.12g}" in tuned
+    # a new tuning in the folder sets the whole earlier one aside, the other start's logs too
+    _set_aside(out)
+    assert not (out / "ipopt.start2.log").exists() and not (out / "tuned.yaml").exists()
+    assert (out / "previous" / "ipopt.start2.log").exists()
+    assert (out / "previous" / "tuned.yaml").read_text() == tuned

@@ -84,7 +84,7 @@ def test_a_crashed_tune_leaves_no_stale_result(tmp_path, monkeypatch):
     out = tmp_path / "tune"
     _old_tuning(out)
 
-    def crash(pf, spec, progress=None):
+    def crash(pf, spec, progress=None, note=None):
         Path(spec.ipopt["output_file"]).write_text("this run's log\n")
         raise RuntimeError("solver crashed")
 
@@ -99,7 +99,7 @@ def test_a_crashed_tune_leaves_no_stale_result(tmp_path, monkeypatch):
 
 
 def test_a_crashed_tune_into_a_fresh_folder_leaves_no_folder(tmp_path, monkeypatch):
-    def crash(pf, spec, progress=None):
+    def crash(pf, spec, progress=None, note=None):
         raise RuntimeError("solver crashed")
 
     monkeypatch.setattr(T, "tune", crash)
