@@ -63,7 +63,7 @@ def short_names(model: str) -> dict[str, str]:
     """Short value names of a model -> their key paths (as after --set)."""
     names: dict[str, str] = {}
     if model == "monopod":
-        for k in ("k_p", "k_d", "k_i"):
+        for k in ("k_p", "k_d", "k_i", "tau_sat"):
             names[k] = f"controllers.wheel.{k}"
         names["wheel_law"] = "controllers.wheel.law"
         for k in ("law", "k_p", "k_d", "angle"):

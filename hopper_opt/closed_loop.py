@@ -77,7 +77,7 @@ class HybridSystem:
 # Extra closed-loop states of the monopod, after the 12 of Table 4.1.
 MONOPOD_EXTRA = ("int_alpha", "y_v", "W_hip", "W_rw", "E_damper", "E_drag", "E_impact", "J")
 MONOPOD_GAINS = (
-    "wheel.k_p", "wheel.k_d", "wheel.k_i",
+    "wheel.k_p", "wheel.k_d", "wheel.k_i", "wheel.tau_sat",
     "hip.k_p", "hip.k_d", "hip.angle",
     "gait.theta_td", "gait.psi_td",
     "crit.w_alpha", "crit.w_omega", "crit.w_tau", "crit.w_drag", "crit.omega_max", "crit.tau_max",
@@ -150,6 +150,8 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> Hyb
         tau_rw = ctl.wheel_pid(
             alpha, dalpha, xs["int_alpha"], pv["wheel.k_p"], pv["wheel.k_d"], pv["wheel.k_i"]
         )
+    if wheel_law != "none":  # the motor's limit (wheel.tau_sat = 0: none)
+        tau_rw = ctl.saturate(tau_rw, pv["wheel.tau_sat"])
 
     phi, dphi = kn["phi"], kn["dphi"]
     tau_hip: dict[str, SX] = {}

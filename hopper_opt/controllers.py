@@ -76,6 +76,12 @@ def wheel_pid(alpha: SX, dalpha: SX, int_alpha: SX, k_p, k_d, k_i) -> SX:
     return k_p * alpha + k_d * dalpha + k_i * int_alpha
 
 
+def saturate(tau: SX, tau_sat) -> SX:
+    """The motor's torque limit: tau clipped to [-tau_sat, tau_sat] [N m]; tau_sat = 0
+    means no limit.  No anti-windup: a PID's integral goes on integrating at the limit."""
+    return ca.if_else(tau_sat > 0, ca.fmin(ca.fmax(tau, -tau_sat), tau_sat), tau)
+
+
 def hip_standing_pd(phi: SX, dphi: SX, k_p, k_d) -> SX:
     """(4.13): tau_hip = -k_p (theta+alpha) - k_d (theta'+alpha') [N m]."""
     return -k_p * phi - k_d * dphi

@@ -83,6 +83,7 @@ WHEEL = {
     "k_p": ("N m/rad", 0.0, "nonneg"),
     "k_d": ("N m s/rad", 0.0, "nonneg"),
     "k_i": ("N m/rad s", 0.0, "nonneg"),
+    "tau_sat": ("N m", 0.0, "nonneg"),  # the motor's torque limit in the simulation; 0: none
 }
 HIP = {
     "law": (None, REQUIRED, ("none", "standing_pd", "constant_angle_pd", "gait")),

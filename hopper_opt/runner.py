@@ -70,7 +70,7 @@ def parameter_values(problem: Problem) -> dict[str, float]:
             vals[f"pendulum.{k}"] = c["pendulum"][k]
         vals["tau_d"] = problem.disturbance["tau_d"]
         return vals
-    for k in ("k_p", "k_d", "k_i"):
+    for k in ("k_p", "k_d", "k_i", "tau_sat"):
         vals[f"wheel.{k}"] = c["wheel"][k]
     for k in ("k_p", "k_d", "angle"):
         vals[f"hip.{k}"] = c["hip"][k]
@@ -164,6 +164,10 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
         tau = out["tau_rw"]
         m["tau_rw_final"] = float(tau[-1])
         m["tau_rw_peak"] = float(np.max(np.abs(tau)))
+        # time spent at the motor's limit (controllers.wheel.tau_sat; 0 without one), grid rows
+        sat = problem.controllers["wheel"]["tau_sat"]
+        at_limit = grid & (np.abs(tau) >= sat * (1 - 1e-9)) if sat > 0 else np.zeros_like(grid)
+        m["tau_rw_saturated_time"] = float(np.count_nonzero(at_limit) * problem.simulation.dt)
         m["phase_final"] = run.system.modes[int(run.mode[-1])]
         K = problem.parameters["K_drag"]
         if K > 0:

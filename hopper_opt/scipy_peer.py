@@ -90,6 +90,7 @@ class PeerModel:
             g=p["g"], k=p["k"], d=p["d"], M=p["m_b"] + p["m_rw"], m_t=p["m_t"],
             I_rw=p["I_rw"], I_b=p["I_b"], rho_0=p["rho_0"], K=p["K_drag"],
             wkp=c["wheel"]["k_p"], wkd=c["wheel"]["k_d"], wki=c["wheel"]["k_i"],
+            sat=c["wheel"]["tau_sat"],
             hkp=c["hip"]["k_p"], hkd=c["hip"]["k_d"], angle=c["hip"]["angle"],
         )  # fmt: skip
         self.commands = {"theta_td": 0.0, "psi_td": 0.0}
@@ -100,7 +101,7 @@ class PeerModel:
         q = self.par
         g, k, d, M, m_t = q["g"], q["k"], q["d"], q["M"], q["m_t"]
         I_rw, I_b, rho_0, K = q["I_rw"], q["I_b"], q["rho_0"], q["K"]
-        wkp, wkd, wki = q["wkp"], q["wkd"], q["wki"]
+        wkp, wkd, wki, sat = q["wkp"], q["wkd"], q["wki"], q["sat"]
         hkp, hkd, angle = q["hkp"], q["hkd"], q["angle"]
         wl, hl = self.wheel_law, self.hip_law
         cmd = self.commands
@@ -123,6 +124,8 @@ class PeerModel:
                 tau_rw = wkp * alpha + wkd * dalpha
             else:
                 tau_rw = wkp * alpha + wkd * dalpha + wki * int_a
+            if sat > 0:
+                tau_rw = min(max(tau_rw, -sat), sat)
             if hl == "none":
                 tau_hip = 0.0
             elif hl == "gait" and not flight:
@@ -156,7 +159,7 @@ class PeerModel:
         q = self.par
         g, k, d, M, m_t = q["g"], q["k"], q["d"], q["M"], q["m_t"]
         I_rw, I_b, rho_0, K = q["I_rw"], q["I_b"], q["rho_0"], q["K"]
-        wkp, wkd, wki = q["wkp"], q["wkd"], q["wki"]
+        wkp, wkd, wki, sat = q["wkp"], q["wkd"], q["wki"], q["sat"]
         hkp, hkd, angle = q["hkp"], q["hkd"], q["angle"]
         wl, hl = self.wheel_law, self.hip_law
         cmd = self.commands
@@ -177,6 +180,8 @@ class PeerModel:
                 tau_rw = wkp * alpha + wkd * dalpha
             else:
                 tau_rw = wkp * alpha + wkd * dalpha + wki * int_a
+            if sat > 0:
+                tau_rw = np.clip(tau_rw, -sat, sat)
             phi = np.arctan2(ly, -lz)
             if hl == "none":
                 tau_hip = 0.0 * alpha

@@ -110,7 +110,7 @@ COMMON_METRICS = (
     "t_final", "alpha_final", "alpha_peak", "dbeta_final", "dbeta_drift", "strides", "events",
 )  # fmt: skip
 MONOPOD_METRICS = (
-    "tau_rw_final", "tau_rw_peak", "phase_final", "dbeta_drag_equilibrium", "energy_final",
+    "tau_rw_final", "tau_rw_peak", "tau_rw_saturated_time", "phase_final", "dbeta_drag_equilibrium", "energy_final",
     "drag_energy", "hip_work", "ground_pull_peak", "ground_pull_time", "toe_below_ground_peak",
 )  # fmt: skip
 PENDULUM_METRICS = ("tau_final", "tau_peak")

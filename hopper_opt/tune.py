@@ -220,6 +220,12 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
                 "must be positive" if k.endswith("max") else "must be >= 0",
             )
         cv[k] = v
+    sat = wheel.get("tau_sat", 0.0)
+    if 0 < sat < cv["tau_max"] and not structural:
+        raise _err(src, "tune.criterion.tau_max", f"is {cv['tau_max']:g} N m, above the motor's "
+                   f"saturation controllers.wheel.tau_sat = {sat:g} N m of case {case}: the limit "
+                   "could never bind and the NLP would meet the kink of the saturation; give "
+                   "tau_max <= tau_sat (or tau_sat 0, no saturation)")  # fmt: skip
     hz = _given(raw, "horizon")
     if not isinstance(hz, dict) or len(hz) != 1 or next(iter(hz)) not in ("strides", "time"):
         raise _err(src, "tune.horizon", "expected exactly one of {strides: N} or {time: T s}")
@@ -1531,8 +1537,8 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
                           tuning: bool = True) -> bool:  # fmt: skip
     """Whether ``case`` of the problem file at ``path`` with ``sets`` is another system
     than the one the gains were tuned on (the file with the tuning's recorded --set
-    overrides): other parameters, initial state, controllers (the wheel controller
-    aside) or disturbance, and with ``tuning`` also another tuning (the validated tune
+    overrides): other parameters, initial state, controllers (the wheel's gains
+    aside: its saturation counts) or disturbance, and with ``tuning`` also another tuning (the validated tune
     section).  The same values count as the same, however written."""
     if list(tuned.sets) == list(sets):
         return False
@@ -1547,6 +1553,7 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
     def system(pf: ProblemFile) -> tuple:
         p = pf.cases[case]
         ctrl = {k: v for k, v in p.controllers.items() if k != "wheel"}
+        ctrl["wheel.tau_sat"] = p.controllers["wheel"].get("tau_sat", 0.0)  # the motor, not a gain
         key = (p.parameters, p.initial_state, p.initial_phase, ctrl, p.disturbance)
         return key + (parse_tune(pf, str(path), case=case),) if tuning else key
 

@@ -490,3 +490,46 @@ def test_state_limit_bounds_the_mechanical_state_only():
     t_stop = float(low.stop_reason.split("t = ")[1].split(" s")[0])
     assert base.X[np.searchsorted(base.t, t_stop), base.system.index("dbeta")] > 50.0
     assert np.abs(base.X[base.t < t_stop - 1e-9][:, i]).max() <= 50.0
+
+
+def test_a_saturated_wheel_torque_turns_the_body_at_constant_acceleration():
+    # in flight without hip torque, I_b alpha'' = -tau_rw.  A PD law that asks for more than
+    # tau_sat applies tau_sat: alpha = alpha_0 - tau_sat t^2 / (2 I_b), while k_p alpha > tau_sat
+    sat, k_p, a0 = 0.5, 100.0, 0.1
+    sys = monopod("pd", "none", **{"wheel.k_p": k_p, "wheel.tau_sat": sat})
+    x0 = dropped_vertical(sys, z_b=5.0, alpha=a0)
+    run = Simulator(sys, SimulationOptions(horizon=0.1, dt=1e-3)).run(x0, "flight", {})
+    assert run.stop_reason == "horizon" and not run.events
+    t, alpha = run.t, run.column("alpha")
+    I_b = sys.values["I_b"]
+    t_sat = math.sqrt(2 * I_b * (a0 - sat / k_p) / sat)  # where k_p alpha falls to tau_sat
+    on = t < t_sat - 1e-3
+    assert on.sum() > 20
+    np.testing.assert_allclose(alpha[on], a0 - sat * t[on] ** 2 / (2 * I_b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.outputs()["tau_rw"][on], sat, rtol=0, atol=1e-12)
+    # afterwards the body swings through (no damping): the law as it is below the limit, the
+    # limit with the law's sign above it, on every row
+    tau, law = run.outputs()["tau_rw"], k_p * alpha
+    below = np.abs(law) < sat
+    assert below.any() and (law < -sat).any()
+    np.testing.assert_allclose(tau[below], law[below], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(tau[~below], np.sign(law[~below]) * sat, rtol=0, atol=0)
+    # the wheel takes the reaction: I_rw (alpha' + beta')' = tau_rw (no drag)
+    w = run.column("dalpha") + run.column("dbeta")
+    np.testing.assert_allclose(w[on], sat * t[on] / sys.values["I_rw"], rtol=1e-12, atol=1e-12)
+
+
+def test_saturated_locomotion_matches_the_scipy_peer():
+    from hopper_opt.scipy_peer import PEER_STATES, simulate_peer
+
+    prob = _with_simulation("locomotion", "drag_pid", horizon=2.0, reltol=1e-12, abstol=1e-12)
+    prob = replace(prob, controllers=prob.controllers | {
+        "wheel": prob.controllers["wheel"] | {"tau_sat": 5.0}})  # fmt: skip
+    ours = simulate_problem(prob)
+    assert ours.ok and ours.metrics["tau_rw_saturated_time"] > 0.1
+    assert ours.metrics["tau_rw_peak"] == pytest.approx(5.0, rel=1e-12)
+    peer = simulate_peer(prob, "DOP853", 1e-12)
+    assert [e[1] for e in peer.events] == [e.name for e in ours.run.events]
+    x_peer = peer.x_final
+    x_ours = np.array([ours.run.X[-1, ours.run.system.index(n)] for n in PEER_STATES])
+    assert np.max(np.abs(x_ours - x_peer) / np.maximum(1, np.abs(x_peer))) < 1e-7
