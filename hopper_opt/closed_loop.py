@@ -113,8 +113,13 @@ def criterion_integrand(xs: dict, pv: dict, tau_rw: SX, smooth_eps: float = 0.0)
     )
 
 
-def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> HybridSystem:
+def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0,
+                   saturated: bool = False) -> HybridSystem:  # fmt: skip
     """The closed-loop monopod: flight/stance, touchdown/liftoff/apex, falls.
+
+    ``saturated``: the wheel torque is clipped to +-``wheel.tau_sat`` (controllers.saturate);
+    without it the expressions have no clip at all, so that a run without a motor limit is
+    the same computation, to the last bit, as before the limit existed.
 
     Extra states: int_alpha (PID integral, (4.14)), y_v (virtual toe of the
     gait controller, set at touchdown) and energy accounts [J]: hip and wheel
@@ -150,7 +155,7 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0) -> Hyb
         tau_rw = ctl.wheel_pid(
             alpha, dalpha, xs["int_alpha"], pv["wheel.k_p"], pv["wheel.k_d"], pv["wheel.k_i"]
         )
-    if wheel_law != "none":  # the motor's limit (wheel.tau_sat = 0: none)
+    if saturated and wheel_law != "none":  # the motor's limit
         tau_rw = ctl.saturate(tau_rw, pv["wheel.tau_sat"])
 
     phi, dphi = kn["phi"], kn["dphi"]

@@ -47,7 +47,7 @@ def uninterrupted(res: CaseResult) -> CaseResult:
 def _system(model: str, laws: tuple[str, ...]) -> HybridSystem:
     if model == "pendulum":
         return pendulum_system(laws[0])
-    return monopod_system(laws[0], laws[1])
+    return monopod_system(laws[0], laws[1], saturated=SATURATED in laws)
 
 
 @lru_cache(maxsize=32)
@@ -55,11 +55,17 @@ def _simulator(model: str, laws: tuple[str, ...], options: SimulationOptions) ->
     return Simulator(_system(model, laws), options)
 
 
+SATURATED = "saturated"  # a flag of laws_of: the wheel motor has a torque limit
+
+
 def laws_of(problem: Problem) -> tuple[str, ...]:
+    """What the closed loop's expressions depend on: the laws (wheel, hip; or the pendulum's),
+    and SATURATED when controllers.wheel.tau_sat > 0."""
     c = problem.controllers
     if problem.model == "pendulum":
         return (c["pendulum"]["law"],)
-    return (c["wheel"]["law"], c["hip"]["law"])
+    laws = (c["wheel"]["law"], c["hip"]["law"])
+    return laws + (SATURATED,) if c["wheel"].get("tau_sat", 0.0) > 0 else laws
 
 
 def parameter_values(problem: Problem) -> dict[str, float]:

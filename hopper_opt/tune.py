@@ -58,7 +58,14 @@ from .problem import (
     read_input,
 )
 from .results import atomic_savefig, atomic_write_text, json_text
-from .runner import CaseResult, laws_of, parameter_values, simulate_problem, uninterrupted
+from .runner import (
+    SATURATED,
+    CaseResult,
+    laws_of,
+    parameter_values,
+    simulate_problem,
+    uninterrupted,
+)
 
 SHORT = {"k_p": "wheel.k_p", "k_d": "wheel.k_d", "k_i": "wheel.k_i", "K_drag": "K_drag"}
 UNITS = {"k_p": "N m/rad", "k_d": "N m s/rad", "k_i": "N m/rad s", "K_drag": "N m s^2"}
@@ -853,7 +860,8 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
         )
     t0, x0, _ = _start_state(prob, base, spec)
     phases, t1 = phase_plan(base, spec, t0)
-    system = monopod_system(*laws_of(prob), smooth_eps=SMOOTH_EPS)
+    laws = laws_of(prob)
+    system = monopod_system(laws[0], laws[1], smooth_eps=SMOOTH_EPS, saturated=SATURATED in laws)
     system = dataclasses.replace(system, values=parameter_values(prob) | criterion_values(spec))
     guards = {g.name: g for g in system.guards}
     # the criterion's integrand: the simulator's own J' (the same in both modes)

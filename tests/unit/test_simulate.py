@@ -32,8 +32,8 @@ TABLE_4_4 = {"g": 9.81, "k": 15000.0, "d": 0.0, "m_rw": 1.0, "m_b": 3.0, "m_t": 
              "I_rw": 0.002, "I_b": 0.013, "rho_0": 0.2236068, "K_drag": 0.0}  # fmt: skip
 
 
-def monopod(wheel="none", hip="none", **values) -> HybridSystem:
-    sys = monopod_system(wheel, hip)
+def monopod(wheel="none", hip="none", saturated=False, **values) -> HybridSystem:
+    sys = monopod_system(wheel, hip, saturated=saturated)
     return replace(sys, values=dict.fromkeys(sys.param_names, 0.0) | TABLE_4_4 | values)
 
 
@@ -496,7 +496,7 @@ def test_a_saturated_wheel_torque_turns_the_body_at_constant_acceleration():
     # in flight without hip torque, I_b alpha'' = -tau_rw.  A PD law that asks for more than
     # tau_sat applies tau_sat: alpha = alpha_0 - tau_sat t^2 / (2 I_b), while k_p alpha > tau_sat
     sat, k_p, a0 = 0.5, 100.0, 0.1
-    sys = monopod("pd", "none", **{"wheel.k_p": k_p, "wheel.tau_sat": sat})
+    sys = monopod("pd", "none", saturated=True, **{"wheel.k_p": k_p, "wheel.tau_sat": sat})
     x0 = dropped_vertical(sys, z_b=5.0, alpha=a0)
     run = Simulator(sys, SimulationOptions(horizon=0.1, dt=1e-3)).run(x0, "flight", {})
     assert run.stop_reason == "horizon" and not run.events
@@ -517,6 +517,10 @@ def test_a_saturated_wheel_torque_turns_the_body_at_constant_acceleration():
     # the wheel takes the reaction: I_rw (alpha' + beta')' = tau_rw (no drag)
     w = run.column("dalpha") + run.column("dbeta")
     np.testing.assert_allclose(w[on], sat * t[on] / sys.values["I_rw"], rtol=1e-12, atol=1e-12)
+    # without the limit the same system is unclipped: the law's torque, k_p alpha_0 at t = 0
+    free = Simulator(monopod("pd", "none", **{"wheel.k_p": k_p}),
+                     SimulationOptions(horizon=0.01)).run(x0, "flight", {})  # fmt: skip
+    assert free.outputs()["tau_rw"][0] == pytest.approx(k_p * a0, rel=1e-14)
 
 
 def test_saturated_locomotion_matches_the_scipy_peer():
