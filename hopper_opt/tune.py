@@ -1330,6 +1330,18 @@ def _set_aside(outdir: Path) -> Path | None:
     return prev if (prev / "tuned.yaml").is_file() else None
 
 
+def _put_back(outdir: Path) -> None:
+    """Undo _set_aside: the tuning in OUT/previous/ back in ``outdir`` (whose own tuning
+    files must be gone), and OUT/previous/ removed if that leaves it empty."""
+    prev = outdir / PREVIOUS
+    for p in _tune_results(prev):
+        os.replace(p, outdir / p.name)
+    try:
+        prev.rmdir()
+    except OSError:
+        pass  # something else is kept there
+
+
 def _drop_previous(outdir: Path) -> None:
     """Remove OUT/previous/ once a new tuning has succeeded (it replaces it)."""
     prev = outdir / PREVIOUS
@@ -1357,7 +1369,10 @@ def run_tune(args) -> int:
     Every input is checked before anything runs (exit 2, nothing written).  An
     earlier tuning in the output folder is set aside first (_set_aside); if this
     one fails before its report is written, its partial files are removed (the
-    IPOPT logs are kept) and a folder it created empty is removed too."""
+    IPOPT logs are kept) and a folder it created empty is removed too.  Input refused
+    only once the tuning has begun (a stability bound below the gait's own radius) and
+    Ctrl-C leave the folder as it was: the partial files and logs are removed and the
+    earlier tuning is put back (_put_back)."""
     path = Path(args.problem)
     sets = list(getattr(args, "set", None) or [])
     pf = load_problem(path, sets)
@@ -1365,14 +1380,20 @@ def run_tune(args) -> int:
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     _check_tune_out(outdir)
     fresh = not outdir.exists()
+    moved = (outdir / "tuned.yaml").is_file()  # _set_aside moves this tuning to previous/
     previous = _set_aside(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     try:
         report, out = _tune_and_write(args, pf, spec, path, outdir, sets)
-    except BaseException:
+    except BaseException as err:
+        # refused input and Ctrl-C write nothing; a crash keeps its logs to be looked at
+        as_before = isinstance(err, (ProblemFileError, KeyboardInterrupt))
         for p in _tune_results(outdir):
-            if p.suffix != ".log":
+            if as_before or p.suffix != ".log":
                 p.unlink()
+        if as_before and moved:
+            _put_back(outdir)
+            previous = None
         if fresh:
             try:
                 outdir.rmdir()  # only if empty

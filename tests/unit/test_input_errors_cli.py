@@ -98,6 +98,29 @@ def test_a_crashed_tune_leaves_no_stale_result(tmp_path, monkeypatch):
     assert (prev / "tune.json").exists() and (prev / "ipopt.1.log").exists()
 
 
+@pytest.mark.parametrize("stop, code", [
+    (lambda: ProblemFileError("p.yaml", "tune.stability.max_spectral_radius", "below the gait's"), 2),
+    (lambda: KeyboardInterrupt(), 130),
+])
+def test_input_refused_mid_tuning_or_ctrl_c_leave_the_folder_as_it_was(tmp_path, monkeypatch,
+                                                                       capsys, stop, code):
+    # the stability bound is checked against the gait's own radius once the start has been
+    # simulated, after the earlier tuning was set aside: it is put back, the folder as it was
+    out = tmp_path / "tune"
+    _old_tuning(out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def refused(pf, spec, progress=None, note=None):
+        Path(spec.ipopt["output_file"]).write_text("this run's log\n")
+        (out / "ipopt.start2.log").write_text("another start's log\n")
+        raise stop()
+
+    monkeypatch.setattr(T, "tune", refused)
+    assert main(["tune", str(STANDING), *SHORT, "--out", str(out)]) == code
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert "previous" not in capsys.readouterr().err
+
+
 def test_a_crashed_tune_into_a_fresh_folder_leaves_no_folder(tmp_path, monkeypatch):
     def crash(pf, spec, progress=None, note=None):
         raise RuntimeError("solver crashed")
