@@ -522,8 +522,15 @@ def check_tune_section(problem_file, src: str, sets: list[str] | None = None) ->
     the --set (of ``sets``, the last that gave the value) when one gave it."""
     if next(iter(problem_file.cases.values())).tune is None:
         return
+    parse_tune_of(problem_file, src, sets, structural=True)
+
+
+def parse_tune_of(problem_file, src: str, sets: list[str] | None, case: str | None = None,
+                  structural: bool = False) -> TuneSpec:  # fmt: skip
+    """parse_tune, with an error in a value that a --set gave (of ``sets``, the last that
+    gave it) named as that --set, not as the problem file's."""
     try:
-        parse_tune(problem_file, src, structural=True)
+        return parse_tune(problem_file, src, case=case, structural=structural)
     except ProblemFileError as e:
         for a in reversed(sets or []):
             key = a.split("=", 1)[0].strip()
@@ -1376,7 +1383,7 @@ def run_tune(args) -> int:
     path = Path(args.problem)
     sets = list(getattr(args, "set", None) or [])
     pf = load_problem(path, sets)
-    spec = parse_tune(pf, str(path), case=getattr(args, "case", None))
+    spec = parse_tune_of(pf, str(path), sets, case=getattr(args, "case", None))
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     _check_tune_out(outdir)
     fresh = not outdir.exists()
@@ -1514,6 +1521,7 @@ def run_compare(args) -> int:
     pf = load_problem(path, sets, case=getattr(args, "case", None))
     if getattr(args, "case", None) is not None:
         pf.case(args.case)  # an unknown case is named before any file is looked for
+    check_tune_section(pf, str(path), sets)  # and the tune section, naming a --set's value
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     tuned_path = Path(args.tuned) if args.tuned else outdir / "tuned.yaml"
     if not tuned_path.exists():
@@ -1524,9 +1532,9 @@ def run_compare(args) -> int:
     tuned = read_tuned(tuned_path)
     case = getattr(args, "case", None)
     if case is None and tuned.case is None:  # a fragment naming no case: the tune section's
-        case = parse_tune(pf, str(path)).case
+        case = parse_tune_of(pf, str(path), sets).case
     _, tuned_pf, case = load_tuned(path, tuned, sets, case)
-    spec = parse_tune(pf, str(path), case=case)
+    spec = parse_tune_of(pf, str(path), sets, case=case)
     check_out_dir(outdir)
     if not getattr(args, "quiet", False) and tuned_on_another_case(path, tuned, sets, case):
         print(f"note: {tuned_path} was tuned with {sets_text(tuned.sets)}, compared with "

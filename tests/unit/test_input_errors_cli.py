@@ -554,3 +554,18 @@ def test_another_tuning_is_told_by_its_values(now, differs):
     tuned = T.TunedGains(source="tuned.yaml", case="drag_pid", problem="locomotion",
                          wheel={"k_p": 1.0}, parameters={}, sets=("tune.criterion.tau_max=15",))  # fmt: skip
     assert T.tuned_on_another_case(LOCOMOTION, tuned, now, "drag_pid") is differs
+
+
+@pytest.mark.parametrize("command", ["tune", "compare"])
+@pytest.mark.parametrize("assignment, says", [
+    ("tune.ipopt.max_itr=10", "not an IPOPT option"),
+    ("tune.criterion.tau_max=15 kg", "unit 'kg' is not a unit of N m"),
+])
+def test_a_bad_tune_value_of_a_set_is_named_as_that_set(tmp_path, capsys, no_work, command,
+                                                        assignment, says):
+    code = main([command, str(LOCOMOTION), "--set", assignment, "--out", str(tmp_path / "o")])
+    assert code == 2
+    line = _one_error(capsys)
+    key = assignment.split("=")[0]
+    assert line.startswith(f"error: --set {key}: ") and says in line, line
+    assert not (tmp_path / "o").exists()
