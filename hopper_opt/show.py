@@ -6,6 +6,8 @@ tune section), in SI units (the units of the schema tables of
 hopper_opt.problem), with its origin:
 
 * ``thesis``: the file gives it and no comment marks it reconstructed;
+* ``tuning``: the file's tune section gives it: hopper-opt's set-up of the tuning, which
+  the thesis leaves to future work (Sec. 6.2), so none of it is the thesis's;
 * ``reconstructed``: the file gives it and a comment containing
   'reconstructed' (any case) is on its line, in the comment lines directly
   above it, or on the header of a section it is in (the header's own line,
@@ -46,7 +48,7 @@ from .problem import (
     parse_set,
 )  # fmt: skip
 
-ORIGINS = ("thesis", "reconstructed", "default", "override")
+ORIGINS = ("thesis", "reconstructed", "tuning", "default", "override")
 TUNE_CRITERION_UNITS = {"w_alpha": "1/rad^2", "w_omega": "1", "w_tau": "1", "w_drag": "1/W",
                         "omega_max": "rad/s", "tau_max": "N m"}  # fmt: skip
 TUNE_IPOPT_DEFAULTS = IPOPT_DEFAULTS
@@ -230,6 +232,8 @@ def resolve_origins(path: str | Path, case: str | None = None, sets: list[str] |
             own, sec = pos.comments(p)
             recon = any("reconstructed" in c.lower() for c in own + sec)
             origin, via = ("reconstructed" if recon else "thesis"), "file"
+            if p[0] == "tune":  # no value of the tuning is the thesis's
+                origin = "tuning"
             if recon:
                 comment = next(c for c in own + sec if "reconstructed" in c.lower())
             else:
@@ -263,6 +267,7 @@ def table_text(info: dict[str, Any], width: int = 60) -> str:
     if info["description"]:
         lines.append("  " + " ".join(info["description"].split()))
     lines.append("origins: thesis = in the file; reconstructed = in the file, marked reconstructed; "
+                 "tuning = the file's tune section (the thesis has no tuning); "
                  "default = the schema default; override = the case or --set")  # fmt: skip
     groups: dict[str, list[tuple[str, dict]]] = {}
     for key, row in info["values"].items():

@@ -50,7 +50,7 @@ tune:
     w_omega: 1
     w_tau: 1
     omega_max: 200 rad/s     # reconstructed motor limits (not in the thesis)
-    tau_max: 150 N m         # the hip's first kick asks ~141 N m of the wheel
+    tau_max: 150 N m         # reconstructed: the hip's first kick asks ~141 N m of the wheel
   horizon: {time: 2 s}
   discretisation: {stance: 100, steps: 20}
   ipopt: {max_iter: 300, tol: 1.0e-8, hessian_approximation: limited-memory}   # 2.8x faster here (short horizon)

@@ -72,7 +72,7 @@ tune:
     w_omega: 1
     w_tau: 1
     omega_max: 300 rad/s     # reconstructed motor limits (not in the thesis)
-    tau_max: 15 N m
+    tau_max: 15 N m          # reconstructed (not in the thesis)
   horizon: {strides: 6}
   discretisation: {flight: 12, stance: 16, steps: 6}
   ipopt: {max_iter: 300, tol: 1.0e-8}

@@ -55,7 +55,7 @@ tune:
     w_omega: 1
     w_tau: 1
     omega_max: 2000 rad/s    # reconstructed motor limits (not in the thesis)
-    tau_max: 30 N m
+    tau_max: 30 N m          # reconstructed (not in the thesis)
   horizon: {time: 2 s}
   discretisation: {flight: 16, stance: 100, steps: 20}
   ipopt: {max_iter: 300, tol: 1.0e-8, hessian_approximation: limited-memory}   # 2.9x faster here (short horizon)

@@ -196,11 +196,17 @@ def test_show_origins_standing(capsys):
     assert v["initial_state.int_alpha"]["origin"] == "default"
     assert v["initial_state.phase"]["value"] == "flight"
     assert v["controllers.wheel.k_p"]["unit"] == "N m/rad" and v["controllers.wheel.k_p"]["origin"] == "thesis"
-    assert v["tune.criterion.omega_max"]["origin"] == "reconstructed"
+    # the tune section is hopper-opt's set-up (the thesis leaves the tuning to future work),
+    # whatever its comments say: not one of its values is the thesis's
+    assert v["tune.criterion.omega_max"]["origin"] == "tuning"
+    assert "reconstructed" in v["tune.criterion.omega_max"]["comment"]
+    assert v["tune.criterion.tau_max"]["origin"] == "tuning"
+    assert not [k for k, r in v.items() if k.startswith("tune.") and r["origin"] == "thesis"]
     assert v["tune.variables.k_p.start"]["origin"] == "default" and v["tune.variables.k_p.start"]["value"] == 40.0
     assert v["tune.resimulation.state_tol"]["origin"] == "default"
-    # every value of the case is listed, with an origin of the four
-    assert {r["origin"] for r in v.values()} <= {"thesis", "reconstructed", "default", "override"}
+    # every value of the case is listed, with an origin of the five
+    assert {r["origin"] for r in v.values()} <= {"thesis", "reconstructed", "tuning", "default",
+                                                 "override"}  # fmt: skip
     assert len([k for k in v if k.startswith("parameters.")]) == 13
 
 
