@@ -90,4 +90,17 @@ def to_si(value: float | int | str, expected: str) -> float:
     _, want = parse_unit(expected)
     if dims != want:
         raise UnitError(f"unit {unit!r} is not a unit of {expected}")
+    if _symbols(unit) & {"Hz"} and _symbols(expected) & _ANGLES:
+        # rad is dimensionless, so Hz (1/s) would pass as rad/s: 1 rev/s read as 1 rad/s
+        raise UnitError(f"unit {unit!r} for an angle rate is ambiguous (Hz counts cycles, not "
+                        f"radians): write rad/s, rpm or rev/s ({number:g} rev/s = "
+                        f"{2 * math.pi * number:.6g} rad/s)")  # fmt: skip
     return number * scale
+
+
+_ANGLES = {"rad", "deg", "rev"}
+
+
+def _symbols(unit: str) -> set[str]:
+    """The unit symbols of a unit string, exponents dropped."""
+    return {tok.partition("^")[0] for tok in re.split(r"[\s*·/]+", unit.strip()) if tok}

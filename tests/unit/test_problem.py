@@ -73,6 +73,18 @@ def test_units_converted():
         to_si("3 kg", "m")
 
 
+def test_hertz_is_refused_for_an_angle_rate():
+    # rad is dimensionless, so Hz (1/s) has the dimension of rad/s: 10 Hz would have passed as
+    # 10 rad/s, where 10 revolutions per second are 20 pi rad/s
+    assert to_si("1 rev/s", "rad/s") == pytest.approx(2 * math.pi, rel=1e-15)
+    with pytest.raises(UnitError, match="ambiguous.*rad/s, rpm or rev/s.*62.8319 rad/s"):
+        to_si("10 Hz", "rad/s")
+    with pytest.raises(UnitError, match="ambiguous"):
+        to_si("2 rad Hz", "rad/s")
+    with pytest.raises(ProblemFileError, match="initial_state.dbeta.*ambiguous"):
+        load_problem(ROOT / "problems" / "standing.yaml", ["initial_state.dbeta=10 Hz"])
+
+
 def test_set_overrides_and_unknown_case():
     good = ROOT / "tests" / "data" / "good_minimal.yaml"
     pf = load_problem(good, ["controllers.wheel.k_p=55", "parameters.K_drag=1e-4"])
