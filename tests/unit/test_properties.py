@@ -137,8 +137,8 @@ def test_mass_matrix_solution_satisfies_mx_equals_f(data, phase):
 
 
 @cache
-def closed_loop_function(wheel: str, hip: str, mode: str):
-    sys = monopod_system(wheel, hip)
+def closed_loop_function(wheel: str, hip: str, mode: str, saturated: bool = False):
+    sys = monopod_system(wheel, hip, saturated=saturated)
     outs = ca.vertcat(*[sys.outputs[n][mode] for n in sys.outputs])
     guards = ca.vertcat(*[g.expr for g in sys.guards if g.mode == mode])
     return sys, ca.Function(
@@ -152,7 +152,7 @@ def gains(draw) -> dict[str, float]:
     angle = st.floats(-1.5, 1.5)
     return {
         "wheel.k_p": draw(g), "wheel.k_d": draw(g), "wheel.k_i": draw(g),
-        "hip.k_p": draw(g), "hip.k_d": draw(g), "hip.angle": draw(angle),
+        "wheel.tau_sat": draw(g), "hip.k_p": draw(g), "hip.k_d": draw(g), "hip.angle": draw(angle),
         "gait.theta_td": draw(angle), "gait.psi_td": draw(angle),
         "crit.w_alpha": draw(g), "crit.w_omega": draw(g), "crit.w_tau": draw(g),
         "crit.w_drag": draw(g), "crit.omega_max": draw(loguniform(1e-3, 1e4)),
@@ -166,9 +166,10 @@ def gains(draw) -> dict[str, float]:
     wheel=st.sampled_from(WHEEL_LAWS),
     hip=st.sampled_from(HIP_LAWS),
     mode=st.sampled_from(["flight", "stance"]),
+    saturated=st.booleans(),
 )
-def test_closed_loop_finite_where_physical(data, wheel, hip, mode):
-    sys, F = closed_loop_function(wheel, hip, mode)
+def test_closed_loop_finite_where_physical(data, wheel, hip, mode, saturated):
+    sys, F = closed_loop_function(wheel, hip, mode, saturated)
     p = data.draw(monopod_params(), "params") | data.draw(gains(), "gains")
     s = data.draw(physical_state(p["rho_0"], mode), "state")
     extra = st.floats(-1e6, 1e6)
