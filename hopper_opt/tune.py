@@ -1094,7 +1094,8 @@ def tuned_fragment(out: TuneOutcome, source: str, sets: list[str] | tuple[str, .
     controller and the tuned parameters (what :func:`read_tuned` reads back), and
     the ``--set`` overrides of the tuning as a record (``sets``, not applied by
     the readers)."""
-    wheel = dict(out.problem.controllers["wheel"])
+    # the law and its gains; the motor (tau_sat) is the problem's, not the tuning's result
+    wheel = {k: v for k, v in out.problem.controllers["wheel"].items() if k in WHEEL_GAIN_KEYS}
     params = {}
     for n, v in out.solution.params.items():
         if n == "K_drag":
@@ -1117,6 +1118,7 @@ def tuned_fragment(out: TuneOutcome, source: str, sets: list[str] | tuple[str, .
 
 
 TUNED_KEYS = ("case", "problem", "controllers", "parameters", "sets")
+WHEEL_GAIN_KEYS = ("law", "k_p", "k_d", "k_i")  # what a tuned file gives of controllers.wheel
 
 
 @dataclass(frozen=True)

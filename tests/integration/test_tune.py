@@ -55,6 +55,12 @@ def test_tune_then_compare(tmp_path, short_locomotion):
     sim_out = tmp_path / "sim"
     assert main(["simulate", str(prob), "--case", "drag_pid", "--gains", str(out / "tuned.yaml"),
                  "--out", str(sim_out), "--quiet"]) == 0  # fmt: skip
+    # it gives the law and its gains, not the motor: a saturation of the problem stays
+    assert "tau_sat" not in (out / "tuned.yaml").read_text()
+    assert main(["simulate", str(prob), "--case", "drag_pid", "--gains", str(out / "tuned.yaml"),
+                 "--set", "controllers.wheel.tau_sat=5", "--out", str(sim_out), "--quiet"]) == 0
+    sat = json.loads((sim_out / "drag_pid" / "metrics.json").read_text())
+    assert sat["tau_rw_peak"] == pytest.approx(5.0, rel=1e-12) and sat["tau_rw_saturated_time"] > 0
     assert main(["compare", str(prob), "--out", str(out), "--quiet"]) == 0
     cmp_ = json.loads((out / "compare.json").read_text())
     assert cmp_["tuned"]["criterion"] < 0.8 * cmp_["empirical"]["criterion"]
