@@ -234,8 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("data", type=Path)
     f.add_argument(
         "--torque-constant",
-        type=float,
-        help="the motor's torque constant [N m/A] (else from the file)",
+        help="the motor's torque constant: a number in N m/A, or with its unit ('36.9 mN m/A'); "
+        "else the file's",
     )
     f.add_argument("--out", type=Path)
     f.add_argument("--quiet", action="store_true")

@@ -232,8 +232,12 @@ def fit_k_drag(omega: np.ndarray, tau: np.ndarray) -> dict[str, Any]:
     return out
 
 
-def fit_bench(data: BenchData, torque_constant: float | None = None) -> dict[str, Any]:
-    """Sec. 5.5.2 on bench data: drag torque per row, then the K_drag fit."""
+def fit_bench(data: BenchData, torque_constant: float | str | None = None) -> dict[str, Any]:
+    """Sec. 5.5.2 on bench data: drag torque per row, then the K_drag fit.
+
+    ``torque_constant``: N m/A, or a text with its unit ('36.9 mN m/A', as the file's)."""
+    if isinstance(torque_constant, str):
+        torque_constant = _parse_kt("--torque-constant", "", torque_constant)
     if torque_constant is not None:
         if not (isinstance(torque_constant, (int, float)) and math.isfinite(torque_constant) and torque_constant > 0):
             raise ProblemFileError("--torque-constant", "", f"expected a positive number in N m/A, got {torque_constant!r}")

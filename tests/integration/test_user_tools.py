@@ -133,6 +133,11 @@ def test_fit_drag_noise_free_exact(tmp_path):
     fit = json.loads((tmp_path / "b" / "fit.json").read_text())
     assert abs(fit["K_drag"] / (2 * mod.K_DRAG) - 1) < 1e-12
     assert fit["torque_constant_source"] == "--torque-constant"
+    # with its unit, as the file's own line takes it
+    kt = f"{2e3 * mod.K_T!r} mN m/A"
+    assert main(["fit-drag", str(rpm), "--torque-constant", kt, "--out", str(tmp_path / "c"), "--quiet"]) == 0
+    fit_c = json.loads((tmp_path / "c" / "fit.json").read_text())
+    assert fit_c["K_drag"] == pytest.approx(fit["K_drag"], rel=1e-12)
 
 
 BAD = {
