@@ -16,7 +16,15 @@ import casadi as ca
 import numpy as np
 
 from . import controllers as ctl
-from .models import MONOPOD_PARAMS, MONOPOD_STATES, PENDULUM_PARAMS, Monopod, Pendulum
+from .models import (
+    MONOPOD_BOUNDED,
+    MONOPOD_PARAMS,
+    MONOPOD_STATES,
+    PENDULUM_BOUNDED,
+    PENDULUM_PARAMS,
+    Monopod,
+    Pendulum,
+)
 
 SX = ca.SX
 
@@ -45,8 +53,9 @@ class HybridSystem:
     guards: tuple[Guard, ...]
     outputs: dict[str, dict[str, SX]]  # output name -> mode -> expression
     values: dict[str, float] = field(default_factory=dict)
-    # the mechanical state (positions, angles, rates), which SimulationOptions.state_limit
-    # bounds; the accumulated works and energies are not bounded (empty: every state)
+    # the states SimulationOptions.state_limit bounds: the rates and the coordinates that stay
+    # bounded in a sound run; the angles and positions that only accumulate (a spinning
+    # wheel's angle) and the accumulated works and energies are not bounded (empty: every state)
     mechanical: tuple[str, ...] = ()
 
     def param_vector(self, overrides: dict[str, float] | None = None) -> np.ndarray:
@@ -245,7 +254,7 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0,
         rhs=rhs,
         guards=tuple(guards),
         outputs=outputs,
-        mechanical=names[: len(names) - len(MONOPOD_EXTRA)],
+        mechanical=MONOPOD_BOUNDED,
     )
 
 
@@ -291,5 +300,5 @@ def pendulum_system(law: str) -> HybridSystem:
         rhs={"free": rhs},
         guards=(),
         outputs={"tau": {"free": tau}, "energy": {"free": energy}},
-        mechanical=names[:4],
+        mechanical=PENDULUM_BOUNDED,
     )

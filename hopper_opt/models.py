@@ -241,6 +241,11 @@ MONOPOD_STATES = (
     "y_b", "z_b", "y_t", "z_t", "beta", "alpha",
     "dy_b", "dz_b", "dy_t", "dz_t", "dbeta", "dalpha",
 )  # fmt: skip
+# The states SimulationOptions.state_limit bounds: the heights and the body angle, and every
+# rate.  The wheel's angle beta and the horizontal positions only accumulate (a wheel at a
+# steady 3000 rad/s passes 1e6 rad in 5 min), so they are not signs of an unstable loop.
+MONOPOD_BOUNDED = ("z_b", "z_t", "alpha", "dy_b", "dz_b", "dy_t", "dz_t", "dbeta", "dalpha")
+PENDULUM_BOUNDED = ("dtheta", "dbeta")  # the pendulum's angle may go round and round too
 MONOPOD_PARAMS = ("g", "k", "d", "m_rw", "m_b", "m_t", "I_rw", "I_b", "rho_0", "K_drag")
 FLIGHT_UNKNOWNS = (
     "ddy_b", "ddz_b", "ddbeta", "ddalpha", "ddy_t", "ddz_t",

@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from .errors import ProblemFileError
+from .models import MONOPOD_BOUNDED, PENDULUM_BOUNDED
 from .simulate import SimulationOptions
 from .units import UnitError, to_si
 
@@ -421,6 +422,12 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
             raise _err(src, "initial_state.phase", "the gait hip law plans from a flight apex: "
                        "a gait run starts in flight", ("controllers.hip.law",))  # fmt: skip
         _check_initial_monopod(src, "initial_state", init, phase, params)
+    bounded = MONOPOD_BOUNDED if model == "monopod" else PENDULUM_BOUNDED
+    for k in bounded:
+        if abs(init.get(k, 0.0)) > sim["state_limit"]:
+            raise _err(src, f"initial_state.{k}", f"{init[k]:g} is beyond simulation.state_limit "
+                       f"= {sim['state_limit']:g} (SI units): the run would stop as diverged at "
+                       "once", ("simulation.state_limit",))  # fmt: skip
     description = top.get("description", "")
     if not isinstance(description, str):
         raise _err(src, "description", "expected a text")

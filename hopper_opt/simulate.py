@@ -96,8 +96,9 @@ class SimulationOptions:
     # modes integrated by CasADi's linearly implicit "rosenbrock" instead of the explicit "erk":
     # for closed loops whose steps the explicit pair can only take at its stability limit
     stiff_modes: tuple[str, ...] = ()
-    # a state entry (SI units) larger in magnitude ends the run as "diverged": no robot of the
-    # model reaches 1e6 rad/s, m or J, and an unstable loop that does is not a result
+    # a rate or bounded coordinate (HybridSystem.mechanical, SI units) larger in magnitude ends
+    # the run as "diverged": no robot of the model reaches 1e6 rad/s or m/s, and an unstable
+    # loop that does is not a result
     state_limit: float = 1e6
 
 
@@ -626,8 +627,8 @@ class Simulator:
         names = [self.system.state_names[i] for i in mi.dyn[mi.limited]]
         vals = row[mi.limited]
         i = int(np.argmax(np.abs(vals)))
-        return (f"diverged by t = {k * self.options.dt:.6g} s: |{names[i]}| = {abs(vals[i]):.3g}"
-                f" > {self.options.state_limit:g} (SI units; simulation.state_limit)")
+        return (f"diverged by t = {k * self.options.dt:.6g} s: |{names[i]}| = {abs(vals[i]):.7g}"
+                f" > {self.options.state_limit:.7g} (SI units; simulation.state_limit)")
 
     def _failure_reason(self, mode: int, err: RuntimeError) -> str:
         """Why an integrator call failed: CasADi's message says only 'Evaluation failed'."""

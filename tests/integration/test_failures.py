@@ -164,9 +164,9 @@ def test_diverging_run_stops_at_the_state_limit(tmp_path, capfd):
     assert _diverging_pendulum(out, 0.01) == EXIT_STOPPED
     m = _stopped_case(out, "pd_wheel_speed", 10.0, "diverged by t = ")
     t_stop, name, value = _diverged_at(m)
-    assert name in ("theta", "beta", "dtheta", "dbeta") and value > 1e6
+    assert name in ("dtheta", "dbeta") and value > 1e6  # the rates: the angles only accumulate
     rows = _rows(out / "pd_wheel_speed" / "trajectory.csv")
-    mech = [[abs(float(r[k])) for k in ("theta", "beta", "dtheta", "dbeta")] for r in rows]
+    mech = [[abs(float(r[k])) for k in ("dtheta", "dbeta")] for r in rows]
     assert max(max(r) for r in mech) <= 1e6  # every row kept is within the limit ...
     assert float(rows[-1]["t"]) == pytest.approx(t_stop - 1e-3)  # ... up to the row before
     err = capfd.readouterr().err
@@ -181,6 +181,19 @@ def test_diverging_run_stops_at_the_state_limit(tmp_path, capfd):
     t2, name2, _ = _diverged_at(json.loads((out2 / "pd_wheel_speed" / "metrics.json").read_text()))
     assert name2 == name
     assert t2 - t_stop == pytest.approx(math.log(1000) / lam, abs=2e-3)
+
+
+def test_a_wheel_spinning_steadily_is_no_divergence(tmp_path):
+    # balanced, the wheel at a steady ~3260 rad/s for 600 s: its angle passes 1e6 rad at
+    # ~306 s, which is no sign of an unstable loop (the angle only accumulates)
+    out = tmp_path / "out"
+    args = ["simulate", str(PENDULUM), "--case", "pd", "--out", str(out), "--quiet",
+            "--set", "simulation.horizon=600", "--set", "simulation.dt=0.01",
+            "--set", "initial_state.dbeta=2000", "--set", "outputs.figures=false"]  # fmt: skip
+    assert main(args) == 0
+    m = json.loads((out / "pd" / "metrics.json").read_text())
+    assert m["ok"] and m["t_final"] == 600.0 and abs(m["alpha_final"]) < 1e-9
+    assert m["dbeta_final"] > 3000 and 600 * 3000 > 1e6
 
 
 @pytest.mark.parametrize("compiled", ["true", "false"])

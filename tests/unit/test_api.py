@@ -47,7 +47,7 @@ def test_problem_overrides_by_short_name_and_key_path():
     p = ho.load(ROOT / "problems/standing.yaml", case="no_wheel_control", horizon=0.2)
     assert p.case == "no_wheel_control" and p.controllers["wheel"]["law"] == "none"
     q = p.with_values(wheel_law="pd", k_p="50 N m/rad", K_drag=2e-4, **{"controllers.hip.k_p": 30})
-    assert q.controllers["wheel"] == {"law": "pd", "k_p": 50.0, "k_d": 20.0, "k_i": 0.0}
+    assert q.controllers["wheel"] == {"law": "pd", "k_p": 50.0, "k_d": 20.0, "k_i": 0.0, "tau_sat": 0.0}
     assert q.parameters["K_drag"] == 2e-4
     assert q.controllers["hip"]["k_p"] == 30.0
     assert q.simulation.horizon == 0.2

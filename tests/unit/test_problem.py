@@ -114,3 +114,12 @@ def test_stiff_modes():
         load_problem(good, ["simulation.stiff_modes=[stanse]"])
     with pytest.raises(ProblemFileError, match=r"simulation\.stiff_modes.*list of mode names"):
         load_problem(good, ["simulation.stiff_modes=3"])
+
+
+def test_an_initial_state_beyond_the_state_limit_is_refused():
+    with pytest.raises(ProblemFileError, match="initial_state.dbeta: 2e.06 is beyond simulation"):
+        load_problem(ROOT / "problems" / "standing.yaml", ["initial_state.dbeta=2e6"])
+    # a limit given higher lets it run; the wheel's angle only accumulates and is not bounded
+    load_problem(ROOT / "problems" / "standing.yaml",
+                 ["initial_state.dbeta=2e6", "simulation.state_limit=1e7"])  # fmt: skip
+    load_problem(ROOT / "problems" / "standing.yaml", ["initial_state.beta=2e6"])
