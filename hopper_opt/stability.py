@@ -490,19 +490,26 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
                     "apex map has a multiplier 1 in a direction that is not a cyclic state, so it "
                     "has no isolated periodic orbit"
                 ) from None
-            lam = 1.0
+            lam, st_try, failure = 1.0, None, None
             for _ in range(8):  # backtracking: keep the step if the residual does not grow
                 s_try = st.s.copy()
                 s_try[free] += lam * step
                 try:
                     st_try = rmap.stride(s_try)
-                except SimulationError:
+                except SimulationError as e:
+                    st_try, failure = None, e
                     lam *= 0.5
                     continue
                 r_try = (st_try.s_next - st_try.s)[free] / scale[free]
                 if np.max(np.abs(r_try)) < max(history[-1], 1e-14) or lam < 0.01:
                     break
                 lam *= 0.5
+            if st_try is None:  # every trial stride, down to 1/128 of the step, failed
+                raise SimulationError(
+                    f"the orbit search failed at Newton iteration {it}: no stride from the "
+                    f"apexes along the step (down to 1/128 of it) completes ({failure}); the "
+                    "closed loop may have no periodic orbit near the start"
+                ) from None
             st = st_try
             J = rmap.jacobian(st)
         st = rmap.stride(st.s, keep_rows=True)

@@ -174,3 +174,14 @@ def test_cli_rejects_a_case_without_a_gait(tmp_path, capsys):
     assert main(["stability", "problems/standing.yaml", "--out", str(out)]) == 2
     assert "hip.law gait" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_an_orbit_search_whose_trial_strides_all_fail_says_so(tmp_path, capsys):
+    # a 2 N m motor cannot hold the body: every stride of Newton's first line search fails
+    # (before, an unbound variable raised a traceback)
+    code = main(["stability", PROBLEM, "--case", "drag_pid", "--set",
+                 "controllers.wheel.tau_sat=2", "--out", str(tmp_path / "s")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 3 and "Traceback" not in err
+    assert "the orbit search failed at Newton iteration" in err and "1/128" in err
+    assert not (tmp_path / "s" / "stability.json").exists()
