@@ -457,7 +457,7 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
         base = tuned.problem
     else:
         base = load(problem)
-    spec = T.parse_tune(base.file, str(base.path))
+    spec = T.parse_tune(base.file, str(base.path), tuning=False)
     if isinstance(tuned, Tuning):
         if not tuned.ok:
             raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message}): "

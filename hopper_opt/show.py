@@ -213,7 +213,7 @@ def resolve_origins(path: str | Path, case: str | None = None, sets: list[str] |
         from .tune import parse_tune
 
         try:
-            spec = parse_tune(pf, str(path))
+            spec = parse_tune(pf, str(path), tuning=False)
         except ProblemFileError as e:  # e.g. --set simulation.horizon shorter than tune's
             tune_error = str(e)
     assignments = [(tuple(k), v) for k, v in parse_set(sets)]

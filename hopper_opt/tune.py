@@ -116,14 +116,17 @@ def _given(raw: dict, key: str) -> Any:
     return {} if v is None else v
 
 
-def parse_tune(problem_file, src: str, case: str | None = None, structural: bool = False) -> TuneSpec:
+def parse_tune(problem_file, src: str, case: str | None = None, structural: bool = False,
+               tuning: bool = True) -> TuneSpec:  # fmt: skip
     """Validate the tune section of a loaded problem file (see the README) for the
     case ``case`` (``hopper-opt tune --case``), else ``tune.case``, else the first.
 
     ``structural``: only what holds whatever the case's values (keys, units, numbers,
     the named case): how the commands that do not tune check a tune section; the
     checks against the case (its wheel law, hip law, horizon, output step, the starts
-    inside the bounds) are left to tune and compare.  The spec is then not for use."""
+    inside the bounds) are left to tune and compare.  The spec is then not for use.
+    ``tuning`` False (compare, show): what only the NLP needs is not asked (a tau_max
+    above the motor's tau_sat, which compare may set to see the motor saturate)."""
     first = next(iter(problem_file.cases.values()))
     raw = first.tune
     if raw is None:
@@ -228,7 +231,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
             )
         cv[k] = v
     sat = wheel.get("tau_sat", 0.0)
-    if 0 < sat < cv["tau_max"] and not structural:
+    if 0 < sat < cv["tau_max"] and tuning and not structural:
         raise _err(src, "tune.criterion.tau_max", f"is {cv['tau_max']:g} N m, above the motor's "
                    f"saturation controllers.wheel.tau_sat = {sat:g} N m of case {case}: the limit "
                    "could never bind and the NLP would meet the kink of the saturation; give "
@@ -526,11 +529,11 @@ def check_tune_section(problem_file, src: str, sets: list[str] | None = None) ->
 
 
 def parse_tune_of(problem_file, src: str, sets: list[str] | None, case: str | None = None,
-                  structural: bool = False) -> TuneSpec:  # fmt: skip
+                  structural: bool = False, tuning: bool = True) -> TuneSpec:  # fmt: skip
     """parse_tune, with an error in a value that a --set gave (of ``sets``, the last that
     gave it) named as that --set, not as the problem file's."""
     try:
-        return parse_tune(problem_file, src, case=case, structural=structural)
+        return parse_tune(problem_file, src, case=case, structural=structural, tuning=tuning)
     except ProblemFileError as e:
         for a in reversed(sets or []):
             key = a.split("=", 1)[0].strip()
@@ -1534,9 +1537,9 @@ def run_compare(args) -> int:
     tuned = read_tuned(tuned_path)
     case = getattr(args, "case", None)
     if case is None and tuned.case is None:  # a fragment naming no case: the tune section's
-        case = parse_tune_of(pf, str(path), sets).case
+        case = parse_tune_of(pf, str(path), sets, tuning=False).case
     _, tuned_pf, case = load_tuned(path, tuned, sets, case)
-    spec = parse_tune_of(pf, str(path), sets, case=case)
+    spec = parse_tune_of(pf, str(path), sets, case=case, tuning=False)
     check_out_dir(outdir)
     if not getattr(args, "quiet", False) and tuned_on_another_case(path, tuned, sets, case):
         print(f"note: {tuned_path} was tuned with {sets_text(tuned.sets)}, compared with "
@@ -1594,7 +1597,7 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
         ctrl = {k: v for k, v in p.controllers.items() if k != "wheel"}
         ctrl["wheel.tau_sat"] = p.controllers["wheel"].get("tau_sat", 0.0)  # the motor, not a gain
         key = (p.parameters, p.initial_state, p.initial_phase, ctrl, p.disturbance)
-        return key + (parse_tune(pf, str(path), case=case),) if tuning else key
+        return key + (parse_tune(pf, str(path), case=case, tuning=False),) if tuning else key
 
     try:
         return system(then_pf) != system(now_pf)
@@ -1801,6 +1804,9 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
         "dbeta_peak": crit["dbeta_peak"],
         "dbeta_final": float(np.interp(t1, run.t, run.column("dbeta"))),
         "tau_rw_peak": crit["tau_rw_peak"],
+        # the motor's limit (controllers.wheel.tau_sat, 0: none) and the time at it
+        "tau_sat": w["tau_sat"],
+        "tau_rw_saturated_time": _saturated_time(run, w["tau_sat"], sel, prob.simulation.dt),
         "drag_energy": e_drag,
         "drag_energy_per_stride": e_drag / n_str if n_str else None,
         "omega_max": spec.omega_max,
@@ -1840,6 +1846,15 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
     return out
 
 
+def _saturated_time(run, tau_sat: float, sel: np.ndarray, dt: float) -> float:
+    """Time [s] the wheel torque is at the motor's limit on the grid rows of ``sel`` (0
+    without a limit): runner.compute_metrics' tau_rw_saturated_time over a part of the run."""
+    if not tau_sat > 0:
+        return 0.0
+    at = sel & ~run.is_event & (np.abs(run.outputs()["tau_rw"]) >= tau_sat * (1 - 1e-9))
+    return float(np.count_nonzero(at) * dt)
+
+
 def compare_table(report: dict, spec: TuneSpec) -> str:
     e, t = report["empirical"], report["tuned"]
 
@@ -1864,6 +1879,8 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
         ("dbeta_peak", "peak wheel speed [rad/s]"), ("dbeta_final", "final wheel speed [rad/s]"),
         ("dbeta_change_per_stride_horizon", "apex wheel-speed change per stride, spin-up included [rad/s]"),
         ("tau_rw_peak", "peak wheel torque [N m]"),
+        *([("tau_rw_saturated_time", "time at the motor limit tau_sat [s]")]
+          if e.get("tau_sat") or t.get("tau_sat") else []),
         ("drag_energy", "drag energy over the horizon [J]"), ("drag_energy_per_stride", "drag energy per stride [J]"), ("apex_height_max_rel_err", "apex height error (max, rel.)"),
         ("apex_speed_max_rel_err", "apex speed error (max, rel.)"),
     ]  # fmt: skip
@@ -1889,6 +1906,10 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
             lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
     lines += _bound_lines(report)
     lines += _sampling_lines(e, t)
+    if e.get("tau_sat") or t.get("tau_sat"):
+        lines += ["", f"The motor saturates at tau_sat = {t.get('tau_sat') or e.get('tau_sat'):g} N m "
+                  "(controllers.wheel.tau_sat): the runs are of the clipped torque; the sampling "
+                  "period above is the law's below the limit (small deviations)."]  # fmt: skip
     lines += _robustness_lines(report, spec)
     w = report.get("weights", {})
     lines += ["", "Criterion: " + report["criterion_definition"]

@@ -76,6 +76,16 @@ def test_tune_then_compare(tmp_path, short_locomotion):
     assert all(r[s]["ok"] and r[s]["tau_rw_peak_ratio"] > 0 for r in cmp_["robustness"]
                for s in ("empirical", "tuned"))  # fmt: skip
     assert "Robustness: each gain set re-simulated with one change" in md
+    # against a motor that cannot give the torque the gains were tuned to (10 < tau_max 15 N m):
+    # compare runs both gain sets clipped, and says so
+    sat_out = tmp_path / "sat"
+    sat_out.mkdir()
+    assert main(["compare", str(prob), "--tuned", str(out / "tuned.yaml"), "--set",
+                 "controllers.wheel.tau_sat=10", "--out", str(sat_out), "--quiet"]) == 0  # fmt: skip
+    sat = json.loads((sat_out / "compare.json").read_text())
+    assert sat["tuned"]["tau_rw_peak"] == pytest.approx(10.0, rel=1e-9)
+    assert sat["tuned"]["tau_rw_saturated_time"] > 0 and sat["tuned"]["tau_sat"] == 10.0
+    assert "time at the motor limit" in (sat_out / "compare.md").read_text()
 
 
 def test_robustness_without_a_change_is_the_compared_run(monkeypatch, short_locomotion):
