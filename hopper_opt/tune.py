@@ -1218,6 +1218,11 @@ def read_tuned(path: Path) -> TunedGains:
     if not isinstance(wheel_raw, dict):
         raise _err(src, "controllers.wheel", f"expected a mapping of {', '.join(WHEEL)}, not {wheel_raw!r}")
     wheel = _section(src, "controllers.wheel", wheel_raw, WHEEL, partial=True)
+    extra = [k for k in wheel if k not in WHEEL_GAIN_KEYS]
+    if extra:  # --gains would override the problem's motor with it
+        raise _err(src, f"controllers.wheel.{extra[0]}", "a tuned file gives the wheel law and its "
+                   f"gains ({', '.join(WHEEL_GAIN_KEYS)}); the motor's limit is the problem's: "
+                   "remove this line, and give a limit in the problem file or with --set")  # fmt: skip
     params_raw = _given(data, "parameters")
     if not isinstance(params_raw, dict):
         raise _err(src, "parameters", f"expected a mapping such as {{K_drag: 0.001}}, not {params_raw!r}")

@@ -267,6 +267,9 @@ BAD_TUNED = {
     "negative_gain": ("case: drag_pid\ncontrollers: {wheel: {k_p: -1}}\n", "controllers.wheel.k_p"),
     "case_list": ("case: [1, 2]\ncontrollers: {wheel: {k_p: 1}}\n", "case"),
     "unknown_key": ("case: drag_pid\ngains: {}\n", "gains"),
+    # the motor's limit is the problem's: --gains would switch a limit of the problem off
+    "motor_limit": ("case: drag_pid\ncontrollers: {wheel: {law: pid, k_p: 1, tau_sat: 0.0}}\n",
+                    "controllers.wheel.tau_sat: a tuned file gives the wheel law and its gains"),
     "directory": (None, "cannot be read"),
 }
 
