@@ -236,11 +236,12 @@ def plot_apex(results: dict[str, CaseResult]):
 
 
 def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
-                     solves: list[dict] | None = None):  # fmt: skip
+                     solves: list[dict] | None = None, start: str = ""):  # fmt: skip
     """IPOPT's objective and infeasibility per iteration; returns (fig, (ax1, ax2)).
 
     ``solves``: tune's records of the solves (``resimulation.limit_refinements``); the
     warm-started re-solves that fit the limit back-off are marked where they start.
+    ``start``: which start of a multi-start tuning this is (the title says it).
     """
     if axes is None:
         fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
@@ -262,7 +263,7 @@ def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
         n += r["iterations"] + 1
     for a in (a1, a2):
         a.grid(alpha=0.3)
-    a1.set_title(f"IPOPT convergence: {status}", fontsize=10)
+    a1.set_title(f"IPOPT convergence: {status}" + (f" ({start})" if start else ""), fontsize=10)
     return a1.figure, (a1, a2)
 
 

@@ -768,8 +768,9 @@ def halton(i: int, n: int) -> np.ndarray:
 def start_points(spec: TuneSpec) -> list[dict[str, float]]:
     """The starts of the solves: the start values, then ``spec.starts - 1`` points of the
     Halton sequence over the box of the bounds, lower + h_i (upper - lower), the same
-    every run (the NLP's own scaling of the variables is linear in the box too)."""
-    names = list(spec.variables)
+    every run (the NLP's own scaling of the variables is linear in the box too).  The
+    dimensions are the variables in the order k_p, k_d, k_i, K_drag, whatever the file's."""
+    names = [SHORT[k] for k in SHORT if SHORT[k] in spec.variables]
     lo = np.array([spec.variables[n][0] for n in names])
     hi = np.array([spec.variables[n][1] for n in names])
     pts = [{n: spec.variables[n][2] for n in names}]
@@ -815,6 +816,18 @@ def rk4_steps(system: HybridSystem, spec: TuneSpec, base: CaseResult, phases: li
 def _key(name: str) -> str:
     """The short name of a tune variable as tune.json writes it (k_p, ..., K_drag)."""
     return _short(name) if name != "K_drag" else name
+
+
+def start_order(criteria: list[float | None]) -> list[int]:
+    """Every start, in the order their solves are tried as the answer: those that converged
+    within the limits by choose_start (the best first, one optimum reached twice in start
+    order), then the others in start order."""
+    left, out = list(criteria), []
+    while any(c is not None for c in left):
+        k = choose_start(left)
+        out.append(k)
+        left[k] = None
+    return out + [k for k in range(len(criteria)) if k not in out]
 
 
 def choose_start(criteria: list[float | None]) -> int:
@@ -910,14 +923,43 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
             continue
         runs.append((p0, *_solve_within_limits(ocp, w0, _log_of_start(ip, k), progress, prob,
                                                spec, t0, t1)))  # fmt: skip
-    best = choose_start([r[2]["criterion"] if r[1] is not None and r[1].success
-                         and within_limits(r[2]) else None for r in runs])  # fmt: skip
-    if runs[best][1] is None:
+    if runs[0][1] is None and all(r[1] is None for r in runs):
         raise TuningError("the roll-out of the start values diverges (non-finite states): "
                           "give other tune.variables.<name>.start values")  # fmt: skip
+    empirical = criterion_of_run(base, t0, t1)
+    if gait:
+        stab0 = stab0 or _stability(prob, start)
+    # the starts in order of their criterion (converged within the limits first); the answer
+    # is the first whose every check holds, else the first one's failure is reported
+    order = start_order([r[2]["criterion"] if r[1] is not None and r[1].success
+                         and within_limits(r[2]) else None for r in runs])  # fmt: skip
+    first = None
+    for k in order:
+        if runs[k][1] is None:
+            continue
+        v = _verdict(ocp, prob, spec, runs[k], t0, t1, stab0 if gait else None, orbit)
+        first = first or (k, v)
+        if not v[0]:
+            best, (msgs, resim, tuned_res, stability) = k, v
+            break
+    else:
+        best, (msgs, resim, tuned_res, stability) = first
     _, sol, peaks, refinements = runs[best]
     starts = [_start_row(k, r, k == best) for k, r in enumerate(runs)]
-    empirical = criterion_of_run(base, t0, t1)
+    ok = not msgs
+    resim["rk4_steps"] = steps
+    resim["lambda_max"] = lam
+    return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
+                       "; ".join(msgs) if msgs else "ok", stability, starts)  # fmt: skip
+
+
+def _verdict(ocp: MultiPhaseOcp, prob: Problem, spec: TuneSpec, run: tuple, t0: float,
+             t1: float, stab0, orbit) -> tuple[list[str], dict, CaseResult, dict | None]:  # fmt: skip
+    """The checks of one start's solve (run = (start values, solution, peaks, refinements)):
+    IPOPT's status, the limits at the nodes and on the fine grid, the re-simulation against
+    the OCP, and with a gait the exact return map (the spectral radius bound).  Returns
+    (what failed, the re-simulation record, the re-simulated run, the stability record)."""
+    _, sol, peaks, refinements = run
     tuned_res = _resimulate(prob, sol.params | criterion_values(spec), t1)
     resim = check_resimulation(ocp, sol, tuned_res, spec, t0, t1 - t0)
     resim["limit_check_dt"] = spec.limit_check_dt
@@ -947,8 +989,7 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
     if not resim["ok"]:
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
     stability = None
-    if gait:
-        stab0 = stab0 or _stability(prob, start)
+    if stab0 is not None:
         stab1 = _stability(prob, sol.params)
         stability = {
             "max_spectral_radius": spec.max_spectral_radius,
@@ -978,11 +1019,7 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
                 msgs.append(f"the tuned closed loop's spectral radius "
                             f"{stab1.data['spectral_radius']:.6g} exceeds max_spectral_radius = {r:g} "
                             "(exact return map)")  # fmt: skip
-    ok = not msgs
-    resim["rk4_steps"] = steps
-    resim["lambda_max"] = lam
-    return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
-                       "; ".join(msgs) if msgs else "ok", stability, starts)  # fmt: skip
+    return msgs, resim, tuned_res, stability
 
 
 def _stability(prob: Problem, gains: dict[str, float]):
@@ -1267,13 +1304,20 @@ def _progress(args):
     return show
 
 
+def _chosen(out: TuneOutcome) -> int:
+    """The index of the start whose solve is the answer (0 for a single start)."""
+    return next((i for i, r in enumerate(out.starts) if r["chosen"]), 0)
+
+
 def _figures(out: TuneOutcome, outdir: Path) -> None:
     import matplotlib.pyplot as plt
 
     from .figures import plot_convergence
 
+    k = _chosen(out)
+    start = f"start {k + 1} of {len(out.starts)}, the chosen one" if len(out.starts) > 1 else ""
     fig, _ = plot_convergence(out.solution.history, out.solution.status,
-                              solves=out.resim.get("limit_refinements"))  # fmt: skip
+                              solves=out.resim.get("limit_refinements"), start=start)  # fmt: skip
     fig.tight_layout()
     atomic_savefig(fig, outdir / "convergence.png")
     plt.close(fig)
@@ -1488,7 +1532,9 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         "infeasibility": sol.infeasibility,
         "wall_time_s": sol.wall_time_s,
         "tuned": {(_short(n) if n != "K_drag" else n): v for n, v in sol.params.items()},
-        "start": {(_short(n) if n != "K_drag" else n): v[2] for n, v in spec.variables.items()},
+        # where the answer's solve started: the start values, or the chosen start's point
+        "start": (out.starts[_chosen(out)]["from"] if out.starts else
+                  {(_short(n) if n != "K_drag" else n): v[2] for n, v in spec.variables.items()}),
         "bounds": {
             (_short(n) if n != "K_drag" else n): [v[0], v[1]] for n, v in spec.variables.items()
         },
@@ -1506,7 +1552,8 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
             "constraints": sol.n_constraints,
             "jacobian_nonzeros": sol.jac_nnz,
         },
-        "ipopt_log": log_path.name,
+        "ipopt_log": (log_path.name if _chosen(out) == 0 else
+                      f"{log_path.stem}.start{_chosen(out) + 1}{log_path.suffix}"),  # the answer's
         "starts": out.starts,  # one row per start (tune.starts), the chosen one marked
         "iterations_all_starts": sum(r.get("iterations", 0) for r in out.starts),
         "ipopt_s_all_starts": sum(r.get("ipopt_s", 0.0) for r in out.starts),

@@ -137,8 +137,11 @@ def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_
     rep = json.loads((out / "tune.json").read_text())
     rows = rep["starts"]
     assert [r["start"] for r in rows] == [1, 2] and sum(r["chosen"] for r in rows) == 1
-    assert rows[0]["from"] == rep["start"]  # the first start is the start values
     chosen = next(r for r in rows if r["chosen"])
+    # tune.json speaks of the chosen start: where it began, its log
+    assert rep["start"] == chosen["from"]
+    k = chosen["start"]
+    assert rep["ipopt_log"] == ("ipopt.log" if k == 1 else f"ipopt.start{k}.log")
     assert chosen["tuned"] == rep["tuned"] and chosen["ok"]
     # (on the limit check's fine grid; the report's on the case's 1 ms grid)
     assert chosen["criterion_sim"] == pytest.approx(rep["criterion_tuned_resimulated"], rel=1e-6)

@@ -53,11 +53,29 @@ def test_start_points_begin_at_the_start_values_and_fill_the_box():
             assert lo < p[n] < hi
     assert len({tuple(p.values()) for p in pts}) == 8  # all different
     assert start_points(spec) == pts  # the same every run
-    # point 1 of the sequence is (1/2, 1/3, 1/5, 1/7) of the box
-    names = list(spec.variables)
+    # point 1 of the sequence is (1/2, 1/3, 1/5, 1/7) of the box, k_p, k_d, k_i, K_drag
+    names = ["wheel.k_p", "wheel.k_d", "wheel.k_i", "K_drag"]
     for d, n in enumerate(names):
         lo, hi, _ = spec.variables[n]
         assert pts[1][n] == pytest.approx(lo + (hi - lo) / (2, 3, 5, 7)[d], rel=1e-14)
+
+
+def test_start_points_do_not_depend_on_the_order_of_the_variables():
+    pf = load_problem(LOCOMOTION, ["tune.starts=5"])
+    spec = parse_tune(pf, str(LOCOMOTION))
+    flipped = dict(reversed(list(spec.variables.items())))
+    assert list(flipped) != list(spec.variables)
+    from dataclasses import replace
+
+    assert start_points(replace(spec, variables=flipped)) == start_points(spec)
+
+
+def test_the_starts_are_tried_best_first():
+    from hopper_opt.tune import start_order
+
+    assert start_order([0.6, 0.55, None, 0.58]) == [1, 3, 0, 2]
+    assert start_order([None, None]) == [0, 1]
+    assert start_order([0.7, 0.7 * (1 + START_TIE / 2), 0.5]) == [2, 0, 1]
 
 
 def test_the_best_converged_start_is_chosen_and_ties_keep_the_first():
