@@ -531,13 +531,18 @@ def check_tune_section(problem_file, src: str, sets: list[str] | None = None) ->
 def parse_tune_of(problem_file, src: str, sets: list[str] | None, case: str | None = None,
                   structural: bool = False, tuning: bool = True) -> TuneSpec:  # fmt: skip
     """parse_tune, with an error in a value that a --set gave (of ``sets``, the last that
-    gave it) named as that --set, not as the problem file's."""
+    gave it) named as that --set, not as the problem file's; so is an error of a whole
+    section (IPOPT refusing the options of tune.ipopt) that a --set gave a value in."""
     try:
         return parse_tune(problem_file, src, case=case, structural=structural, tuning=tuning)
     except ProblemFileError as e:
         for a in reversed(sets or []):
             key = a.split("=", 1)[0].strip()
             if e.path == key or e.path.startswith(key + "."):
+                raise _set_error("--set", key, e.path, e.expected) from None
+        for a in reversed(sets or []):
+            key = a.split("=", 1)[0].strip()
+            if e.path and key.startswith(e.path + "."):
                 raise _set_error("--set", key, e.path, e.expected) from None
         raise
 

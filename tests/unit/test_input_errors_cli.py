@@ -178,7 +178,7 @@ def test_bad_ipopt_options_are_refused_up_front(tmp_path, capsys, no_work, optio
     code = main(["tune", str(STANDING), *SHORT, "--set", f"tune.ipopt.{option}", "--out", str(out)])
     assert code == 2
     line = _one_error(capsys)
-    assert line.startswith(f"error: {STANDING}: tune.ipopt")
+    assert line.startswith("error: --set tune.ipopt.")  # the value came from the --set
     assert all(w in line for w in words), line
     assert not out.exists()
 
