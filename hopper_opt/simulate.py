@@ -475,7 +475,7 @@ class Simulator:
         ``handlers`` map a guard name to a function called after that event;
         it may return parameter overrides (new stride commands) or raise
         StopRun.  The result's stop_reason is 'horizon', 'fall (<guard>) at
-        t = ...', 'chattering: ...', 'diverged ...' (a mechanical state entry beyond
+        t = ...', 'chattering: ...', 'diverged ...' (an entry of system.mechanical beyond
         ``state_limit``, or a non-finite right-hand side), 'integrator failure at t = ...: <why>',
         'interrupted at t = ...' (Ctrl-C: the rows so far are returned) or
         the message of a StopRun.

@@ -727,7 +727,7 @@ def _solve_within_limits(ocp: MultiPhaseOcp, w0, ip: dict, progress, prob: Probl
             "bound_factors": dict(sol.limit_factors), "node_ratios": dict(sol.limits),
             "objective_ocp": sol.objective, "criterion_sim": peaks.get("criterion"),
             "peak_ratios": {n: peaks.get(n) for n in sol.limit_factors}, "within_limits": within,
-            "gains": {_short(n) if n != "K_drag" else n: v for n, v in sol.params.items()},
+            "gains": {_key(n): v for n, v in sol.params.items()},
         })  # fmt: skip
         sols.append((sol, peaks, within and sol.success))
         new = _refined_bounds(sol, peaks) if sol.success and peaks["ok"] else {}
@@ -1509,15 +1509,15 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
     if show is not None:
         print()
     sol = out.solution
-    grad = {_short(n) if n != "K_drag" else n: -sol.multipliers[n] for n in sol.params}
+    grad = {_key(n): -sol.multipliers[n] for n in sol.params}
     active = []
     for n, (lo, hi, _) in spec.variables.items():
         v = sol.params[n]
         tol = 1e-6 * max(1.0, abs(hi - lo))
         if abs(v - lo) <= tol:
-            active.append(f"{_short(n) if n != 'K_drag' else n} = lower bound {lo:g}")
+            active.append(f"{_key(n)} = lower bound {lo:g}")
         if abs(v - hi) <= tol:
-            active.append(f"{_short(n) if n != 'K_drag' else n} = upper bound {hi:g}")
+            active.append(f"{_key(n)} = upper bound {hi:g}")
     for name, ratio in sol.limits.items():
         f = sol.limit_factors.get(name, 1.0)
         if ratio > f * (1 - 1e-4):  # held at its bound there
@@ -1536,12 +1536,12 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         "objective": sol.objective,
         "infeasibility": sol.infeasibility,
         "wall_time_s": sol.wall_time_s,
-        "tuned": {(_short(n) if n != "K_drag" else n): v for n, v in sol.params.items()},
+        "tuned": {_key(n): v for n, v in sol.params.items()},
         # where the answer's solve started: the start values, or the chosen start's point
         "start": (out.starts[_chosen(out)]["from"] if out.starts else
-                  {(_short(n) if n != "K_drag" else n): v[2] for n, v in spec.variables.items()}),
+                  {_key(n): v[2] for n, v in spec.variables.items()}),
         "bounds": {
-            (_short(n) if n != "K_drag" else n): [v[0], v[1]] for n, v in spec.variables.items()
+            _key(n): [v[0], v[1]] for n, v in spec.variables.items()
         },
         "gradient": grad,
         "gradient_note": "d criterion / d value at the solution: minus IPOPT's bound multipliers (zero where no bound is active)",
