@@ -35,8 +35,8 @@ that motor limit:
   gives no motor limit; without the option, or with ``--omega-max none``, no
   limit is applied and ``wheel_speed_within_limit`` is empty).
 
-The Pareto front is the set of points (that reached their horizon) not
-dominated in (``alpha_rms``, ``dbeta_peak``, ``drag_power_mean``), all to be
+The Pareto front is the set of points (that reached their horizon with
+``body_upright``: |alpha| below ``UPRIGHT`` all along) not dominated in (``alpha_rms``, ``dbeta_peak``, ``drag_power_mean``), all to be
 minimised; values within a relative ``PARETO_RTOL`` count as equal, so that
 the integrator's round-off does not decide between equal designs.
 
@@ -88,6 +88,7 @@ SETTLED_STRIDES = 5  # apexes compared (the gait metrics' last five strides)
 SETTLED_REL = 0.01  # the settled wheel speed varies by at most 1 % ...
 SETTLED_FLOOR = 1.0  # rad/s: ... of its mean magnitude, or of 1 rad/s if smaller
 PARETO_OBJECTIVES = ("alpha_rms", "dbeta_peak", "drag_power_mean")
+UPRIGHT = math.pi / 2  # rad: |alpha| (the pendulum: |theta - pi|) below this all along
 PARETO_RTOL = 1e-6  # relative: far above the simulator's round-off (reltol 1e-10)
 TIMING_COLUMNS = ("wall_time_s", "realtime_factor", "point_time_s", "tune_wall_time_s")
 # key path roots a point may set (outputs are switches, not design values)
@@ -104,7 +105,7 @@ TUNE_VARIABLE_OF_KEY = {
 # metric of a run has a column).
 LEAD_COLUMNS = (
     "ok", "stop_reason", "alpha_rms", "alpha_mean_abs_last_2s", "dbeta_peak", "drag_power_mean",
-    "wheel_speed_bounded", "wheel_speed_settled", "wheel_speed_within_limit",
+    "wheel_speed_bounded", "wheel_speed_settled", "wheel_speed_within_limit", "body_upright",
 )  # fmt: skip
 COMMON_METRICS = (
     "t_final", "alpha_final", "alpha_peak", "dbeta_final", "dbeta_drift", "strides", "events",
@@ -359,6 +360,9 @@ def point_row(res, omega_max: float | None) -> dict[str, Any]:
     row["wheel_speed_settled"] = bool(m["ok"] and settled)
     row["wheel_speed_within_limit"] = within
     row["wheel_speed_bounded"] = bool(m["ok"] and settled and within is not False)
+    # the body (the pendulum) within 90 degrees of upright all along: a run that tumbles, as
+    # the thesis's no-wheel baselines do, is no design however low its other objectives
+    row["body_upright"] = bool(m["alpha_peak"] < UPRIGHT)
     return row
 
 
@@ -618,7 +622,8 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
     # the objectives the model has (the pendulum has no drag power), then the rows with them
     objectives = [o for o in PARETO_OBJECTIVES if any(r.get("ok") and value(r, o) for r in rows)]
     usable = [i for i, r in enumerate(rows)
-              if objectives and r.get("ok") and all(value(r, o) for o in objectives)]
+              if objectives and r.get("ok") and r.get("body_upright") is not False
+              and all(value(r, o) for o in objectives)]
     front = []
     if usable:
         pts = np.array([[rows[i][o] for o in objectives] for i in usable])

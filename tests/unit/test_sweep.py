@@ -164,6 +164,24 @@ def test_summary_bounded_ranges_and_front():
     assert s["point_time_s"]["sum"] == pytest.approx(0.6, rel=1e-12)
 
 
+def test_a_tumbling_body_is_not_on_the_front():
+    # with a 2 N m motor the body turns through many revolutions while the wheel stays slow:
+    # low dbeta_peak and drag power, but no design
+    a = parse_vary("tau_sat=2,5,15", "monopod")
+    rows = [
+        {"tau_sat": 2.0, "ok": True, "body_upright": False, "wheel_speed_bounded": True,
+         "alpha_rms": 22.0, "dbeta_peak": 40.0, "drag_power_mean": 50.0},
+        {"tau_sat": 5.0, "ok": True, "body_upright": True, "wheel_speed_bounded": True,
+         "alpha_rms": 0.02, "dbeta_peak": 150.0, "drag_power_mean": 300.0},
+        {"tau_sat": 15.0, "ok": True, "body_upright": True, "wheel_speed_bounded": True,
+         "alpha_rms": 0.01, "dbeta_peak": 180.0, "drag_power_mean": 330.0},
+    ]  # fmt: skip
+    s = summarise([a], rows)
+    assert s["pareto"]["indices"] == [1, 2] and s["pareto"]["bounded_indices"] == [1, 2]
+    # the dominance relation alone would put it there
+    assert 0 in summarise([a], [dict(r, body_upright=True) for r in rows])["pareto"]["indices"]
+
+
 def test_bounded_ranges_are_runs_in_value_order_whatever_the_list_order():
     # a list in another order than its values: 2e-4 and 4e-4 are neighbours in value, and
     # the bounded range is [2e-4, 4e-4] however the list gave them
@@ -243,6 +261,11 @@ def test_metric_columns_hold_every_scalar_metric_of_a_run():
     assert [k for k in row if k not in cols and k not in ("problem", "case")] == []
     assert row["drag_power_mean"] == res.metrics["drag_energy"] / 2.0
     assert row["dbeta_apex_last5_5"] == res.metrics["dbeta_apex_last5"][-1]
+    assert row["body_upright"] is True
+    # without wheel control the body tumbles (the thesis's Fig. 4.15 case): 100 rad in 1 s
+    tumbling = simulate_problem(load_problem(ROOT / "problems/standing.yaml", [
+        "simulation.horizon=1"]).case("no_wheel_control"))  # fmt: skip
+    assert tumbling.ok and point_row(tumbling, None)["body_upright"] is False
     pend = load_problem(ROOT / "problems/pendulum.yaml", ["simulation.horizon=0.2"]).case("pd")
     res = simulate_problem(pend)
     cols = metric_columns(pend)
