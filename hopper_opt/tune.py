@@ -928,7 +928,7 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
             continue
         runs.append((p0, *_solve_within_limits(ocp, w0, _log_of_start(ip, k), progress, prob,
                                                spec, t0, t1)))  # fmt: skip
-    if runs[0][1] is None and all(r[1] is None for r in runs):
+    if all(r[1] is None for r in runs):
         raise TuningError("the roll-out of the start values diverges (non-finite states): "
                           "give other tune.variables.<name>.start values")  # fmt: skip
     empirical = criterion_of_run(base, t0, t1)
