@@ -367,8 +367,8 @@ def tune(problem: HopperProblem | str | Path, *, case: str | None = None, stride
 
     ``strides``/``time`` replace the tune section's horizon, ``starts`` its
     ``starts`` (solves from the start values and from points spread over the
-    bounds; the best is kept), ``ipopt`` adds IPOPT options, the criterion's keys (w_alpha, ..., omega_max, tau_max) set
-    the criterion; other keywords are overrides of the problem (short names or
+    bounds; the best is kept), ``ipopt`` adds IPOPT options, the criterion's
+    keys (w_alpha, ..., omega_max, tau_max) set the criterion; other keywords are overrides of the problem (short names or
     key paths, e.g. ``horizon=1`` for the simulation horizon).  IPOPT prints
     nothing unless ``verbose``.  A failed tuning is returned (``ok`` False,
     ``message`` says why), not raised.

@@ -170,10 +170,8 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
         tau = out["tau_rw"]
         m["tau_rw_final"] = float(tau[-1])
         m["tau_rw_peak"] = float(np.max(np.abs(tau)))
-        # time spent at the motor's limit (controllers.wheel.tau_sat; 0 without one), grid rows
-        sat = problem.controllers["wheel"]["tau_sat"]
-        at_limit = grid & (np.abs(tau) >= sat * (1 - 1e-9)) if sat > 0 else np.zeros_like(grid)
-        m["tau_rw_saturated_time"] = float(np.count_nonzero(at_limit) * problem.simulation.dt)
+        m["tau_rw_saturated_time"] = saturated_time(
+            run, problem.controllers["wheel"]["tau_sat"], problem.simulation.dt)
         m["phase_final"] = run.system.modes[int(run.mode[-1])]
         K = problem.parameters["K_drag"]
         if K > 0:
@@ -184,6 +182,18 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
         m["hip_work"] = float(run.column("W_hip")[-1])
         m.update(contact_metrics(run, problem.simulation.dt))
     return m
+
+
+def saturated_time(run: SimulationResult, tau_sat: float, dt: float,
+                   rows: np.ndarray | None = None) -> float:  # fmt: skip
+    """Time [s] the wheel torque is at the motor's limit (controllers.wheel.tau_sat; 0 without
+    one): the grid rows (of ``rows``, a mask, if given) at |tau_rw| >= tau_sat, times dt."""
+    if not tau_sat > 0:
+        return 0.0
+    at = ~run.is_event & (np.abs(run.outputs()["tau_rw"]) >= tau_sat * (1 - 1e-9))
+    if rows is not None:
+        at &= rows
+    return float(np.count_nonzero(at) * dt)
 
 
 def contact_metrics(run: SimulationResult, dt: float) -> dict[str, float]:

@@ -36,7 +36,8 @@ that motor limit:
   limit is applied and ``wheel_speed_within_limit`` is empty).
 
 The Pareto front is the set of points (that reached their horizon with
-``body_upright``: |alpha| below ``UPRIGHT`` all along) not dominated in (``alpha_rms``, ``dbeta_peak``, ``drag_power_mean``), all to be
+``body_upright``: |alpha| below ``UPRIGHT`` all along) not dominated in
+(``alpha_rms``, ``dbeta_peak``, ``drag_power_mean``), all to be
 minimised; values within a relative ``PARETO_RTOL`` count as equal, so that
 the integrator's round-off does not decide between equal designs.
 
@@ -111,7 +112,8 @@ COMMON_METRICS = (
     "t_final", "alpha_final", "alpha_peak", "dbeta_final", "dbeta_drift", "strides", "events",
 )  # fmt: skip
 MONOPOD_METRICS = (
-    "tau_rw_final", "tau_rw_peak", "tau_rw_saturated_time", "phase_final", "dbeta_drag_equilibrium", "energy_final",
+    "tau_rw_final", "tau_rw_peak", "tau_rw_saturated_time", "phase_final",
+    "dbeta_drag_equilibrium", "energy_final",
     "drag_energy", "hip_work", "ground_pull_peak", "ground_pull_time", "toe_below_ground_peak",
 )  # fmt: skip
 PENDULUM_METRICS = ("tau_final", "tau_peak")

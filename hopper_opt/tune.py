@@ -63,6 +63,7 @@ from .runner import (
     CaseResult,
     laws_of,
     parameter_values,
+    saturated_time,
     simulate_problem,
     uninterrupted,
 )
@@ -1637,8 +1638,8 @@ def tuned_on_another_case(path: Path, tuned: TunedGains, sets: list[str], case: 
     """Whether ``case`` of the problem file at ``path`` with ``sets`` is another system
     than the one the gains were tuned on (the file with the tuning's recorded --set
     overrides): other parameters, initial state, controllers (the wheel's gains
-    aside: its saturation counts) or disturbance, and with ``tuning`` also another tuning (the validated tune
-    section).  The same values count as the same, however written."""
+    aside: its saturation counts) or disturbance, and with ``tuning`` also another
+    tuning (the validated tune section).  The same values count as the same, however written."""
     if list(tuned.sets) == list(sets):
         return False
     try:
@@ -1863,7 +1864,7 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
         "tau_rw_peak": crit["tau_rw_peak"],
         # the motor's limit (controllers.wheel.tau_sat, 0: none) and the time at it
         "tau_sat": w["tau_sat"],
-        "tau_rw_saturated_time": _saturated_time(run, w["tau_sat"], sel, prob.simulation.dt),
+        "tau_rw_saturated_time": saturated_time(run, w["tau_sat"], prob.simulation.dt, sel),
         "drag_energy": e_drag,
         "drag_energy_per_stride": e_drag / n_str if n_str else None,
         "omega_max": spec.omega_max,
@@ -1901,15 +1902,6 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
             float(np.polyfit(run.t[sel][-1000:], d[-1000:], 1)[0]) if d.size > 2 else 0.0
         )
     return out
-
-
-def _saturated_time(run, tau_sat: float, sel: np.ndarray, dt: float) -> float:
-    """Time [s] the wheel torque is at the motor's limit on the grid rows of ``sel`` (0
-    without a limit): runner.compute_metrics' tau_rw_saturated_time over a part of the run."""
-    if not tau_sat > 0:
-        return 0.0
-    at = sel & ~run.is_event & (np.abs(run.outputs()["tau_rw"]) >= tau_sat * (1 - 1e-9))
-    return float(np.count_nonzero(at) * dt)
 
 
 def compare_table(report: dict, spec: TuneSpec) -> str:
