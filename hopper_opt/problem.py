@@ -580,8 +580,12 @@ def load_problem(path: str | Path, sets: list[str] | None = None,
     Raises ProblemFileError (and nothing else) for any bad input.
     """
     path = Path(path)
-    src = str(path)
-    text = read_input(path)
+    return problem_from_text(read_input(path), str(path), sets, case)
+
+
+def problem_from_text(text: str, src: str, sets: list[str] | None = None,
+                      case: str | None = None) -> ProblemFile:  # fmt: skip
+    """:func:`load_problem` on the text of a problem file already read (``src`` names it)."""
     if len(text) > MAX_BYTES:
         raise _err(src, "", f"is {len(text)} characters long; a problem file may have "
                    f"{MAX_BYTES:.0e}")  # fmt: skip

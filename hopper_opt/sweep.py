@@ -69,15 +69,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from .errors import HopperOptError, ProblemFileError
 from .problem import (
     Problem,
     ProblemFile,
-    load_problem,
     load_yaml,
     parse_set,
+    problem_from_text,
     read_input,
     resolve,
 )
@@ -381,7 +380,7 @@ def run_point(task: PointTask) -> dict[str, Any]:
     from .runner import simulate_problem, uninterrupted
 
     t_start = time.perf_counter()
-    pf = resolve(yaml.safe_load(task.text), task.source, parse_set(list(task.sets)))
+    pf = resolve(load_yaml(task.text, task.source), task.source, parse_set(list(task.sets)))
     prob = pf.cases[task.case]
     row: dict[str, Any] = {}
     if task.mode == "tune":
@@ -821,36 +820,37 @@ def case_values(prob: Problem, mode: str, drop: list[str]) -> dict[str, Any]:
     return json.loads(json.dumps(vals, default=str))
 
 
-def _choose_case(pf: ProblemFile, case: str | None) -> str:
-    if case is not None:
-        return pf.case(case).case
-    first = next(iter(pf.cases.values()))
-    tcase = first.tune.get("case") if isinstance(first.tune, dict) else None
-    if isinstance(tcase, str) and tcase in pf.cases:
-        return tcase
-    if len(pf.cases) == 1:
-        return next(iter(pf.cases))
-    raise _bad(pf.source, f"has {len(pf.cases)} cases and no tune.case: give --case, one of "
-               f"{', '.join(pf.cases)}")  # fmt: skip
-
-
-def _case_of_text(path: Path) -> str | None:
-    """The case a sweep without --case works on, as the file's text gives it (tune.case, else
-    the only case), so that an error every case shares is named in it; None if the text
-    does not say (the loader's error about the file then comes first)."""
-    try:
-        data = load_yaml(read_input(path), str(path))
-    except ProblemFileError:
-        return None
-    cases = data.get("cases") if isinstance(data, dict) else None
-    if not isinstance(cases, dict):
-        return None
-    tune = data.get("tune")
+def _default_case(cases: dict, tune: Any) -> str | None:
+    """The case a command without --case works on: the tune section's case if it names one
+    of ``cases``, else the only case; None if neither says."""
     tcase = tune.get("case") if isinstance(tune, dict) else None
     if isinstance(tcase, str) and tcase in cases:
         return tcase
     only = next(iter(cases)) if len(cases) == 1 else None
     return only if isinstance(only, str) else None
+
+
+def _choose_case(pf: ProblemFile, case: str | None) -> str:
+    if case is not None:
+        return pf.case(case).case
+    chosen = _default_case(pf.cases, next(iter(pf.cases.values())).tune)
+    if chosen is not None:
+        return chosen
+    raise _bad(pf.source, f"has {len(pf.cases)} cases and no tune.case: give --case, one of "
+               f"{', '.join(pf.cases)}")  # fmt: skip
+
+
+def _case_of_text(text: str, src: str) -> str | None:
+    """The case a sweep without --case works on, as the file's text gives it (the rule of
+    :func:`_choose_case` on the raw document), so that an error every case shares is named
+    in it; None if the text does not say (the loader's error about the file then comes
+    first)."""
+    try:
+        data = load_yaml(text, src)
+    except ProblemFileError:
+        return None
+    cases = data.get("cases") if isinstance(data, dict) else None
+    return _default_case(cases, data.get("tune")) if isinstance(cases, dict) else None
 
 
 def plan_sweep(args) -> SweepPlan:
@@ -861,10 +861,11 @@ def plan_sweep(args) -> SweepPlan:
     sets = list(getattr(args, "set", None) or [])
     from .tune import check_tune_section
 
-    pf = load_problem(path, sets, case=getattr(args, "case", None) or _case_of_text(path))
     src = str(path)
+    text = read_input(path)  # read once: the points and the workers use what was validated
+    pf = problem_from_text(text, src, sets,
+                           case=getattr(args, "case", None) or _case_of_text(text, src))  # fmt: skip
     check_tune_section(pf, src, sets)
-    text = read_input(path)
     case = _choose_case(pf, getattr(args, "case", None))
     prob = pf.cases[case]
     mode = "tune" if getattr(args, "tune", False) else "simulate"
@@ -895,7 +896,7 @@ def plan_sweep(args) -> SweepPlan:
         if names and set(names) <= set(held):
             raise _bad("--vary", f"every tune variable ({', '.join(names)}) is varied: nothing "
                        "is left to tune (simulate instead, without --tune)")  # fmt: skip
-    data = yaml.safe_load(text)
+    data = load_yaml(text, src)
     for p in points:
         point_sets = [axes[k].assignments[i] for k, i in enumerate(p)]
         try:

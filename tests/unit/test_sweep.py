@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from hopper_opt.cli import main
 from hopper_opt.errors import ProblemFileError
@@ -418,6 +419,27 @@ def test_the_case_is_given_or_tune_case_or_the_only_one(tmp_path, capsys):
     assert _choose_case(load_problem(LOCOMOTION), None) == "drag_pid"  # tune.case
     assert _choose_case(load_problem(LOCOMOTION), "rw_pd") == "rw_pd"
     assert _choose_case(load_problem(ROOT / "tests/data/good_minimal.yaml"), None) == "default"
+
+
+def test_the_raw_text_names_the_case_the_loaded_file_does(tmp_path):
+    # _case_of_text (before validation, to place a shared error) and _choose_case (after it)
+    # are one rule: on every problem file they agree, or the text says nothing
+    from hopper_opt.sweep import _case_of_text, _choose_case
+
+    files = sorted((ROOT / "problems").glob("*.yaml")) + [ROOT / "tests/data/good_minimal.yaml"]
+    for path in files:
+        text = path.read_text(encoding="utf-8")
+        pf = load_problem(path)
+        try:
+            chosen = _choose_case(pf, None)
+        except Exception:
+            chosen = None
+        # a file without a cases section has one case, "default", that its text does not name
+        expected = chosen if "cases" in yaml.safe_load(text) else None
+        assert _case_of_text(text, str(path)) == expected, path.name
+    assert _case_of_text("cases: [", "broken.yaml") is None  # not YAML: the loader says so
+    assert _case_of_text("cases: {a: {}, b: {}}\ntune: {case: c}", "x.yaml") is None
+    assert _case_of_text("cases: {a: {}, b: {}}\ntune: {case: b}", "x.yaml") == "b"
 
 
 def test_an_error_every_case_shares_is_named_in_the_swept_case(tmp_path, capsys):
