@@ -74,7 +74,9 @@ def _read_csv(path: Path, needed: tuple[str, ...], text_cols: tuple[str, ...] = 
             vals = []
             for ln, r in enumerate(body, start=2):
                 if len(r) != len(header):
-                    raise ProblemFileError(src, f"line {ln}", f"has {len(r)} fields, the header {len(header)}")
+                    raise ProblemFileError(
+                        src, f"line {ln}", f"has {len(r)} fields, the header {len(header)}"
+                    )
                 vals.append(r[idx[c]])
             out[c] = np.array(vals, dtype=object)
             continue
@@ -83,7 +85,9 @@ def _read_csv(path: Path, needed: tuple[str, ...], text_cols: tuple[str, ...] = 
         col = np.empty(len(body))
         for ln, r in enumerate(body, start=2):
             if len(r) != len(header):
-                raise ProblemFileError(src, f"line {ln}", f"has {len(r)} fields, the header {len(header)}")
+                raise ProblemFileError(
+                    src, f"line {ln}", f"has {len(r)} fields, the header {len(header)}"
+                )
             try:
                 col[ln - 2] = float(r[idx[c]])
             except ValueError:
@@ -164,7 +168,9 @@ def _count(n: int | float) -> str:
     return str(n) if isinstance(n, int) and n < 10**9 else f"{float(n):.3g}"
 
 
-def frame_times(t0: float, t1: float, fps: int, speed: float, max_frames: int = MAX_FRAMES) -> np.ndarray:
+def frame_times(
+    t0: float, t1: float, fps: int, speed: float, max_frames: int = MAX_FRAMES
+) -> np.ndarray:
     """Simulated times of the frames: every speed/fps seconds from t0 to t1;
     ValueError for more than ``max_frames``."""
     n = frame_count(t0, t1, fps, speed)
@@ -220,7 +226,9 @@ def _monopod_frames(fig, ax, tr, ev, sizes, times, rows):
     (mark,) = ax.plot([], [], color="tab:red", lw=1.3, zorder=4)
     (spring,) = ax.plot([], [], color="tab:blue", lw=1.2, zorder=2)
     (toe,) = ax.plot([], [], "o", color="tab:blue", ms=4, zorder=3)
-    label = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=8, family="monospace")
+    label = ax.text(
+        0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=8, family="monospace"
+    )
     # the camera moves: no x ticks (the ground's hatch shows the motion, the text y_b)
     ax.set_xticks([])
     ax.set_ylabel("z [m]", fontsize=8)
@@ -238,7 +246,9 @@ def _monopod_frames(fig, ax, tr, ev, sizes, times, rows):
         box.set_data(pts[:, 0], pts[:, 1])
         wheel.center = (yb[i], zb[i])
         ang = alpha[i] + beta[i]
-        mark.set_data([yb[i], yb[i] + 0.5 * r * math.cos(ang)], [zb[i], zb[i] + 0.5 * r * math.sin(ang)])
+        mark.set_data(
+            [yb[i], yb[i] + 0.5 * r * math.cos(ang)], [zb[i], zb[i] + 0.5 * r * math.sin(ang)]
+        )
         spring.set_data(*_spring(yb[i], zb[i], yt[i], zt[i], amp))
         toe.set_data([yt[i]], [zt[i]])
         ax.set_xlim(yb[i] - width / 2, yb[i] + width / 2)
@@ -270,7 +280,16 @@ def _pendulum_frames(fig, ax, tr, sizes, times, rows):
     ax.add_patch(wheel)
     (mark,) = ax.plot([], [], color="tab:red", lw=1.5, zorder=3)
     ax.plot([0], [0], "o", color="k", ms=4, zorder=4)
-    label = ax.text(0.98, 0.04, "", transform=ax.transAxes, va="bottom", ha="right", fontsize=8, family="monospace")
+    label = ax.text(
+        0.98,
+        0.04,
+        "",
+        transform=ax.transAxes,
+        va="bottom",
+        ha="right",
+        fontsize=8,
+        family="monospace",
+    )
     ax.set_xlabel("y [m]", fontsize=8)
     ax.set_ylabel("z [m]", fontsize=8)
     ax.tick_params(labelsize=7)
@@ -302,9 +321,13 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
         raise ProblemFileError(str(folder), "", "is not a folder (expected a case folder written "
                                "by hopper-opt simulate, e.g. results/standing/reaction_wheel)")  # fmt: skip
     if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= 100:
-        raise ProblemFileError("--fps", "", f"expected a whole number of frames per second from 1 to 100, got {fps!r}")
+        raise ProblemFileError(
+            "--fps", "", f"expected a whole number of frames per second from 1 to 100, got {fps!r}"
+        )
     if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-        raise ProblemFileError("--speed", "", f"expected a positive playback speed (1 = real time), got {speed!r}")
+        raise ProblemFileError(
+            "--speed", "", f"expected a positive playback speed (1 = real time), got {speed!r}"
+        )
     tpath = folder / "trajectory.csv"
     try:
         with open(tpath, encoding="utf-8") as fh:
@@ -313,7 +336,9 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
         raise ProblemFileError(str(tpath), "", "no such file (expected a case folder written by "
                                "hopper-opt simulate with outputs.trajectory true)") from None  # fmt: skip
     except (OSError, UnicodeDecodeError) as e:
-        raise ProblemFileError(str(tpath), "", f"cannot be read ({e.__class__.__name__}: {e})") from None
+        raise ProblemFileError(
+            str(tpath), "", f"cannot be read ({e.__class__.__name__}: {e})"
+        ) from None
     model = "monopod" if "y_b" in header else "pendulum"
     if model == "monopod":
         tr = _read_csv(tpath, MONOPOD_NEEDED, text_cols=("phase",))
@@ -354,7 +379,9 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
         else:
             draw = _pendulum_frames(fig, ax, tr, sizes, times, rows)
         ax.set_title(f"{folder.parent.name}/{folder.name}  ({speed:g} x real time)", fontsize=8)
-        fig.subplots_adjust(left=0.12, right=0.98, bottom=0.14 if model == "pendulum" else 0.04, top=0.92)
+        fig.subplots_adjust(
+            left=0.12, right=0.98, bottom=0.14 if model == "pendulum" else 0.04, top=0.92
+        )
         out = Path(out)
         with atomic_path(out, ".gif") as tmp:
             writer = PillowWriter(fps=fps)

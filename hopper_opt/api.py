@@ -139,7 +139,14 @@ class HopperProblem:
 
     def __getattr__(self, name: str) -> Any:
         # only for names the dataclass does not have (and never while it is built)
-        if name.startswith("_") or name in ("path", "case", "sets", "problem", "file", "case_given"):
+        if name.startswith("_") or name in (
+            "path",
+            "case",
+            "sets",
+            "problem",
+            "file",
+            "case_given",
+        ):
             raise AttributeError(name)
         return getattr(self.problem, name)
 
@@ -261,8 +268,12 @@ def simulate(problem: HopperProblem | Problem | str | Path, **values: Any) -> Si
     """Simulate a case (a loaded problem, or a file's first case), with overrides."""
     if values:
         if isinstance(problem, Problem):
-            raise ProblemFileError("api", "simulate", "overrides need a problem from hopper_opt.api.load")
-        problem = (problem if isinstance(problem, HopperProblem) else load(problem)).with_values(**values)
+            raise ProblemFileError(
+                "api", "simulate", "overrides need a problem from hopper_opt.api.load"
+            )
+        problem = (problem if isinstance(problem, HopperProblem) else load(problem)).with_values(
+            **values
+        )
     return Simulation(simulate_problem(_as_problem(problem)))
 
 
@@ -330,7 +341,9 @@ class Tuning:
         from .results import atomic_write_text
 
         if not self.ok:
-            raise ProblemFileError(str(path), "", f"not written: the tuning failed ({self.message})")
+            raise ProblemFileError(
+                str(path), "", f"not written: the tuning failed ({self.message})"
+            )
         atomic_write_text(Path(path), self.tuned_yaml())
         return Path(path)
 
@@ -466,7 +479,9 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
             raise ProblemFileError("api", "tuned", f"tuned for problem {tuned.problem.file.name!r}, "
                                    f"not {base.file.name!r}")  # fmt: skip
         if case is not None and case != tuned.spec.case:
-            raise ProblemFileError("api", "case", f"tuned for case {tuned.spec.case!r}, not {case!r}")
+            raise ProblemFileError(
+                "api", "case", f"tuned for case {tuned.spec.case!r}, not {case!r}"
+            )
         if base.path.resolve() == tuned.problem.path.resolve():
             spec = tuned.spec  # the tuning's own horizon and criterion
         gains = _sets("monopod", tuned.tuned)
@@ -474,7 +489,9 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
     elif isinstance(tuned, dict):
         bad = [k for k in tuned if k not in T.SHORT]
         if bad:
-            raise ProblemFileError("api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}")
+            raise ProblemFileError(
+                "api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}"
+            )
         gains = _sets("monopod", tuned)
     else:
         tg = T.read_tuned(Path(tuned))  # ProblemFileError naming the file for a bad one

@@ -172,8 +172,9 @@ def _with_tol(prob, tol: float):
 
 
 def _with_config(prob, stiff_modes: tuple[str, ...], window: int | None, compile: bool = True):
-    return _with_sim(prob, stiff_modes=stiff_modes, window=window or prob.simulation.window,
-                     compile=compile)
+    return _with_sim(
+        prob, stiff_modes=stiff_modes, window=window or prob.simulation.window, compile=compile
+    )
 
 
 def _with_dt(prob, dt: float):
@@ -219,10 +220,18 @@ def machine_info() -> dict[str, Any]:
         import subprocess
 
         root = str(_root())
-        git["commit"] = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True,
-                                       text=True, timeout=10).stdout.strip() or None
-        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "hopper_opt", "problems"],
-                               capture_output=True, text=True, timeout=10).stdout.split("\n")
+        git["commit"] = (
+            subprocess.run(
+                ["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+            ).stdout.strip()
+            or None
+        )
+        dirty = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--", "hopper_opt", "problems"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.split("\n")
         git["modified"] = sorted(x[3:] for x in dirty if x.strip())
     except (OSError, subprocess.SubprocessError):
         pass
@@ -333,7 +342,9 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
             prob = _with_sim(prob, horizon=min(cfg.sim_horizon, prob.simulation.horizon))
         T = prob.simulation.horizon
         label_case = f"{fname}/{case}"
-        say(f"simulation {label_case}: reference (event simulator at {cfg.ref_tol:g}) and its check")
+        say(
+            f"simulation {label_case}: reference (event simulator at {cfg.ref_tol:g}) and its check"
+        )
         ref = simulate_problem(_with_tol(prob, cfg.ref_tol))
         x_ref = _hopper_final(ref)
         val = validate_peer(prob, ref, cfg.ref_tol)
@@ -341,8 +352,11 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
         # rosenbrock in stance at the same tolerance: a second integrator of the same model
         ros = simulate_problem(_with_config(_with_tol(prob, cfg.ref_tol), ("stance",), None))
         val["rosenbrock_stance_final_state_agreement"] = (
-            final_error(_hopper_final(ros), x_ref) if ros.ok else math.inf)
-        val["rosenbrock_stance_events_same"] = _events_match(_hopper_events(ref), _hopper_events(ros))[0]
+            final_error(_hopper_final(ros), x_ref) if ros.ok else math.inf
+        )
+        val["rosenbrock_stance_events_same"] = _events_match(
+            _hopper_events(ref), _hopper_events(ros)
+        )[0]
         validation.append(val)
         floor = val["final_state_agreement"]
         hop = []
@@ -369,7 +383,9 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
             for tol in cfg.peer_tols:
                 first, nwarn = _run_peer(prob, meth, tol)
                 n = cfg.repeats if first.wall_time_s < cfg.slow_s else cfg.slow_repeats
-                walls = [first.wall_time_s] + [_run_peer(prob, meth, tol)[0].wall_time_s for _ in range(n - 1)]
+                walls = [first.wall_time_s] + [
+                    _run_peer(prob, meth, tol)[0].wall_time_s for _ in range(n - 1)
+                ]
                 same, dt_max = _events_match(_hopper_events(ref), first.events)
                 rec = {
                     "case": label_case, "impl": "solve_ivp", "method": meth, "tolerance": tol,
@@ -441,7 +457,11 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
 
 
 STATS_RHS = ("t_wall_rhsF",)
-STATS_EVENTS = ("t_wall_zeroF", "t_wall_fwd1_zeroF", "t_wall_jumpF")  # guards, their slopes, transitions
+STATS_EVENTS = (
+    "t_wall_zeroF",
+    "t_wall_fwd1_zeroF",
+    "t_wall_jumpF",
+)  # guards, their slopes, transitions
 STATS_JAC = ("t_wall_jacF",)  # rosenbrock's Jacobian
 
 
@@ -452,7 +472,9 @@ class _TimedMode:
 
     def __init__(self, mi):
         self.mi, self.orig = mi, mi.call
-        self.acc = dict.fromkeys(("calls", "wall_s", "rhs_s", "events_s", "jac_s", "steps", "rhs_evals"), 0.0)
+        self.acc = dict.fromkeys(
+            ("calls", "wall_s", "rhs_s", "events_s", "jac_s", "steps", "rhs_evals"), 0.0
+        )
         self.last = self._timers()
 
     def _timers(self) -> dict[str, float]:
@@ -495,8 +517,16 @@ def _time_split(prob) -> dict[str, Any]:
     return split
 
 
-INTERPRETED_KEYS = ("wall_s", "integrator_s", "integrator_rhs_s", "integrator_events_s",
-                    "integrator_jacobian_s", "integrator_other_s", "gait_planner_s", "python_loop_s")
+INTERPRETED_KEYS = (
+    "wall_s",
+    "integrator_s",
+    "integrator_rhs_s",
+    "integrator_events_s",
+    "integrator_jacobian_s",
+    "integrator_other_s",
+    "gait_planner_s",
+    "python_loop_s",
+)
 
 
 def _time_split_once(prob) -> dict[str, Any]:
@@ -542,7 +572,9 @@ def _time_split_once(prob) -> dict[str, Any]:
         "integrator_other_s": acc["wall_s"] - acc["rhs_s"] - acc["events_s"] - acc["jac_s"],
         "steps": int(acc["steps"]),
         "rhs_evals": int(acc["rhs_evals"]),
-        "integrated_entries": {sim.system.modes[k]: int(mi.z0.size) for k, mi in sim._modes.items()},
+        "integrated_entries": {
+            sim.system.modes[k]: int(mi.z0.size) for k, mi in sim._modes.items()
+        },
         "gait_planner_s": planner[0],
         "gait_planner_calls": planner[1],
         "python_loop_s": wall - acc["wall_s"] - planner[0],
@@ -580,10 +612,15 @@ def _lambda_max(res, samples: int = 200) -> float:
 
     sysm = res.run.system
     idx = [sysm.state_names.index(n) for n in PEER_STATES]
-    J = {m: ca.Function("J", [sysm.X, sysm.P], [ca.jacobian(sysm.rhs[m], sysm.X)]) for m in sysm.modes}
+    J = {
+        m: ca.Function("J", [sysm.X, sysm.P], [ca.jacobian(sysm.rhs[m], sysm.X)])
+        for m in sysm.modes
+    }
     lam = 0.0
     for r in np.linspace(0, len(res.run.t) - 1, samples).astype(int):
-        A = np.asarray(J[sysm.modes[int(res.run.mode[r])]](res.run.X[r], res.run.P[r]))[np.ix_(idx, idx)]
+        A = np.asarray(J[sysm.modes[int(res.run.mode[r])]](res.run.X[r], res.run.P[r]))[
+            np.ix_(idx, idx)
+        ]
         lam = max(lam, float(np.max(np.abs(np.linalg.eigvals(A)))))
     return lam
 
@@ -623,7 +660,10 @@ def simulation_profile(cfg: BenchConfig) -> dict[str, Any]:
             # the tolerance is set by stability (stiffness), not accuracy
             # (counted interpreted: a compiled integrator keeps no statistics, and its steps are
             # the same; compiling these two tolerances only to count would be wasted)
-            for key, tol in (("steps_at_loosest_tol", cfg.hopper_tols[0]), ("steps_at_tightest_tol", cfg.hopper_tols[-1])):
+            for key, tol in (
+                ("steps_at_loosest_tol", cfg.hopper_tols[0]),
+                ("steps_at_tightest_tol", cfg.hopper_tols[-1]),
+            ):
                 q = _with_sim(_with_tol(q0, tol), compile=False)
                 simulate_problem(q)
                 split[key] = [tol, _time_split_once(q)["steps"]]
@@ -656,7 +696,10 @@ def _tune_setup(cfg: BenchConfig, log_dir: Path):
     if cfg.tune_strides is not None:
         spec = dataclasses.replace(spec, strides=cfg.tune_strides)
     if cfg.tune_horizon is not None:
-        cases = {k: _with_sim(v, horizon=min(cfg.tune_horizon, v.simulation.horizon)) for k, v in pf.cases.items()}
+        cases = {
+            k: _with_sim(v, horizon=min(cfg.tune_horizon, v.simulation.horizon))
+            for k, v in pf.cases.items()
+        }
         pf = dataclasses.replace(pf, cases=cases)
     return pf, spec
 
@@ -682,7 +725,9 @@ def parse_ipopt_timing(text: str) -> dict[str, float]:
         "LinearSystemBackSolve": "back_solve_s", "OverallAlgorithm": "overall_s",
     }  # fmt: skip
     for name, key in keys.items():
-        m = re.search(re.escape(name) + r"\.*:\s*[0-9.]+ \(sys:\s*[0-9.]+ wall:\s*([0-9.]+)\)", text)
+        m = re.search(
+            re.escape(name) + r"\.*:\s*[0-9.]+ \(sys:\s*[0-9.]+ wall:\s*([0-9.]+)\)", text
+        )
         if m:
             out[key] = float(m.group(1))
     return out
@@ -706,7 +751,9 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
     t_end = stamps[-1] if stamps else total
     # the wall time of every iterate, as it happened (the solves that fit the limit
     # back-off, and the fine-grid checks between them, included)
-    iter_t = list(stamps) if len(stamps) == len(hist["objective"]) else [t_end] * len(hist["objective"])
+    iter_t = (
+        list(stamps) if len(stamps) == len(hist["objective"]) else [t_end] * len(hist["objective"])
+    )
     setup = stamps[0] if stamps else total
     solves = solve_times(out.resim.get("limit_refinements", []), iter_t, total)
     try:
@@ -755,7 +802,11 @@ def hopper_time_to(h: dict[str, Any], value: float) -> float | None:
     first solve whose re-simulation is within the stated limits (fine grid) and at
     or below the value was known, else its total time if its answer is."""
     for r in h.get("solves", []):
-        if r["within_limits"] and r["criterion_sim"] is not None and r["criterion_sim"] <= value * (1 + MATCH_RTOL):
+        if (
+            r["within_limits"]
+            and r["criterion_sim"] is not None
+            and r["criterion_sim"] <= value * (1 + MATCH_RTOL)
+        ):
             return r["known_at_s"]
     if h["criterion_sim"] <= value * (1 + MATCH_RTOL):
         return h["total_s"]
@@ -794,7 +845,9 @@ class _BlackBox:
         if not res.ok:
             return FAILED, math.nan, False, {}
         c = criterion_of_run(res, self.t0, self.t1)
-        viol = max(0.0, c["dbeta_peak"] / self.omega_max - 1) + max(0.0, c["tau_rw_peak"] / self.tau_max - 1)
+        viol = max(0.0, c["dbeta_peak"] / self.omega_max - 1) + max(
+            0.0, c["tau_rw_peak"] / self.tau_max - 1
+        )
         return c["criterion"] + PENALTY * viol, c["criterion"], viol == 0.0, c
 
     def __call__(self, u) -> float:
@@ -806,7 +859,9 @@ class _BlackBox:
         return f
 
 
-def fine_check(prob, spec, gains: dict[str, float], t0: float, t1: float, dt: float) -> dict[str, Any]:
+def fine_check(
+    prob, spec, gains: dict[str, float], t0: float, t1: float, dt: float
+) -> dict[str, Any]:
     """The criterion and the peak |beta'|, |tau_rw| over [t0, t1] on an output grid of dt
     (the continuous-time peaks to ~1e-7 relative at 1e-5 s, measured), at the problem's
     tolerance: tune.limit_peaks, the tuner's own check."""
@@ -935,8 +990,12 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
             say(f"  best {r['best_criterion']} after {_fmt(r['time_s'])} s ({r['evaluations']} evaluations, "
                 f"{r['total_s']:.1f} s); hopper-opt reaches it after {_fmt(tm)} s")  # fmt: skip
             rows.append(r)
-    diagnostics = _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin)
-    hopper_trace = [[t, f, inf] for t, f, inf in zip(h["iter_time_s"], h["objective"], h["infeasibility"])]
+    diagnostics = _tune_diagnostics(
+        cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin
+    )
+    hopper_trace = [
+        [t, f, inf] for t, f, inf in zip(h["iter_time_s"], h["objective"], h["infeasibility"])
+    ]
     empirical = criterion_of_run(base, t0, t1)["criterion"]
     return {
         "problem": "problems/locomotion.yaml",
@@ -986,7 +1045,9 @@ def _tune_with_margin(pf, spec, log: Path, margin: float) -> dict[str, Any]:
         tune_mod.OcpOptions = orig
 
 
-def _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin) -> list[dict]:
+def _tune_diagnostics(
+    cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t1, margin
+) -> list[dict]:
     """How the tuner's optimum depends on where it starts (not hopper-opt configurations):
     IPOPT restarted from the best black-box optimum; no initial back-off below the
     limits (the fitted one then comes from above)."""
@@ -996,7 +1057,9 @@ def _tune_diagnostics(cfg, say, tmp, pf, spec, prob, h, hopper_fine, rows, t0, t
     if ok:
         bb = min(ok, key=lambda r: r["best_criterion"])
         g = bb["best_gains"]
-        sp = dataclasses.replace(spec, variables={n: (v[0], v[1], g[n]) for n, v in spec.variables.items()})
+        sp = dataclasses.replace(
+            spec, variables={n: (v[0], v[1], g[n]) for n, v in spec.variables.items()}
+        )
         runs.append(("restart", f"IPOPT started from {bb['method']}'s optimum", sp, margin))
     runs.append(("no_margin", "no initial back-off (the fit starts above the limits)", spec, 0.0))
     for key, desc, sp, m in [r for r in runs if r[0] in cfg.tune_diagnostics]:
@@ -1041,7 +1104,9 @@ def bench_scaling(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
             "status": h["status"], "ok": h["ok"], "criterion_sim": h["criterion_sim"],
             "ipopt_timing": h["ipopt_timing"],
         })  # fmt: skip
-        say(f"  {h['iterations']} iterations, {h['ipopt_s']:.2f} s, {rows[-1]['per_iteration_s']:.4f} s/iteration")
+        say(
+            f"  {h['iterations']} iterations, {h['ipopt_s']:.2f} s, {rows[-1]['per_iteration_s']:.4f} s/iteration"
+        )
     s = np.array([r["strides"] for r in rows], float)
     p = np.array([r["per_iteration_s"] for r in rows], float)
     slope = float(np.polyfit(np.log(s), np.log(p), 1)[0]) if len(rows) >= 2 else None
@@ -1112,7 +1177,9 @@ def assess(sim, tun, sca) -> list[dict[str, Any]]:
 def _config_medians(rows: list[dict]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for r in rows:
-        out.setdefault(r["case"], {})[r.get("config", "erk")] = r.get("config_median_speedup") or 0.0
+        out.setdefault(r["case"], {})[r.get("config", "erk")] = (
+            r.get("config_median_speedup") or 0.0
+        )
     return out
 
 
@@ -1125,7 +1192,12 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 def report_md(data: dict[str, Any]) -> str:
     from .tune import LIMIT_GAP
 
-    m, sim, tun, sca = data["machine"], data["simulation_detail"], data["tuning"], data["scaling_detail"]
+    m, sim, tun, sca = (
+        data["machine"],
+        data["simulation_detail"],
+        data["tuning"],
+        data["scaling_detail"],
+    )
     L = [
         "# hopper-opt benchmarks",
         "",
@@ -1137,8 +1209,12 @@ def report_md(data: dict[str, Any]) -> str:
         f"{', '.join(f'{x:.2f}' for x in m['load_average_at_start'] or [])}.  The machine is shared: "
         "speeds are compared as ratios measured in the same run.  Code: commit "
         f"{(m.get('git') or {}).get('commit') or '?'}"
-        + (f", with uncommitted changes in {', '.join((m.get('git') or {}).get('modified'))}"
-           if (m.get("git") or {}).get("modified") else "") + ".",
+        + (
+            f", with uncommitted changes in {', '.join((m.get('git') or {}).get('modified'))}"
+            if (m.get("git") or {}).get("modified")
+            else ""
+        )
+        + ".",
         "",
         "## Targets",
         "",
@@ -1154,9 +1230,11 @@ def report_md(data: dict[str, Any]) -> str:
         "simulator (erk) at 1e-12.  For each hopper-opt configuration and tolerance, the fastest "
         "solve_ivp configuration whose error is at most max(hopper-opt's error, the error floor), the "
         "floor being how far the two 1e-12 references are apart.  hopper-opt's configurations: "
-        + "; ".join(f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'}, "
-                    f"{'compiled to C' if (c[0] if c else True) else 'interpreted by CasADi'})"
-                    for lab, st, w, *c in data["config"]["hopper_configs"])
+        + "; ".join(
+            f"`{lab}` (stiff_modes {list(st)}, window {w or 'as in the problem file'}, "
+            f"{'compiled to C' if (c[0] if c else True) else 'interpreted by CasADi'})"
+            for lab, st, w, *c in data["config"]["hopper_configs"]
+        )
         + ".  Like solve_ivp's methods, each is a user's choice (`SimulationOptions`); the targets "
         "take, per case, the configuration with the largest median speedup over the sweep (one "
         "choice per case; the peer's side takes its fastest method and tolerance at each error).",
@@ -1215,15 +1293,27 @@ def report_md(data: dict[str, Any]) -> str:
         for tol in tols:
             cells = []
             for impl, meth in impls:
-                r = next((x for x in runs if x["impl"] == impl and x["method"] == meth and x["tolerance"] == tol), None)
+                r = next(
+                    (
+                        x
+                        for x in runs
+                        if x["impl"] == impl and x["method"] == meth and x["tolerance"] == tol
+                    ),
+                    None,
+                )
                 if r is None:
                     cells.append("x")
                 elif not r["ok"]:
                     cells.append(f"x ({r.get('stop_reason', '')[:40]})")
                 else:
-                    cells.append(f"{r['wall_s']:.4f} / {r['err']:.1e}" + ("" if r["events_same"] else " (events differ)"))
+                    cells.append(
+                        f"{r['wall_s']:.4f} / {r['err']:.1e}"
+                        + ("" if r["events_same"] else " (events differ)")
+                    )
             body.append([f"{tol:g}"] + cells)
-        head = ["tolerance"] + [f"{'hopper-opt' if i == 'hopper-opt' else 'solve_ivp'} {m}" for i, m in impls]
+        head = ["tolerance"] + [
+            f"{'hopper-opt' if i == 'hopper-opt' else 'solve_ivp'} {m}" for i, m in impls
+        ]
         L += [f"{case}:", ""] + _table(head, body) + [""]
     sim_missed = not (data["targets"][0]["met"] and data["targets"][1]["met"])
     prof = sim["profile"]
@@ -1283,7 +1373,11 @@ def report_md(data: dict[str, Any]) -> str:
                  "steps (loosest tol)", "steps (tightest tol)", "mean step at the problem's tol [ms]"],
                 rows)  # fmt: skip
     L += ["", "Reading: " + _sim_reading(data), ""]
-    L += ["", f"cProfile of one event-simulator run ({prof.get('cprofile_case')}), top entries by own time:", ""]
+    L += [
+        "",
+        f"cProfile of one event-simulator run ({prof.get('cprofile_case')}), top entries by own time:",
+        "",
+    ]
     L += _table(["function", "calls", "own time [s]", "cumulative [s]"],
                 [[e["function"], str(e["calls"]), f"{e['tottime_s']:.4f}", f"{e['cumtime_s']:.4f}"]
                  for e in prof.get("cprofile_top_by_tottime", [])])  # fmt: skip
@@ -1296,7 +1390,9 @@ def report_md(data: dict[str, Any]) -> str:
     L += [
         f"Problem `{tun['problem']}`, case `{tun['case']}`, {tun['strides']} strides "
         f"(t = {tun['horizon_s'][0]:.4f} to {tun['horizon_s'][1]:.4f} s), variables "
-        + ", ".join(f"{k} in [{v[0]:g}, {v[1]:g}] from {v[2]:g}" for k, v in tun["variables"].items())
+        + ", ".join(
+            f"{k} in [{v[0]:g}, {v[1]:g}] from {v[2]:g}" for k, v in tun["variables"].items()
+        )
         + f"; limits |dbeta| <= {lim['omega_max']:g} rad/s, |tau_rw| <= {lim['tau_max']:g} N m.  "
         f"Criterion at the start values: {tun['criterion_start']:.5g}.",
         "",
@@ -1305,14 +1401,18 @@ def report_md(data: dict[str, Any]) -> str:
         f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; after "
         f"IPOPT {tun['hopper_after_ipopt_s']:.2f} s: re-simulation and check); criterion "
         f"{tun['hopper_criterion']:.6g} re-simulated ({tun['hopper_objective_ocp']:.6g} in the NLP); "
-        "gains " + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items())
+        "gains "
+        + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items())
         + f"; verdict: {tun['hopper_message']}.  The NLP holds the limits at its nodes and inner RK4 "
         f"steps, first {100 * tun['nlp_limit_margin']:g} % below them; each solve is re-simulated on a "
         "fine grid and, while an active limit's peak is over it or more than "
         f"{LIMIT_GAP:g} below, re-solved warm with the bound scaled by limit/peak (solves: "
-        + "; ".join(f"{r['iterations']} iterations, tau bound {r['bound_factors'].get('tau_max', math.nan):.7f} "
-                    f"-> peak {_fmt((r['peak_ratios'] or {}).get('tau_max'), '.7f')}, criterion "
-                    f"{_fmt(r['criterion_sim'], '.6g')}" for r in tun.get("hopper_solves") or [])
+        + "; ".join(
+            f"{r['iterations']} iterations, tau bound {r['bound_factors'].get('tau_max', math.nan):.7f} "
+            f"-> peak {_fmt((r['peak_ratios'] or {}).get('tau_max'), '.7f')}, criterion "
+            f"{_fmt(r['criterion_sim'], '.6g')}"
+            for r in tun.get("hopper_solves") or []
+        )
         + f"); the answer's |tau_rw| peaks at {_fmt(hg.get('tau_rw_peak'), '.6g')} N m on the "
         f"{1e3 * bt['problem_dt']:g} ms output grid and at {_fmt(hf.get('tau_rw_peak'), '.7g')} N m on a "
         f"{bt['check_dt']:g} s grid, |dbeta| at {_fmt(hf.get('dbeta_peak'), '.5g')} rad/s.",
@@ -1351,7 +1451,10 @@ def report_md(data: dict[str, Any]) -> str:
           "`tuning.blackbox[].trace`: time, best feasible criterion so far).", ""]  # fmt: skip
     diags = tun.get("diagnostics") or []
     if diags:
-        L += ["Diagnostics (not hopper-opt configurations: `tune` with one thing changed in-process):", ""]
+        L += [
+            "Diagnostics (not hopper-opt configurations: `tune` with one thing changed in-process):",
+            "",
+        ]
         L += _table(
             ["run", "back-off", "verdict", "iterations", "total [s]", "criterion (re-simulated)",
              "gains", "fine check: tau_rw peak", "within the stated limits", "time to reach the black boxes (speedup)"],
@@ -1374,7 +1477,11 @@ def report_md(data: dict[str, Any]) -> str:
             f"{len(tun.get('hopper_solves') or [1])} solves; the first solve's log "
             f"({it.get('overall_s', math.nan):.2f} s): NLP function "
             f"evaluations (CasADi) {it.get('function_evaluations_s', math.nan):.2f} s ("
-            + (f"Lagrangian Hessian {it['hessian_s']:.2f} s, " if it.get("hessian_s") else "no Hessian: L-BFGS, ")
+            + (
+                f"Lagrangian Hessian {it['hessian_s']:.2f} s, "
+                if it.get("hessian_s")
+                else "no Hessian: L-BFGS, "
+            )
             + "constraint Jacobians "
             f"{it.get('jac_ineq_s', 0) + it.get('jac_eq_s', 0):.2f} s) and IPOPT itself "
             f"{it.get('ipopt_internal_s', math.nan):.2f} s (linear solver {it.get('linear_solver_s', math.nan):.2f} s), "
@@ -1414,10 +1521,13 @@ def _sim_reading(data: dict[str, Any]) -> str:
             f"per integrator step the event simulator's compiled erk costs {min(us_h):.1f}-{max(us_h):.1f} us, "
             f"interpreted by CasADi {min(us_i):.0f}-{max(us_i):.0f} us, solve_ivp's RK45 "
             f"{min(us_p):.0f}-{max(us_p):.0f} us (Python), so on equal steps hopper-opt is "
-            f"~{np.median(us_p) / np.median(us_h):.0f}x faster")
+            f"~{np.median(us_p) / np.median(us_h):.0f}x faster"
+        )
         src = [s["interpreted"] for s in erk]
         rhs = [100 * i["integrator_rhs_s"] / i["wall_s"] for i in src]
-        oth = [100 * (i["integrator_other_s"] + i["integrator_events_s"]) / i["wall_s"] for i in src]
+        oth = [
+            100 * (i["integrator_other_s"] + i["integrator_events_s"]) / i["wall_s"] for i in src
+        ]
         integ = [100 * s["integrator_s"] / s["wall_s"] for s in erk]
         py = [100 * s["python_loop_s"] / s["wall_s"] for s in erk]
         gp = [100 * s["gait_planner_s"] / s["wall_s"] for s in erk]
@@ -1425,11 +1535,14 @@ def _sim_reading(data: dict[str, Any]) -> str:
             f"interpreted, the right-hand side is {min(rhs):.0f}-{max(rhs):.0f} % of an erk run's wall "
             f"time and the integrator's own per-step work and the event functions {min(oth):.0f}-{max(oth):.0f} %; "
             f"compiled, the integrator calls are {min(integ):.0f}-{max(integ):.0f} % of the run, the "
-            f"Python loop {min(py):.0f}-{max(py):.0f} % and the gait planner {min(gp):.0f}-{max(gp):.0f} %")
+            f"Python loop {min(py):.0f}-{max(py):.0f} % and the gait planner {min(gp):.0f}-{max(gp):.0f} %"
+        )
         stiff = []
         for s in erk:
             (t_lo, n_lo), (t_hi, n_hi) = s["steps_at_loosest_tol"], s["steps_at_tightest_tol"]
-            expect = (t_lo / t_hi) ** 0.2  # accuracy-limited steps of a 5(4) pair grow like tol^(-1/5)
+            expect = (
+                t_lo / t_hi
+            ) ** 0.2  # accuracy-limited steps of a 5(4) pair grow like tol^(-1/5)
             if n_hi / max(1, n_lo) < 0.25 * expect:
                 ros = [r for r in per if r["case"] == s["case"] and not r.get("peer")]
                 cut = min(ros, key=lambda r: r["steps_at_loosest_tol"][1]) if ros else None
@@ -1440,9 +1553,11 @@ def _sim_reading(data: dict[str, Any]) -> str:
                     + ")")  # fmt: skip
         if stiff:
             parts.append(
-                "the explicit pair's steps are set by stability, not accuracy, on " + "; ".join(stiff)
+                "the explicit pair's steps are set by stability, not accuracy, on "
+                + "; ".join(stiff)
                 + ": the stance loops are stiff (max |lambda| in the table); rosenbrock there takes "
-                "steps set by accuracy, as LSODA does when it switches to BDF")
+                "steps set by accuracy, as LSODA does when it switches to BDF"
+            )
         planner = [s for s in erk if s["gait_planner_s"] > 0]
         for s in planner:
             budget = s["tolerance_horizon_s"] / TARGET_REALTIME
@@ -1451,7 +1566,8 @@ def _sim_reading(data: dict[str, Any]) -> str:
                 f"planner alone (the apex handler, {s['gait_planner_calls']} calls, the same code in "
                 f"the peer) takes {1e3 * s['gait_planner_s']:.1f} ms of the run's "
                 f"{1e3 * s['wall_s']:.1f} ms, and its {s['events']} events restart the integrator "
-                f"{s['integrator_calls']} times")
+                f"{s['integrator_calls']} times"
+            )
         rows = [r for r in sim["rows"] if r.get("best_config", True) and r["speedup"] is not None]
         for case in dict.fromkeys(r["case"] for r in rows):
             rs = [r for r in rows if r["case"] == case]
@@ -1462,7 +1578,8 @@ def _sim_reading(data: dict[str, Any]) -> str:
                 f"{1e3 * b['hopper_s']:.1f} ms); its matched peers are {', '.join(sorted(peers)) or '-'}, "
                 f"and {TARGET_SIM_SPEEDUP:g}x faster than them would mean "
                 f"{1e3 * min(r['peer_s'] for r in rs) / TARGET_SIM_SPEEDUP:.2f} ms or less for the whole "
-                "run")
+                "run"
+            )
     return "; ".join(parts) + "."
 
 
@@ -1490,7 +1607,8 @@ def _tune_reading(tun: dict[str, Any]) -> str:
         parts.append(
             f"with the limits as stated the black boxes' best is {stated['best_criterion']:.6g} "
             f"({stated['method']}); hopper-opt's is {hc:.6g} ({rel:+.1e} relative), its torque peak "
-            f"{_fmt(hf.get('tau_rw_rel'), '.7f')} of tau_max on the fine grid")
+            f"{_fmt(hf.get('tau_rw_rel'), '.7f')} of tau_max on the fine grid"
+        )
     restart = next((d for d in tun.get("diagnostics") or [] if d.get("key") == "restart"
                     and d.get("criterion_sim") is not None), None)  # fmt: skip
     if restart is not None:
@@ -1504,14 +1622,17 @@ def _tune_reading(tun: dict[str, Any]) -> str:
             f"{d['description']}: {d['criterion_sim']:.6g} with the torque peak at "
             f"{_fmt(fc.get('tau_rw_peak'), '.6g')} N m"
             + ("" if fc.get("within_stated_limits") else " (over tau_max in continuous time)")
-            + f", tune's verdict '{d['message']}'")
+            + f", tune's verdict '{d['message']}'"
+        )
     feas = [t for t, f, inf in tun["hopper_trace"][1:] if inf <= FEASIBLE]
     if feas:
         parts.append(
             f"IPOPT's iterates are feasible (<= {FEASIBLE:g}) only from {feas[0]:.1f} s of its "
             f"{tun['hopper_s']:.1f} s (the initial guess aside), so any value is reached late, whereas "
             "a black-box evaluation is one event simulation ("
-            + ", ".join(f"{r['per_evaluation_s']:.3f} s" for r in rows[:2]) + ")")
+            + ", ".join(f"{r['per_evaluation_s']:.3f} s" for r in rows[:2])
+            + ")"
+        )
     return "; ".join(parts) + "."
 
 
@@ -1530,8 +1651,20 @@ def tuning_figure(tun: dict[str, Any], path: Path) -> None:
                 label=f"hopper-opt, infeasible IPOPT iterates (> {FEASIBLE:g}; objective > 0 shown)")  # fmt: skip
     ht = [(t, f) for t, f, inf in tun["hopper_trace"] if inf <= FEASIBLE]
     if ht:
-        ax.plot([t for t, _ in ht], [f for _, f in ht], "o-", ms=3, label="hopper-opt tune (feasible IPOPT iterates)")
-    ax.plot([tun["hopper_s"]], [tun["hopper_criterion"]], "k*", ms=10, label="hopper-opt, re-simulated optimum")
+        ax.plot(
+            [t for t, _ in ht],
+            [f for _, f in ht],
+            "o-",
+            ms=3,
+            label="hopper-opt tune (feasible IPOPT iterates)",
+        )
+    ax.plot(
+        [tun["hopper_s"]],
+        [tun["hopper_criterion"]],
+        "k*",
+        ms=10,
+        label="hopper-opt, re-simulated optimum",
+    )
     for r in tun["blackbox"]:
         tr = r["trace"]
         if tr:
@@ -1550,11 +1683,15 @@ def tuning_figure(tun: dict[str, Any], path: Path) -> None:
 
 
 def _config_for(args) -> BenchConfig:
-    name = os.environ.get("HOPPER_OPT_BENCH_CONFIG") or ("quick" if getattr(args, "quick", False) else "full")
+    name = os.environ.get("HOPPER_OPT_BENCH_CONFIG") or (
+        "quick" if getattr(args, "quick", False) else "full"
+    )
     if name not in CONFIGS:
         from .errors import ProblemFileError
 
-        raise ProblemFileError("HOPPER_OPT_BENCH_CONFIG", "", f"{name!r} is not one of {', '.join(CONFIGS)}")
+        raise ProblemFileError(
+            "HOPPER_OPT_BENCH_CONFIG", "", f"{name!r} is not one of {', '.join(CONFIGS)}"
+        )
     return CONFIGS[name]
 
 

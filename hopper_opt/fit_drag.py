@@ -84,7 +84,9 @@ def _parse_kt(src: str, where: str, text: str) -> float:
                                "(or mN m/A), e.g. '# torque_constant: 0.0369 N m/A'")  # fmt: skip
     v = float(m.group(1)) * _KT_UNITS[unit]
     if not (math.isfinite(v) and v > 0):
-        raise ProblemFileError(src, where, f"torque_constant must be a positive number, got {text!r}")
+        raise ProblemFileError(
+            src, where, f"torque_constant must be a positive number, got {text!r}"
+        )
     _check_kt_range(src, where, v)
     return v
 
@@ -126,12 +128,20 @@ def read_bench(path: str | Path) -> BenchData:
         raise ProblemFileError(src, f"line {hl}: column omega",
                                f"missing column (the header is {', '.join(header)}); expected the columns {COLUMNS}")  # fmt: skip
     if len(speed) == 2:
-        raise ProblemFileError(src, f"line {hl}: columns omega, rpm", "give the speed once: omega [rad/s] or rpm")
+        raise ProblemFileError(
+            src, f"line {hl}: columns omega, rpm", "give the speed once: omega [rad/s] or rpm"
+        )
     for c in ("current_without", "current_with"):
         if c not in header:
             raise ProblemFileError(src, f"line {hl}: column {c}",
                                    f"missing column (the header is {', '.join(header)}); expected the columns {COLUMNS}")  # fmt: skip
-    dup = sorted({c for c in header if header.count(c) > 1 and c in (speed[0], "current_without", "current_with")})
+    dup = sorted(
+        {
+            c
+            for c in header
+            if header.count(c) > 1 and c in (speed[0], "current_without", "current_with")
+        }
+    )
     if dup:
         raise ProblemFileError(src, f"line {hl}: column {dup[0]}", "appears twice in the header")
     cols = (speed[0], "current_without", "current_with")
@@ -139,16 +149,26 @@ def read_bench(path: str | Path) -> BenchData:
     vals = np.empty((len(rows) - 1, 3))
     for k, ((ln, _), r) in enumerate(zip(data_lines[1:], rows[1:])):
         if len(r) != len(header):
-            raise ProblemFileError(src, f"line {ln}", f"has {len(r)} fields, the header has {len(header)} ({', '.join(header)})")
+            raise ProblemFileError(
+                src,
+                f"line {ln}",
+                f"has {len(r)} fields, the header has {len(header)} ({', '.join(header)})",
+            )
         for j, (c, i) in enumerate(zip(cols, idx)):
             cell = r[i].strip()
             try:
                 v = float(cell)
             except ValueError:
                 unit = "rev/min" if c == "rpm" else ("rad/s" if c == "omega" else "A")
-                raise ProblemFileError(src, f"line {ln}, column {c}", f"{cell!r} is not a number (expected a number in {unit})") from None
+                raise ProblemFileError(
+                    src,
+                    f"line {ln}, column {c}",
+                    f"{cell!r} is not a number (expected a number in {unit})",
+                ) from None
             if not math.isfinite(v):
-                raise ProblemFileError(src, f"line {ln}, column {c}", f"{cell!r} is not a finite number")
+                raise ProblemFileError(
+                    src, f"line {ln}, column {c}", f"{cell!r} is not a finite number"
+                )
             if j == 0 and v < 0:
                 raise ProblemFileError(src, f"line {ln}, column {c}", f"the speed must be >= 0, got {cell} "
                                        "(measure both directions as magnitudes)")  # fmt: skip
@@ -161,7 +181,9 @@ def read_bench(path: str | Path) -> BenchData:
                                "with a standard error")  # fmt: skip
     omega = vals[:, 0] * (RPM if speed[0] == "rpm" else 1.0)
     if not np.any(omega > 0):
-        raise ProblemFileError(src, f"column {speed[0]}", "every speed is zero; the fit needs speeds > 0")
+        raise ProblemFileError(
+            src, f"column {speed[0]}", "every speed is zero; the fit needs speeds > 0"
+        )
     return BenchData(src, omega, vals[:, 1], vals[:, 2], kt, speed[0])
 
 
@@ -181,13 +203,17 @@ def fit_k_drag(omega: np.ndarray, tau: np.ndarray) -> dict[str, Any]:
     y = np.asarray(tau, float)
     n = int(x.size)
     if n < 2 or x.shape != y.shape:
-        raise ValueError(f"the fit needs at least 2 pairs of speed and torque, got {x.shape} and {y.shape}")
+        raise ValueError(
+            f"the fit needs at least 2 pairs of speed and torque, got {x.shape} and {y.shape}"
+        )
     xm, ym = float(np.max(np.abs(x))), float(np.max(np.abs(y)))
     if not (math.isfinite(xm) and xm > 0):
         raise ValueError("the speeds squared are not finite and positive: nothing to fit")
     if not math.isfinite(ym):
-        raise ValueError("the drag torque K_t*(current_with - current_without) overflows: "
-                         "the currents are not plausible")
+        raise ValueError(
+            "the drag torque K_t*(current_with - current_without) overflows: "
+            "the currents are not plausible"
+        )
     if ym == 0:
         raise ValueError("the drag torque is zero in every row (current_with equals "
                          "current_without): the data show no drag")  # fmt: skip
@@ -239,8 +265,16 @@ def fit_bench(data: BenchData, torque_constant: float | str | None = None) -> di
     if isinstance(torque_constant, str):
         torque_constant = _parse_kt("--torque-constant", "", torque_constant)
     if torque_constant is not None:
-        if not (isinstance(torque_constant, (int, float)) and math.isfinite(torque_constant) and torque_constant > 0):
-            raise ProblemFileError("--torque-constant", "", f"expected a positive number in N m/A, got {torque_constant!r}")
+        if not (
+            isinstance(torque_constant, (int, float))
+            and math.isfinite(torque_constant)
+            and torque_constant > 0
+        ):
+            raise ProblemFileError(
+                "--torque-constant",
+                "",
+                f"expected a positive number in N m/A, got {torque_constant!r}",
+            )
         _check_kt_range("--torque-constant", "", float(torque_constant))
         kt, kt_src = float(torque_constant), "--torque-constant"
     elif data.torque_constant is not None:
@@ -262,15 +296,22 @@ def fit_bench(data: BenchData, torque_constant: float | str | None = None) -> di
     return {
         "data": data.source,
         "method": "Sec. 5.5.2: tau_drag = K_t*(current_with - current_without); "
-                  "least squares of tau_drag = K_drag*omega^2 through the origin",  # fmt: skip
+        "least squares of tau_drag = K_drag*omega^2 through the origin",  # fmt: skip
         **fit,
         "torque_constant": kt,
         "torque_constant_source": kt_src,
         "speed_column": data.speed_column,
         "omega_range": [float(np.min(data.omega)), float(np.max(data.omega))],
         "tau_drag_range": [float(np.min(tau)), float(np.max(tau))],
-        "units": {"K_drag": "N m s^2", "std_err": "N m s^2", "ci95": "N m s^2", "torque_constant": "N m/A",
-                  "omega_range": "rad/s", "tau_drag_range": "N m", "residuals": "N m"},  # fmt: skip
+        "units": {
+            "K_drag": "N m s^2",
+            "std_err": "N m s^2",
+            "ci95": "N m s^2",
+            "torque_constant": "N m/A",
+            "omega_range": "rad/s",
+            "tau_drag_range": "N m",
+            "residuals": "N m",
+        },  # fmt: skip
     }
 
 
@@ -302,7 +343,9 @@ def fit_figures(data: BenchData, fit: dict[str, Any], outdir: Path) -> list[Path
     ):
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.plot(w, scale * data.current_with, "o", ms=4, color="tab:blue", label="with drag wheel")
-        ax.plot(w, scale * data.current_without, "s", ms=4, color="tab:red", label="without drag wheel")
+        ax.plot(
+            w, scale * data.current_without, "s", ms=4, color="tab:red", label="without drag wheel"
+        )
         ax.set_xlabel(r"speed $\omega$ [rad/s]")
         ax.set_ylabel(ylab)
         ax.set_title(title, fontsize=10)
@@ -311,7 +354,14 @@ def fit_figures(data: BenchData, fit: dict[str, Any], outdir: Path) -> list[Path
         save(fig, name)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(w, tau, "o", ms=4, color="tab:blue", label=r"$K_t(I_{with} - I_{without})$")
-    ax.plot(wf, K * wf**2, "-", color="k", lw=1, label=rf"$K_{{drag}}\omega^2$, $K_{{drag}}$ = {K:.6g} N m s$^2$")
+    ax.plot(
+        wf,
+        K * wf**2,
+        "-",
+        color="k",
+        lw=1,
+        label=rf"$K_{{drag}}\omega^2$, $K_{{drag}}$ = {K:.6g} N m s$^2$",
+    )
     ax.set_xlabel(r"speed $\omega$ [rad/s]")
     ax.set_ylabel(r"drag torque $\tau_{drag}$ [N m]")
     ax.set_title("Fig. 5.15: drag torque against speed", fontsize=10)
@@ -324,10 +374,14 @@ def fit_figures(data: BenchData, fit: dict[str, Any], outdir: Path) -> list[Path
     ax.plot(w**2, tau, "o", ms=4, color="tab:blue", label="bench points")
     ax.plot(x, K * x, "-", color="k", lw=1,
             label=rf"fit: $K_{{drag}}$ = {K:.6g} $\pm$ {fit['t_crit'] * fit['std_err']:.2g} N m s$^2$ (95 %), $R^2$ = {fit['r2']:.5f}")  # fmt: skip
-    ax.fill_between(x, lo * x, hi * x, color="0.8", alpha=0.6, lw=0, label="95 % interval of the slope")
+    ax.fill_between(
+        x, lo * x, hi * x, color="0.8", alpha=0.6, lw=0, label="95 % interval of the slope"
+    )
     ax.set_xlabel(r"$\omega^2$ [rad$^2$/s$^2$]")
     ax.set_ylabel(r"drag torque $\tau_{drag}$ [N m]")
-    ax.set_title(r"Fig. 5.16: drag torque against $\omega^2$: $K_{drag}$ by least squares", fontsize=10)
+    ax.set_title(
+        r"Fig. 5.16: drag torque against $\omega^2$: $K_{drag}$ by least squares", fontsize=10
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     save(fig, "fig5_16_drag_fit.png")

@@ -1171,7 +1171,9 @@ class GaitController:
         ValueError if the commands are clipped (a bound is active: no interior root).
         """
         if commands.clipped:
-            raise ValueError("clipped stride commands: the planner's equations have no interior root")
+            raise ValueError(
+                "clipped stride commands: the planner's equations have no interior root"
+            )
         z, dy, dz = self._apex_bar(apex)
         if abs(dz) > 1e-9:
             raise ValueError(f"not an apex: dz_b = {self.scaling.speed_si(dz)} m/s")

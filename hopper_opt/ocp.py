@@ -356,9 +356,13 @@ class MultiPhaseOcp:
             for k in range(len(phases)):
                 Sn, Pk = inner_states[k]
                 N = node_vars[k].shape[1] - 1
-                vals.append(ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1))))
+                vals.append(
+                    ca.vec(fn.map(N + 1)(node_vars[k][: nx - 1, :], ca.repmat(Pk, 1, N + 1)))
+                )
                 if Sn.shape[1]:
-                    vals.append(ca.vec(fn.map(Sn.shape[1])(Sn[: nx - 1, :], ca.repmat(Pk, 1, Sn.shape[1]))))
+                    vals.append(
+                        ca.vec(fn.map(Sn.shape[1])(Sn[: nx - 1, :], ca.repmat(Pk, 1, Sn.shape[1])))
+                    )
             self._limits[name] = ca.Function(
                 f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))]
             )
@@ -423,7 +427,9 @@ class MultiPhaseOcp:
             N = self.orbit_intervals[ph.mode]
             Pk = self._params(ph, names, p_dec)
             h = ph.fixed_duration / N
-            factors.append(self.step_jac[ph.mode].map(N)(ca.DM(nodes[:, :N]), ca.repmat(Pk, 1, N), h))
+            factors.append(
+                self.step_jac[ph.mode].map(N)(ca.DM(nodes[:, :N]), ca.repmat(Pk, 1, N), h)
+            )
             factors.append(self.reset_jac[ph.end_guard](ca.DM(nodes[: nx - 1, N]), Pk))
         F = ca.horzcat(*factors)
         bound, B = self._radius_bound(F.shape[1] // len(free))(F)
@@ -500,7 +506,10 @@ class MultiPhaseOcp:
             if self._nlp is None:  # one oracle: a second solver reuses its derivatives' analysis
                 self._nlp = ca.Function("nlp", [self.w, MX(0, 1)], [self.J, self.g],
                                         ["x", "p"], ["f", "g"])  # fmt: skip
-            self._solvers[key] = (ca.nlpsol("tune", "ipopt", self._nlp, opts | {"iteration_callback": cb}), cb)
+            self._solvers[key] = (
+                ca.nlpsol("tune", "ipopt", self._nlp, opts | {"iteration_callback": cb}),
+                cb,
+            )
         solver, cb = self._solvers[key]
         lbg, ubg = self.limit_bounds(limit_factors)
         cb.history, cb.user, cb.lbg, cb.ubg = history, callback, lbg, ubg
@@ -560,19 +569,25 @@ class MultiPhaseOcp:
             else -1,
             hess_nnz=-1,
             orbit=orbit,
-            limit_factors={k: (limit_factors or {}).get(k, 1 - self.options.limit_margin)
-                           for k in self.path_bounds},  # fmt: skip
+            limit_factors={
+                k: (limit_factors or {}).get(k, 1 - self.options.limit_margin)
+                for k in self.path_bounds
+            },  # fmt: skip
             w=wopt,
             lam_x=np.asarray(res["lam_x"]).ravel(),
             lam_g=np.asarray(res["lam_g"]).ravel(),
         )
 
-    def limit_bounds(self, factors: dict[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def limit_bounds(
+        self, factors: dict[str, float] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """lbg, ubg with the path limits held at factor * bound (others unchanged)."""
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
         for name, f in (factors or {}).items():
             if name not in self._limit_rows:
-                raise KeyError(f"no path limit {name!r}; the limits are {', '.join(self._limit_rows)}")
+                raise KeyError(
+                    f"no path limit {name!r}; the limits are {', '.join(self._limit_rows)}"
+                )
             if not 0 < f <= 1.01:
                 raise ValueError(f"limit factor {name} = {f:g} must be in (0, 1.01]")
             rows = np.asarray(self._limit_rows[name], int)
@@ -627,9 +642,7 @@ class _Recorder(ca.Callback):
         gv = np.asarray(d["g"]).ravel()
         inf = float(
             max(
-                (np.maximum(self.lbg - gv, 0) + np.maximum(gv - self.ubg, 0)).max(
-                    initial=0
-                ),
+                (np.maximum(self.lbg - gv, 0) + np.maximum(gv - self.ubg, 0)).max(initial=0),
                 0,
             )
         )

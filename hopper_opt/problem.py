@@ -296,8 +296,9 @@ def _check_set_keys(label: str, key: str, keys: list[str]) -> None:
     if keys[0] in TOP:
         raise _set_error(label, key, key, f"{keys[0]} is not a value of a case and cannot be "
                          f"overridden; --set overrides the selected case in {', '.join(SET_SECTIONS)}")  # fmt: skip
-    raise _set_error(label, key, key,
-                     f"unknown section {keys[0]!r}; the sections are {', '.join(SET_SECTIONS)}")
+    raise _set_error(
+        label, key, key, f"unknown section {keys[0]!r}; the sections are {', '.join(SET_SECTIONS)}"
+    )
 
 
 def parse_set(assignments: list[str] | None, src: str = "--set") -> list[tuple[list[str], Any]]:
@@ -377,9 +378,7 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
                            "missing: the gait hip law needs its targets apex_height and apex_speed")  # fmt: skip
             ctrls["gait"] = _section(src, "controllers.gait", ctrl_raw["gait"], GAIT)
         elif "gait" in ctrl_raw:
-            raise _err(
-                src, "controllers.gait", "given, but controllers.hip.law is not 'gait'"
-            )
+            raise _err(src, "controllers.gait", "given, but controllers.hip.law is not 'gait'")
     dist = _section(src, "disturbance", top.get("disturbance"), DISTURBANCE)
     if model == "monopod" and dist["tau_d"] != 0:
         raise _err(
@@ -451,7 +450,9 @@ def _stiff_modes(src: str, path: str, v: Any, model: str) -> tuple[str, ...]:
         raise _err(src, path, f"expected a list of mode names from {', '.join(modes)}")
     bad = [m for m in v if m not in modes]
     if bad:
-        raise _err(src, path, f"{bad[0]!r} is not a mode of the {model}; its modes are {', '.join(modes)}")
+        raise _err(
+            src, path, f"{bad[0]!r} is not a mode of the {model}; its modes are {', '.join(modes)}"
+        )
     return tuple(dict.fromkeys(v))
 
 

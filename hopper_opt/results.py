@@ -72,7 +72,9 @@ def _writable(folder: Path, label: str, shown: Path) -> None:
 
 def _check_dir(path: Path, label: str, shown: Path) -> None:
     if path.exists() and not path.is_dir():
-        raise _out_error(label, shown, f"{'' if path == shown else f'{path} '}exists and is not a folder")
+        raise _out_error(
+            label, shown, f"{'' if path == shown else f'{path} '}exists and is not a folder"
+        )
     if path.is_dir():
         _writable(path, label, shown)
         return

@@ -171,7 +171,8 @@ def compute_metrics(problem: Problem, run: SimulationResult) -> dict[str, Any]:
         m["tau_rw_final"] = float(tau[-1])
         m["tau_rw_peak"] = float(np.max(np.abs(tau)))
         m["tau_rw_saturated_time"] = saturated_time(
-            run, problem.controllers["wheel"]["tau_sat"], problem.simulation.dt)
+            run, problem.controllers["wheel"]["tau_sat"], problem.simulation.dt
+        )
         m["phase_final"] = run.system.modes[int(run.mode[-1])]
         K = problem.parameters["K_drag"]
         if K > 0:

@@ -227,7 +227,10 @@ class PeerModel:
             out.append(("liftoff", liftoff))
         out += [
             ("fall_body_below_toe", lambda t, x: x[1] - x[3]),
-            ("fall_leg_collapsed", lambda t, x: sqrt((x[2] - x[0]) ** 2 + (x[3] - x[1]) ** 2) - rho_min),
+            (
+                "fall_leg_collapsed",
+                lambda t, x: sqrt((x[2] - x[0]) ** 2 + (x[3] - x[1]) ** 2) - rho_min,
+            ),
             ("fall_body_below_ground", lambda t, x: x[1]),
         ]
         return out
@@ -254,9 +257,11 @@ ARM_EPS = 1e-12
 
 def _event(fn, direction: float, offset: float = 0.0):
     if offset:
+
         def ev(t, x):
             return fn(t, x) - offset
     else:
+
         def ev(t, x):
             return fn(t, x)
 
@@ -302,7 +307,9 @@ def simulate_peer(
         upd = gait.on_start(x, builder)
         model.commands["theta_td"] = upd["gait.theta_td"]
         model.commands["psi_td"] = upd["gait.psi_td"]
-    rhs = {m: (model.rhs_vectorized(m) if vectorized else model.rhs(m)) for m in ("flight", "stance")}
+    rhs = {
+        m: (model.rhs_vectorized(m) if vectorized else model.rhs(m)) for m in ("flight", "stance")
+    }
     guards = {m: model.guards(m) for m in ("flight", "stance")}
     ts, xs = [np.zeros(1)], [x[:, None].copy()]
     events: list[tuple[float, str]] = []

@@ -89,7 +89,11 @@ class _Positions:
             first = None
             if isinstance(v, yaml.MappingNode) and v.value:
                 first = v.value[0][0].start_mark.line
-            self.keys[p] = (k.start_mark.line, v.end_mark.line if isinstance(v, yaml.ScalarNode) else k.start_mark.line, first)
+            self.keys[p] = (
+                k.start_mark.line,
+                v.end_mark.line if isinstance(v, yaml.ScalarNode) else k.start_mark.line,
+                first,
+            )
             if isinstance(v, yaml.MappingNode):
                 self._walk(v, p)
 
@@ -198,7 +202,9 @@ def _set_by(assignments: list[tuple[tuple[str, ...], Any]], path: tuple[str, ...
     return None
 
 
-def resolve_origins(path: str | Path, case: str | None = None, sets: list[str] | None = None) -> dict[str, Any]:
+def resolve_origins(
+    path: str | Path, case: str | None = None, sets: list[str] | None = None
+) -> dict[str, Any]:
     """The resolved case with every value's unit, origin and comment."""
     path = Path(path)
     from .tune import check_tune_section
@@ -242,7 +248,13 @@ def resolve_origins(path: str | Path, case: str | None = None, sets: list[str] |
             origin, via = "default", "schema default"
         if isinstance(value, float) and not math.isfinite(value):
             value = None
-        values[key] = {"value": value, "unit": unit, "origin": origin, "via": via, "comment": comment}
+        values[key] = {
+            "value": value,
+            "unit": unit,
+            "origin": origin,
+            "via": via,
+            "comment": comment,
+        }
     return {
         "file": str(path), "name": pf.name, "model": prob.model, "case": prob.case,
         "cases": list(pf.cases), "description": prob.description.strip(), "values": values,
@@ -274,7 +286,10 @@ def table_text(info: dict[str, Any], width: int = 60) -> str:
         head, _, leaf = key.rpartition(".")
         if key.startswith("tune."):
             parts = key.split(".")
-            head, leaf = ".".join(parts[:2]) if len(parts) > 2 else "tune", ".".join(parts[2:]) or parts[1]
+            head, leaf = (
+                ".".join(parts[:2]) if len(parts) > 2 else "tune",
+                ".".join(parts[2:]) or parts[1],
+            )
         groups.setdefault(head, []).append((leaf, row))
     kw = max(len(k) for rows in groups.values() for k, _ in rows)
     vw = max(len(_fmt_value(r["value"])) for rows in groups.values() for _, r in rows)
@@ -298,7 +313,9 @@ def table_text(info: dict[str, Any], width: int = 60) -> str:
 def run_show(args) -> int:
     """The CLI: ``hopper-opt show PROBLEM.yaml [--case NAME] [--set k=v] [--json]``."""
     try:
-        info = resolve_origins(args.problem, getattr(args, "case", None), getattr(args, "set", None))
+        info = resolve_origins(
+            args.problem, getattr(args, "case", None), getattr(args, "set", None)
+        )
     except yaml.YAMLError as e:  # load_problem already rejects invalid YAML; belt and braces
         raise ProblemFileError(str(args.problem), "", f"is not valid YAML ({e})") from None
     if getattr(args, "json", False):

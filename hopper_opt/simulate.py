@@ -191,7 +191,9 @@ def _eval_rows(fm: ca.Function, X: np.ndarray, P: np.ndarray) -> np.ndarray:
         buf.set_arg(1, memoryview(P[a : a + OUTPUT_CHUNK]))
         buf.set_res(0, memoryview(out[a : a + OUTPUT_CHUNK]))
         run()
-    if full < n:  # the last rows, padded with the last row (a zero row would put the toe on the body)
+    if (
+        full < n
+    ):  # the last rows, padded with the last row (a zero row would put the toe on the body)
         k = n - full
         Xp = np.repeat(X[-1:], OUTPUT_CHUNK, axis=0)
         Pp = np.repeat(P[-1:], OUTPUT_CHUNK, axis=0)
@@ -518,8 +520,10 @@ class Simulator:
                         raise KeyboardInterrupt from None
                     if str(err) == DIVERGED_RHS:
                         t_end = min(t + delta + (N - 1) * dt, horizon)
-                        stop = (f"diverged between t = {t:.6g} s and {t_end:.6g} s: the "
-                                "right-hand side became non-finite (an unstable loop)")
+                        stop = (
+                            f"diverged between t = {t:.6g} s and {t_end:.6g} s: the "
+                            "right-hand side became non-finite (an unstable loop)"
+                        )
                     else:
                         why = self._failure_reason(mode, err)
                         stop = f"integrator failure at t = {t:.6g} s: {why}"
@@ -627,8 +631,10 @@ class Simulator:
         names = [self.system.state_names[i] for i in mi.dyn[mi.limited]]
         vals = row[mi.limited]
         i = int(np.argmax(np.abs(vals)))
-        return (f"diverged by t = {k * self.options.dt:.6g} s: |{names[i]}| = {abs(vals[i]):.7g}"
-                f" > {self.options.state_limit:.7g} (SI units; simulation.state_limit)")
+        return (
+            f"diverged by t = {k * self.options.dt:.6g} s: |{names[i]}| = {abs(vals[i]):.7g}"
+            f" > {self.options.state_limit:.7g} (SI units; simulation.state_limit)"
+        )
 
     def _failure_reason(self, mode: int, err: RuntimeError) -> str:
         """Why an integrator call failed: CasADi's message says only 'Evaluation failed'."""

@@ -265,7 +265,9 @@ class ReturnMap:
             self._flows[mode] = ca.integrator(f"flow_{mode}", "cvodes", dae, 0.0, 1.0, opts)
         return self._flows[mode]
 
-    def _chain(self, key: tuple[tuple[str, int], ...], Dx: np.ndarray, Dp: np.ndarray) -> ca.Function:
+    def _chain(
+        self, key: tuple[tuple[str, int], ...], Dx: np.ndarray, Dp: np.ndarray
+    ) -> ca.Function:
         """(x0, p, T) -> (x_end, G, and their derivatives along Dx in x0, along Dp in p, in T)
         for one sequence of segments: x0 + Dx a, p + Dp b, derivatives in a and b at 0.
 
@@ -527,7 +529,9 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
         mult, part, vecs = modes(J, scale)
         blocks = _blocks(J, scale, names)
     except np.linalg.LinAlgError as e:  # scipy.linalg raises numpy's LinAlgError too
-        raise SimulationError(f"the eigenvalues of dP/ds at the orbit could not be computed ({e})") from None
+        raise SimulationError(
+            f"the eigenvalues of dP/ds at the orbit could not be computed ({e})"
+        ) from None
     directions = [names[int(np.argmax(part[:, k]))] for k in range(len(mult))]
     drift = {}
     for j in cyc:

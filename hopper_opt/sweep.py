@@ -220,7 +220,7 @@ def parse_vary(text: str, model: str) -> Axis:
     key = key_path(name, model)
     spacing = "linear"
     if spec.startswith("log:"):
-        spacing, spec = "log", spec[len("log:"):]
+        spacing, spec = "log", spec[len("log:") :]
     if ":" in spec or spacing == "log":
         parts = spec.split(":")
         if len(parts) != 3:
@@ -335,7 +335,7 @@ def tune_columns(problem: Problem, variables: list[str]) -> tuple[str, ...]:
     (``tuned_<name>``, held ones at the point's value), then the metrics of the
     tuned case simulated over its horizon."""
     sim = metric_columns(problem)
-    return (sim[:2] + TUNE_COLUMNS + tuple(f"tuned_{v}" for v in variables) + sim[2:])
+    return sim[:2] + TUNE_COLUMNS + tuple(f"tuned_{v}" for v in variables) + sim[2:]
 
 
 def point_row(res, omega_max: float | None) -> dict[str, Any]:
@@ -617,14 +617,20 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
                  max(r[n] for r, b in zip(rows, bounded) if b)] if any(bounded) else [])
             for n in names
         }  # fmt: skip
+
     def value(r: dict, o: str) -> bool:
         return isinstance(r.get(o), float) and math.isfinite(r[o])
 
     # the objectives the model has (the pendulum has no drag power), then the rows with them
     objectives = [o for o in PARETO_OBJECTIVES if any(r.get("ok") and value(r, o) for r in rows)]
-    usable = [i for i, r in enumerate(rows)
-              if objectives and r.get("ok") and r.get("body_upright") is not False
-              and all(value(r, o) for o in objectives)]
+    usable = [
+        i
+        for i, r in enumerate(rows)
+        if objectives
+        and r.get("ok")
+        and r.get("body_upright") is not False
+        and all(value(r, o) for o in objectives)
+    ]
     front = []
     if usable:
         pts = np.array([[rows[i][o] for o in objectives] for i in usable])
@@ -649,8 +655,14 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- figure
 
 
-def plot_sweep(axes: list[Axis], rows: list[dict[str, Any]], summary: dict[str, Any],
-               title: str, omega_max: float | None, mode: str = "simulate"):
+def plot_sweep(
+    axes: list[Axis],
+    rows: list[dict[str, Any]],
+    summary: dict[str, Any],
+    title: str,
+    omega_max: float | None,
+    mode: str = "simulate",
+):
     """The trade-off figure: body attitude error, peak wheel speed and mean drag
     power against the first varied value (one line per combination of the
     others), the bounded range shaded (filled markers: bounded), the Pareto
@@ -932,7 +944,9 @@ def plan_sweep(args) -> SweepPlan:
     out = Path(args.out) if getattr(args, "out", None) else Path("results") / pf.name / "sweep"
     from .results import check_out_dir
 
-    check_out_dir(out, "--out" if getattr(args, "out", None) else "output folder")  # before any point runs
+    check_out_dir(
+        out, "--out" if getattr(args, "out", None) else "output folder"
+    )  # before any point runs
     plan = SweepPlan(source=src, text=text, problem=pf.name, case=case, mode=mode,
                      sets=tuple(sets), axes=tuple(axes), columns=columns, held=held,
                      omega_max=omega_max, omega_max_origin=origin,
@@ -1133,7 +1147,9 @@ def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTas
             fh.flush()
 
         def done(task: PointTask, row: dict[str, Any]) -> None:
-            cells = list(task.key) + [format_value(row.get(c)) for c in plan.columns[len(task.key):]]
+            cells = list(task.key) + [
+                format_value(row.get(c)) for c in plan.columns[len(task.key) :]
+            ]
             fh.write(csv_line(cells))  # one whole line per write
             fh.flush()
             count[0] += 1
@@ -1161,10 +1177,11 @@ def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTas
 
     def as_in_grid(texts: tuple[str, ...]) -> str:  # a reused row's values written as this grid's
         cells = next(csv.reader([lines[point_key(texts)]]))
-        return csv_line(list(texts) + cells[len(texts):])
+        return csv_line(list(texts) + cells[len(texts) :])
 
-    body = ("".join(as_in_grid(k) for k in order if point_key(k) in lines)
-            + "".join(lines[k] for k in extra))
+    body = "".join(as_in_grid(k) for k in order if point_key(k) in lines) + "".join(
+        lines[k] for k in extra
+    )
     atomic_write_text(csv_path, csv_line(list(plan.columns)) + body)
     _, table = read_table(csv_path)
     keys = [k for k in order if point_key(k) in lines]
@@ -1199,4 +1216,3 @@ def _run_points(plan: SweepPlan, existing: Existing | None, tasks: list[PointTas
         f"{rng}; Pareto front: {front or 'none'}; {meta['ok']} of {len(rows)} points ok, "
         f"{meta['run_wall_time_s']:.1f} s -> {plan.out}")  # fmt: skip
     return 0
-

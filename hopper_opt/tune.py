@@ -153,7 +153,9 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
     if case is None:
         case = raw.get("case", next(iter(problem_file.cases)))
     if not isinstance(case, str) or case not in problem_file.cases:
-        what = f"no case {case!r}" if isinstance(case, str) else f"expected a case name, not {case!r}"
+        what = (
+            f"no case {case!r}" if isinstance(case, str) else f"expected a case name, not {case!r}"
+        )
         raise _err(src, where, f"{what}; the cases are {', '.join(problem_file.cases)}")
     prob = problem_file.cases[case]
     if prob.model != "monopod":
@@ -193,8 +195,16 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         if structural and "start" not in spec:
             pass  # the start is the case's value: checked by tune and compare
         elif not lo <= start <= hi and "start" not in spec:
-            what = f"parameters.K_drag = {start:g}" if name == "K_drag" else f"controllers.wheel.{name} = {start:g}"
-            drop = " (to tune the plain wheel, leave K_drag out of tune.variables)" if name == "K_drag" else ""
+            what = (
+                f"parameters.K_drag = {start:g}"
+                if name == "K_drag"
+                else f"controllers.wheel.{name} = {start:g}"
+            )
+            drop = (
+                " (to tune the plain wheel, leave K_drag out of tune.variables)"
+                if name == "K_drag"
+                else ""
+            )
             raise _err(src, path, f"the start, case {case}'s {what}, is outside the bounds "
                        f"[{lo:g}, {hi:g}]: give {path}.start, or other bounds{drop}")  # fmt: skip
         elif not lo <= start <= hi:
@@ -290,8 +300,14 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         raise _err(src, "tune.resimulation.limit_check_dt",
                    f"must be in [1e-7, {prob.simulation.dt:g}] s (at most the case's output step)")  # fmt: skip
     refinements = rs.get("limit_refinements", 3)
-    if isinstance(refinements, bool) or not isinstance(refinements, int) or not 0 <= refinements <= 10:
-        raise _err(src, "tune.resimulation.limit_refinements", "expected a whole number from 0 to 10")
+    if (
+        isinstance(refinements, bool)
+        or not isinstance(refinements, int)
+        or not 0 <= refinements <= 10
+    ):
+        raise _err(
+            src, "tune.resimulation.limit_refinements", "expected a whole number from 0 to 10"
+        )
     max_rho, power = _parse_stability(src, raw.get("stability"), prob, variables, structural)
     starts = raw.get("starts", 1)
     if isinstance(starts, bool) or not isinstance(starts, int) or not 1 <= starts <= MAX_STARTS:
@@ -396,11 +412,20 @@ def _ipopt_documentation() -> dict[str, tuple[str, str]]:
         m = re.search(r"this (integer|real|string) option", block)
         if not m:
             continue
-        valid = re.search(r"The valid range for this \w+ option is (.*?) and its default", block, re.S)
+        valid = re.search(
+            r"The valid range for this \w+ option is (.*?) and its default", block, re.S
+        )
         values = re.findall(r"^ - ([^:\s]+):", block, re.M)
         what = ("valid: " + " ".join(valid.group(1).split()) if valid
                 else "possible values: " + ", ".join(values) if values else "")  # fmt: skip
-        for a, b in (("&le;", "<="), ("&ge;", ">="), ("&lt;", "<"), ("&gt;", ">"), ("<sup>", "^"), ("</sup>", "")):
+        for a, b in (
+            ("&le;", "<="),
+            ("&ge;", ">="),
+            ("&lt;", "<"),
+            ("&gt;", ">"),
+            ("<sup>", "^"),
+            ("</sup>", ""),
+        ):
             what = what.replace(a, b)
         docs[name] = (m.group(1), what)
     return docs
@@ -414,7 +439,9 @@ def check_ipopt(src: str, raw: Any) -> dict[str, Any]:
     if raw is None:
         return {}
     if not isinstance(raw, dict):
-        raise _err(src, "tune.ipopt", f"expected a mapping of IPOPT option names to values, not {raw!r}")
+        raise _err(
+            src, "tune.ipopt", f"expected a mapping of IPOPT option names to values, not {raw!r}"
+        )
     out: dict[str, Any] = {}
     for k, v in raw.items():
         path = f"tune.ipopt.{k}"
@@ -440,7 +467,11 @@ def check_ipopt(src: str, raw: Any) -> dict[str, Any]:
             _, printed = _ipopt_probe(tried | {"print_level": 5, "sb": "yes"}, solve=True,
                                       capture=True, quiet=False)  # fmt: skip
             lines = [ln.strip() for ln in printed.splitlines() if ln.strip()]
-            why = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith(("EXIT:", "Exception message:"))]
+            why = [
+                ln.split(":", 1)[1].strip()
+                for ln in lines
+                if ln.startswith(("EXIT:", "Exception message:"))
+            ]
             raise _err(src, "tune.ipopt", f"IPOPT refuses these options when it solves ({status}"
                        + (f": {'; '.join(why)}" if why else "") + ")")  # fmt: skip
     return out
@@ -465,12 +496,13 @@ def _check_one_ipopt_option(src: str, name: str, value: Any) -> None:
             expected = "a text setting" + (f" ({doc[1]})" if doc and doc[1] else "")
         else:
             expected = ("a whole number" if kind == "integer" else "a number") + (
-                f" ({doc[1]})" if doc and doc[1] else "")
+                f" ({doc[1]})" if doc and doc[1] else ""
+            )
         raise _err(src, path, f"expected {expected}, not {value!r}")
     if "Invalid options" in err:
         lines = [ln.strip() for ln in printed.splitlines() if ln.strip()]
         rng = [ln for ln in lines if re.fullmatch(r"\S+ <=? \(.*\) <=? \S+", ln)]
-        settings = lines[lines.index("Valid Settings:") + 1:] if "Valid Settings:" in lines else []
+        settings = lines[lines.index("Valid Settings:") + 1 :] if "Valid Settings:" in lines else []
         settings = [ln.split(" (")[0] for ln in settings if not ln.startswith("Default:")]
         if rng:
             why = f"valid: {rng[0].split(' (')[0]} {name} {rng[0].split(') ')[1]}"
@@ -497,13 +529,19 @@ def _parse_stability(src: str, st: Any, prob: Problem, variables: dict,
     if not 0 < r <= 1:
         raise _err(src, path + ".max_spectral_radius", f"must be in (0, 1], got {r}")
     power = st.get("power", 64)
-    if isinstance(power, bool) or not isinstance(power, int) or power < 2 or power > 1024 or (
-        power & (power - 1)
+    if (
+        isinstance(power, bool)
+        or not isinstance(power, int)
+        or power < 2
+        or power > 1024
+        or (power & (power - 1))
     ):
         raise _err(src, path + ".power", "expected a power of two from 2 to 1024")
     if not structural:  # what the case must be
         if prob.controllers["hip"]["law"] != "gait":
-            raise _err(src, path, "a stride map needs the gait controller (controllers.hip.law gait)")
+            raise _err(
+                src, path, "a stride map needs the gait controller (controllers.hip.law gait)"
+            )
         if prob.controllers["wheel"]["law"] == "none":
             raise _err(src, path, f"case {prob.case} has no wheel controller")
     if "K_drag" in variables:
@@ -687,14 +725,18 @@ def limit_peaks(prob: Problem, spec: TuneSpec, gains: dict[str, float], t0: floa
             "tau_max": c["tau_rw_peak"] / spec.tau_max}  # fmt: skip
 
 
-LIMIT_TOL = 1e-6  # relative: a peak up to (1 + LIMIT_TOL) * limit meets it (the fine grid's resolution)
+LIMIT_TOL = (
+    1e-6  # relative: a peak up to (1 + LIMIT_TOL) * limit meets it (the fine grid's resolution)
+)
 LIMIT_AIM = 3e-7  # a re-solve aims the re-simulated peak of an active limit this far below it
 LIMIT_GAP = 3e-6  # and accepts a peak within this much below it
 
 
 def within_limits(peaks: dict[str, Any]) -> bool:
     """Whether a :func:`limit_peaks` result completed with both peaks within the limits."""
-    return bool(peaks["ok"] and peaks["omega_max"] <= 1 + LIMIT_TOL and peaks["tau_max"] <= 1 + LIMIT_TOL)
+    return bool(
+        peaks["ok"] and peaks["omega_max"] <= 1 + LIMIT_TOL and peaks["tau_max"] <= 1 + LIMIT_TOL
+    )
 
 
 def _refined_bounds(sol: OcpSolution, peaks: dict[str, Any]) -> dict[str, float]:
@@ -855,8 +897,10 @@ def starts_summary(starts: list[dict[str, Any]]) -> str:
     chosen = next(r["start"] for r in starts if r["chosen"])
     spread = (f", criterion {ok[0]:.6g} to {ok[-1]:.6g} at {len(optima)} distinct "
               f"optim{'a' if len(optima) > 1 else 'um'}") if ok else ""  # fmt: skip
-    return (f"{len(starts)} starts: {len(ok)} converged within the limits{spread}; "
-            f"start {chosen} chosen")
+    return (
+        f"{len(starts)} starts: {len(ok)} converged within the limits{spread}; "
+        f"start {chosen} chosen"
+    )
 
 
 def _start_row(k: int, run: tuple, chosen: bool) -> dict[str, Any]:
@@ -1135,7 +1179,9 @@ def _short(name: str) -> str:
     return name.split(".")[-1]
 
 
-def tuned_fragment(out: TuneOutcome, source: str, sets: list[str] | tuple[str, ...] | None = None) -> str:
+def tuned_fragment(
+    out: TuneOutcome, source: str, sets: list[str] | tuple[str, ...] | None = None
+) -> str:
     """The tuned.yaml text of a tuning: the case, the problem's name, the wheel
     controller and the tuned parameters (what :func:`read_tuned` reads back), and
     the ``--set`` overrides of the tuning as a record (``sets``, not applied by
@@ -1159,7 +1205,11 @@ def tuned_fragment(out: TuneOutcome, source: str, sets: list[str] | tuple[str, .
             f"{out.resim['criterion_sim']:.6g} re-simulated; empirical {out.empirical['criterion']:.6g}.\n"
             "# Load with: hopper-opt simulate PROBLEM.yaml --gains tuned.yaml (applied to its case only)\n")  # fmt: skip
     if sets:
-        head += "# Tuned with: " + " ".join(f"--set {a}" for a in sets) + " (a record: not applied by --gains)\n"
+        head += (
+            "# Tuned with: "
+            + " ".join(f"--set {a}" for a in sets)
+            + " (a record: not applied by --gains)\n"
+        )
     return head + yaml.safe_dump(frag, sort_keys=False)
 
 
@@ -1207,7 +1257,9 @@ class TunedGains:
                            f"{', '.join(pf.cases)})")  # fmt: skip
             case = next(iter(pf.cases))
         elif case not in pf.cases:
-            raise _err(pf.source, "--case", f"no case {case!r}; the cases are {', '.join(pf.cases)}")
+            raise _err(
+                pf.source, "--case", f"no case {case!r}; the cases are {', '.join(pf.cases)}"
+            )
         if pf.cases[case].model != "monopod":
             raise _err(self.source, "", f"holds monopod gains; {pf.source} is a "
                        f"{pf.cases[case].model} problem")  # fmt: skip
@@ -1238,7 +1290,9 @@ def read_tuned(path: Path) -> TunedGains:
         raise _err(src, "", f"expected {what}")
     bad = [k for k in data if k not in TUNED_KEYS]
     if bad:
-        raise _err(src, str(bad[0]), f"unknown key; the keys of a tuned file are {', '.join(TUNED_KEYS)}")
+        raise _err(
+            src, str(bad[0]), f"unknown key; the keys of a tuned file are {', '.join(TUNED_KEYS)}"
+        )
     case = data.get("case")
     if case is not None and (not isinstance(case, str) or not case):
         raise _err(src, "case", f"expected a case name, not {case!r}")
@@ -1248,18 +1302,26 @@ def read_tuned(path: Path) -> TunedGains:
     if problem is None:  # older files: "# Tuned by hopper-opt tune from FILE, case CASE."
         for line in text.splitlines():
             if line.startswith("# Tuned by hopper-opt tune from ") and ", case " in line:
-                problem = Path(line[len("# Tuned by hopper-opt tune from "):].rsplit(", case ", 1)[0]).stem
+                problem = Path(
+                    line[len("# Tuned by hopper-opt tune from ") :].rsplit(", case ", 1)[0]
+                ).stem
                 break
     ctrl = _given(data, "controllers")
     if not isinstance(ctrl, dict):
-        raise _err(src, "controllers", f"expected a mapping {{wheel: {{law, k_p, k_d, k_i}}}}, not {ctrl!r}")
+        raise _err(
+            src,
+            "controllers",
+            f"expected a mapping {{wheel: {{law, k_p, k_d, k_i}}}}, not {ctrl!r}",
+        )
     other = [k for k in ctrl if k != "wheel"]
     if other:
         raise _err(src, f"controllers.{other[0]}", "a tuned file sets only controllers.wheel (the "
                    "tuned gains); set other controllers in the problem file or with --set")  # fmt: skip
     wheel_raw = _given(ctrl, "wheel")
     if not isinstance(wheel_raw, dict):
-        raise _err(src, "controllers.wheel", f"expected a mapping of {', '.join(WHEEL)}, not {wheel_raw!r}")
+        raise _err(
+            src, "controllers.wheel", f"expected a mapping of {', '.join(WHEEL)}, not {wheel_raw!r}"
+        )
     wheel = _section(src, "controllers.wheel", wheel_raw, WHEEL, partial=True)
     extra = [k for k in wheel if k not in WHEEL_GAIN_KEYS]
     if extra:  # --gains would override the problem's motor with it
@@ -1268,7 +1330,9 @@ def read_tuned(path: Path) -> TunedGains:
                    "remove this line, and give a limit in the problem file or with --set")  # fmt: skip
     params_raw = _given(data, "parameters")
     if not isinstance(params_raw, dict):
-        raise _err(src, "parameters", f"expected a mapping such as {{K_drag: 0.001}}, not {params_raw!r}")
+        raise _err(
+            src, "parameters", f"expected a mapping such as {{K_drag: 0.001}}, not {params_raw!r}"
+        )
     params = _section(src, "parameters", params_raw, MONOPOD_PARAMETERS, partial=True)
     sets = data.get("sets")
     if sets is None:
@@ -1361,8 +1425,16 @@ def _figures(out: TuneOutcome, outdir: Path) -> None:
 
 # a tuning's files, and the comparison of its gains that `compare` writes beside them (set aside
 # with it: a comparison left beside a new tuning would pass for one of the new gains)
-TUNE_RESULTS = ("tuned.yaml", "tune.json", "convergence.png", "ocp_vs_resimulation.png", "ipopt.log",
-                "compare.json", "compare.md", "compare.png")
+TUNE_RESULTS = (
+    "tuned.yaml",
+    "tune.json",
+    "convergence.png",
+    "ocp_vs_resimulation.png",
+    "ipopt.log",
+    "compare.json",
+    "compare.md",
+    "compare.png",
+)
 PREVIOUS = "previous"  # OUT/previous/: the last good tuning, set aside while a new one runs
 
 
@@ -1539,11 +1611,12 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         "wall_time_s": sol.wall_time_s,
         "tuned": {_key(n): v for n, v in sol.params.items()},
         # where the answer's solve started: the start values, or the chosen start's point
-        "start": (out.starts[_chosen(out)]["from"] if out.starts else
-                  {_key(n): v[2] for n, v in spec.variables.items()}),
-        "bounds": {
-            _key(n): [v[0], v[1]] for n, v in spec.variables.items()
-        },
+        "start": (
+            out.starts[_chosen(out)]["from"]
+            if out.starts
+            else {_key(n): v[2] for n, v in spec.variables.items()}
+        ),
+        "bounds": {_key(n): [v[0], v[1]] for n, v in spec.variables.items()},
         "gradient": grad,
         "gradient_note": "d criterion / d value at the solution: minus IPOPT's bound multipliers (zero where no bound is active)",
         "active": active,
@@ -1558,8 +1631,11 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
             "constraints": sol.n_constraints,
             "jacobian_nonzeros": sol.jac_nnz,
         },
-        "ipopt_log": (log_path.name if _chosen(out) == 0 else
-                      f"{log_path.stem}.start{_chosen(out) + 1}{log_path.suffix}"),  # the answer's
+        "ipopt_log": (
+            log_path.name
+            if _chosen(out) == 0
+            else f"{log_path.stem}.start{_chosen(out) + 1}{log_path.suffix}"
+        ),  # the answer's
         "starts": out.starts,  # one row per start (tune.starts), the chosen one marked
         "iterations_all_starts": sum(r.get("iterations", 0) for r in out.starts),
         "ipopt_s_all_starts": sum(r.get("ipopt_s", 0.0) for r in out.starts),
@@ -1816,9 +1892,12 @@ def _bound_lines(report: dict) -> list[str]:
             at.append(f"{name} = {v:.4g} (upper bound)")
     if not at:
         return []
-    return ["", f"On a bound of the search range: {', '.join(at)}. There the bound, not the "
-            "criterion, sets the value: widen it (tune.variables) to see where the criterion "
-            "would take it."]
+    return [
+        "",
+        f"On a bound of the search range: {', '.join(at)}. There the bound, not the "
+        "criterion, sets the value: widen it (tune.variables) to see where the criterion "
+        "would take it.",
+    ]
 
 
 def compare_row(prob: Problem, spec: TuneSpec, label: str) -> tuple[dict[str, Any], CaseResult]:
@@ -1951,7 +2030,11 @@ def compare_table(report: dict, spec: TuneSpec) -> str:
             a, b = e.get(k), t.get(k)
             if a is None and b is None:
                 continue
-            ch = f"{100 * (b / a - 1):+.1f} %" if isinstance(a, float) and isinstance(b, float) and a else "-"
+            ch = (
+                f"{100 * (b / a - 1):+.1f} %"
+                if isinstance(a, float) and isinstance(b, float) and a
+                else "-"
+            )
             lines.append(f"| {lab} | {f(a)} | {f(b)} | {ch} |")
     lines += _bound_lines(report)
     lines += _sampling_lines(e, t)

@@ -135,7 +135,10 @@ def test_bench_takes_one_configuration_per_case(bench):
         rs = [r for r in rows if r["case"] == case]
         chosen = {r["config"] for r in rs if r["best_config"]}
         assert len(chosen) == 1
-        med = {c: float(np.median([r["speedup"] or 0 for r in rs if r["config"] == c])) for c in configs}
+        med = {
+            c: float(np.median([r["speedup"] or 0 for r in rs if r["config"] == c]))
+            for c in configs
+        }
         assert med[chosen.pop()] == max(med.values())
         for tol in {r["tolerance"] for r in rs}:
             assert sum(r["best_config"] for r in rs if r["tolerance"] == tol) == 1

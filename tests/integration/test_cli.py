@@ -91,5 +91,10 @@ def test_simulate_json_lines(tmp_path, capsys):
     assert code == 0
     lines = capsys.readouterr().out.strip().splitlines()
     rows = [json.loads(line) for line in lines]  # one JSON object per case, nothing else
-    assert [r["case"] for r in rows] == ["pd", "pd_disturbed", "pd_wheel_speed", "pd_wheel_speed_disturbed"]
+    assert [r["case"] for r in rows] == [
+        "pd",
+        "pd_disturbed",
+        "pd_wheel_speed",
+        "pd_wheel_speed_disturbed",
+    ]
     assert all(r["ok"] and r["stop_reason"] == "horizon" for r in rows)

@@ -135,7 +135,9 @@ def test_integrator_failure(tmp_path, capfd):
     assert "100000 steps" in m["stop_reason"], m["stop_reason"]
     rows = _rows(folder / "trajectory.csv")
     t_fail = float(m["stop_reason"].split("t = ")[1].split(" s")[0])
-    assert 1 < len(rows) < 500 and float(rows[-1]["t"]) <= t_fail + 1e-12  # the rows up to the failure
+    assert (
+        1 < len(rows) < 500 and float(rows[-1]["t"]) <= t_fail + 1e-12
+    )  # the rows up to the failure
     _one_error_line(capfd.readouterr().err, "standing/reaction_wheel", "integrator failure")
     assert not any(p.exists() for p in stale)
 
@@ -317,7 +319,15 @@ def test_sigint_to_a_tuning(tmp_path, short_locomotion):
     and reported a failed tuning (exit 4) with its tune.json.
     """
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "hopper_opt.cli", "tune", str(short_locomotion()), "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hopper_opt.cli",
+        "tune",
+        str(short_locomotion()),
+        "--out",
+        str(out),
+    ]
     t0 = time.monotonic()
     code, err = _run_on_a_pty_and_interrupt(cmd, b"iter ")
     assert code == EXIT_INTERRUPTED, err

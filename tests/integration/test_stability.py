@@ -166,7 +166,9 @@ def test_cli_writes_the_report(tmp_path):
                 "fd_check_rel_err"):  # fmt: skip
         assert key in d
     assert (out / "stability.png").stat().st_size > 1000
-    assert all(len(m) == 2 for m in d["multipliers"]) and len(d["directions"]) == len(d["multipliers"])
+    assert all(len(m) == 2 for m in d["multipliers"]) and len(d["directions"]) == len(
+        d["multipliers"]
+    )
 
 
 def test_cli_rejects_a_case_without_a_gait(tmp_path, capsys):

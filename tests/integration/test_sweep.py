@@ -168,7 +168,10 @@ def test_a_tuning_that_fails_says_so_in_its_row(short_locomotion, tmp_path, caps
     main(args)
     (row,) = _table(tmp_path / "sweep.csv")
     assert row["ok"] == "false" and row["tune_ok"] == "false"
-    assert row["stop_reason"].startswith("tuning failed: ") and "Maximum_Iterations" in row["stop_reason"]
+    assert (
+        row["stop_reason"].startswith("tuning failed: ")
+        and "Maximum_Iterations" in row["stop_reason"]
+    )
 
 
 def test_a_pendulum_sweep_has_a_pareto_front_over_its_own_objectives(tmp_path):
@@ -206,6 +209,7 @@ def test_a_finer_grid_reuses_the_points_it_shares_whatever_their_writing(tmp_pat
     for v, r in first.items():  # the reused rows as computed by the first run
         again = next(q for q in rows if float(q["k_p"]) == v)
         assert {k: x for k, x in again.items() if k != "k_p"} == {
-            k: x for k, x in r.items() if k != "k_p"}
+            k: x for k, x in r.items() if k != "k_p"
+        }
     meta = json.loads((tmp_path / "sweep.json").read_text())
     assert meta["points_run"] == 4 and meta["rows_outside_grid"] == 0 and meta["done"] == 7

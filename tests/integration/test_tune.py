@@ -57,8 +57,24 @@ def test_tune_then_compare(tmp_path, short_locomotion):
                  "--out", str(sim_out), "--quiet"]) == 0  # fmt: skip
     # it gives the law and its gains, not the motor: a saturation of the problem stays
     assert "tau_sat" not in (out / "tuned.yaml").read_text()
-    assert main(["simulate", str(prob), "--case", "drag_pid", "--gains", str(out / "tuned.yaml"),
-                 "--set", "controllers.wheel.tau_sat=5", "--out", str(sim_out), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(prob),
+                "--case",
+                "drag_pid",
+                "--gains",
+                str(out / "tuned.yaml"),
+                "--set",
+                "controllers.wheel.tau_sat=5",
+                "--out",
+                str(sim_out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     sat = json.loads((sim_out / "drag_pid" / "metrics.json").read_text())
     assert sat["tau_rw_peak"] == pytest.approx(5.0, rel=1e-12) and sat["tau_rw_saturated_time"] > 0
     assert main(["compare", str(prob), "--out", str(out), "--quiet"]) == 0

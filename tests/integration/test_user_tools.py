@@ -19,7 +19,9 @@ BENCH = ROOT / "data" / "drag_wheel_bench.csv"
 
 
 def _bench_script():
-    spec = importlib.util.spec_from_file_location("make_drag_wheel_bench", ROOT / "scripts/make_drag_wheel_bench.py")
+    spec = importlib.util.spec_from_file_location(
+        "make_drag_wheel_bench", ROOT / "scripts/make_drag_wheel_bench.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -44,7 +46,22 @@ def standing_case(tmp_path_factory):
 
 def test_animate_standing_frame_count(standing_case, tmp_path):
     gif = tmp_path / "a" / "standing.gif"
-    assert main(["animate", str(standing_case), "--out", str(gif), "--fps", "20", "--speed", "1", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "animate",
+                str(standing_case),
+                "--out",
+                str(gif),
+                "--fps",
+                "20",
+                "--speed",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     # 0.4 s every 1/20 s of simulated time: floor(0.4*20/1) + 1 frames
     assert _frames(gif) == 9
     assert not [p for p in gif.parent.iterdir() if p.name != "standing.gif"]  # no temporary left
@@ -63,7 +80,22 @@ def test_animate_pendulum(tmp_path):
     assert main(["simulate", str(ROOT / "problems/pendulum.yaml"), "--case", "pd", "--out", str(tmp_path),
                  "--set", "simulation.horizon=0.3", "--set", "outputs.figures=false", "--quiet"]) == 0  # fmt: skip
     gif = tmp_path / "pend.gif"
-    assert main(["animate", str(tmp_path / "pd"), "--out", str(gif), "--fps", "20", "--speed", "0.5", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "animate",
+                str(tmp_path / "pd"),
+                "--out",
+                str(gif),
+                "--fps",
+                "20",
+                "--speed",
+                "0.5",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert _frames(gif) == 13  # floor(0.3*20/0.5) + 1
 
 
@@ -104,7 +136,12 @@ def test_fit_drag_shipped_data_recovers_k_drag(tmp_path, capsys):
     assert fit["r2"] > 0.99  # 0.05 A of noise on currents of up to ~4.4 A
     assert hi - lo == pytest.approx(2 * fit["t_crit"] * fit["std_err"])
     assert fit["t_crit"] == pytest.approx(2.0687, abs=1e-4)  # Student's t, 23 dof, 97.5 %
-    for name in ("fig5_13_current.png", "fig5_14_torque.png", "fig5_15_drag_torque.png", "fig5_16_drag_fit.png"):
+    for name in (
+        "fig5_13_current.png",
+        "fig5_14_torque.png",
+        "fig5_15_drag_torque.png",
+        "fig5_16_drag_fit.png",
+    ):
         assert (out / name).stat().st_size > 5000
     assert sorted(fit["figures"]) == sorted(p.name for p in out.glob("*.png"))
 
@@ -127,15 +164,35 @@ def test_fit_drag_noise_free_exact(tmp_path):
     assert fit["std_err"] < 1e-12 * mod.K_DRAG
     # the same in rpm, and K_drag scales with a torque constant given on the command line
     rpm = tmp_path / "rpm.csv"
-    lines = ["rpm,current_without,current_with"] + [f"{w * 60 / (2 * math.pi)!r},{a!r},{b!r}" for w, a, b in rows]
+    lines = ["rpm,current_without,current_with"] + [
+        f"{w * 60 / (2 * math.pi)!r},{a!r},{b!r}" for w, a, b in rows
+    ]
     rpm.write_text("\n".join(lines) + "\n")
-    assert main(["fit-drag", str(rpm), "--torque-constant", str(2 * mod.K_T), "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "fit-drag",
+                str(rpm),
+                "--torque-constant",
+                str(2 * mod.K_T),
+                "--out",
+                str(tmp_path / "b"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     fit = json.loads((tmp_path / "b" / "fit.json").read_text())
     assert abs(fit["K_drag"] / (2 * mod.K_DRAG) - 1) < 1e-12
     assert fit["torque_constant_source"] == "--torque-constant"
     # with its unit, as the file's own line takes it
     kt = f"{2e3 * mod.K_T!r} mN m/A"
-    assert main(["fit-drag", str(rpm), "--torque-constant", kt, "--out", str(tmp_path / "c"), "--quiet"]) == 0
+    assert (
+        main(
+            ["fit-drag", str(rpm), "--torque-constant", kt, "--out", str(tmp_path / "c"), "--quiet"]
+        )
+        == 0
+    )
     fit_c = json.loads((tmp_path / "c" / "fit.json").read_text())
     assert fit_c["K_drag"] == pytest.approx(fit["K_drag"], rel=1e-12)
 
@@ -143,15 +200,31 @@ def test_fit_drag_noise_free_exact(tmp_path):
 BAD = {
     "missing_column.csv": ("omega,current_without\n1,2\n2,3\n3,4\n", "column current_with"),
     "no_speed.csv": ("speed,current_without,current_with\n1,2,3\n2,3,4\n3,4,5\n", "column omega"),
-    "not_a_number.csv": ("# torque_constant: 0.0369 N m/A\nomega,current_without,current_with\n50,0.1,6.8\n100,abc,27\n150,0.2,61\n",
-                         "line 4, column current_without"),
-    "negative_speed.csv": ("omega,current_without,current_with\n50,0.1,6.8\n-100,0.1,27\n150,0.2,61\n", "line 3, column omega"),
+    "not_a_number.csv": (
+        "# torque_constant: 0.0369 N m/A\nomega,current_without,current_with\n50,0.1,6.8\n100,abc,27\n150,0.2,61\n",
+        "line 4, column current_without",
+    ),
+    "negative_speed.csv": (
+        "omega,current_without,current_with\n50,0.1,6.8\n-100,0.1,27\n150,0.2,61\n",
+        "line 3, column omega",
+    ),
     "two_rows.csv": ("omega,current_without,current_with\n50,0.1,6.8\n100,0.1,27\n", "at least 3"),
-    "short_row.csv": ("omega,current_without,current_with\n50,0.1,6.8\n100,0.1\n150,0.2,61\n", "line 3"),
-    "no_torque_constant.csv": ("omega,current_without,current_with\n50,0.1,6.8\n100,0.1,27\n150,0.2,61\n", "torque_constant"),
-    "bad_torque_unit.csv": ("# torque_constant: 0.0369 V s\nomega,current_without,current_with\n50,0.1,6.8\n100,0.1,27\n150,0.2,61\n",
-                            "line 1"),
-    "nan.csv": ("omega,current_without,current_with\n50,0.1,6.8\n100,nan,27\n150,0.2,61\n", "line 3, column current_without"),
+    "short_row.csv": (
+        "omega,current_without,current_with\n50,0.1,6.8\n100,0.1\n150,0.2,61\n",
+        "line 3",
+    ),
+    "no_torque_constant.csv": (
+        "omega,current_without,current_with\n50,0.1,6.8\n100,0.1,27\n150,0.2,61\n",
+        "torque_constant",
+    ),
+    "bad_torque_unit.csv": (
+        "# torque_constant: 0.0369 V s\nomega,current_without,current_with\n50,0.1,6.8\n100,0.1,27\n150,0.2,61\n",
+        "line 1",
+    ),
+    "nan.csv": (
+        "omega,current_without,current_with\n50,0.1,6.8\n100,nan,27\n150,0.2,61\n",
+        "line 3, column current_without",
+    ),
     "empty.csv": ("# nothing\n", "header"),
 }
 
@@ -162,7 +235,11 @@ def test_fit_drag_bad_files(tmp_path, capsys, name):
     path = tmp_path / name
     path.write_text(text)
     out = tmp_path / "out"
-    kt = [] if name in ("no_torque_constant.csv", "bad_torque_unit.csv") else ["--torque-constant", "0.0369"]
+    kt = (
+        []
+        if name in ("no_torque_constant.csv", "bad_torque_unit.csv")
+        else ["--torque-constant", "0.0369"]
+    )
     assert main(["fit-drag", str(path), "--out", str(out), *kt]) == 2
     err = capsys.readouterr().err
     assert str(path) in err and expected in err and "Traceback" not in err
@@ -192,22 +269,43 @@ def test_show_origins_standing(capsys):
     v = info["values"]
     assert info["case"] == "reaction_wheel" and info["model"] == "monopod"
     assert v["parameters.rho_0"]["origin"] == "reconstructed"
-    assert v["parameters.rho_0"]["value"] == pytest.approx(0.2236068) and v["parameters.rho_0"]["unit"] == "m"
+    assert (
+        v["parameters.rho_0"]["value"] == pytest.approx(0.2236068)
+        and v["parameters.rho_0"]["unit"] == "m"
+    )
     # k and d share one garbled cell of Table 4.4: the file marks them reconstructed
-    assert v["parameters.k"] == {**v["parameters.k"], "origin": "reconstructed", "unit": "N/m", "value": 15000.0}
-    assert v["parameters.m_b"] == {**v["parameters.m_b"], "origin": "thesis", "unit": "kg", "value": 3.0}
-    assert v["simulation.reltol"]["origin"] == "default" and v["simulation.reltol"]["value"] == 1e-10
+    assert v["parameters.k"] == {
+        **v["parameters.k"],
+        "origin": "reconstructed",
+        "unit": "N/m",
+        "value": 15000.0,
+    }
+    assert v["parameters.m_b"] == {
+        **v["parameters.m_b"],
+        "origin": "thesis",
+        "unit": "kg",
+        "value": 3.0,
+    }
+    assert (
+        v["simulation.reltol"]["origin"] == "default" and v["simulation.reltol"]["value"] == 1e-10
+    )
     assert v["simulation.dt"]["origin"] == "thesis" and v["simulation.dt"]["value"] == 1e-3
     assert v["initial_state.int_alpha"]["origin"] == "default"
     assert v["initial_state.phase"]["value"] == "flight"
-    assert v["controllers.wheel.k_p"]["unit"] == "N m/rad" and v["controllers.wheel.k_p"]["origin"] == "thesis"
+    assert (
+        v["controllers.wheel.k_p"]["unit"] == "N m/rad"
+        and v["controllers.wheel.k_p"]["origin"] == "thesis"
+    )
     # the tune section is hopper-opt's set-up (the thesis leaves the tuning to future work),
     # whatever its comments say: not one of its values is the thesis's
     assert v["tune.criterion.omega_max"]["origin"] == "tuning"
     assert "reconstructed" in v["tune.criterion.omega_max"]["comment"]
     assert v["tune.criterion.tau_max"]["origin"] == "tuning"
     assert not [k for k, r in v.items() if k.startswith("tune.") and r["origin"] == "thesis"]
-    assert v["tune.variables.k_p.start"]["origin"] == "default" and v["tune.variables.k_p.start"]["value"] == 40.0
+    assert (
+        v["tune.variables.k_p.start"]["origin"] == "default"
+        and v["tune.variables.k_p.start"]["value"] == 40.0
+    )
     assert v["tune.resimulation.state_tol"]["origin"] == "default"
     # every value of the case is listed, with an origin of the five
     assert {r["origin"] for r in v.values()} <= {"thesis", "reconstructed", "tuning", "default",
@@ -219,13 +317,30 @@ def test_show_overrides(capsys):
     info = _show(capsys, str(ROOT / "problems/standing.yaml"), "--case", "no_wheel_control",
                  "--set", "simulation.horizon=3", "--set", "parameters.k=14000")  # fmt: skip
     v = info["values"]
-    assert v["controllers.wheel.law"]["origin"] == "override" and v["controllers.wheel.law"]["via"] == "case no_wheel_control"
+    assert (
+        v["controllers.wheel.law"]["origin"] == "override"
+        and v["controllers.wheel.law"]["via"] == "case no_wheel_control"
+    )
     assert v["controllers.wheel.k_p"]["origin"] == "thesis"  # from the base, under the case's wheel
-    assert v["simulation.horizon"] == {**v["simulation.horizon"], "origin": "override", "via": "--set", "value": 3.0}
+    assert v["simulation.horizon"] == {
+        **v["simulation.horizon"],
+        "origin": "override",
+        "via": "--set",
+        "value": 3.0,
+    }
     assert v["parameters.k"]["origin"] == "override" and v["parameters.k"]["value"] == 14000.0
     # a --set of a whole mapping replaces it: what it leaves out is the schema default
-    v = _show(capsys, str(ROOT / "problems/standing.yaml"), "--set", "controllers.wheel={law: pid, k_i: 5}")["values"]
-    assert [v[f"controllers.wheel.{k}"]["origin"] for k in ("law", "k_p", "k_i")] == ["override", "default", "override"]
+    v = _show(
+        capsys,
+        str(ROOT / "problems/standing.yaml"),
+        "--set",
+        "controllers.wheel={law: pid, k_i: 5}",
+    )["values"]
+    assert [v[f"controllers.wheel.{k}"]["origin"] for k in ("law", "k_p", "k_i")] == [
+        "override",
+        "default",
+        "override",
+    ]
     assert v["controllers.wheel.k_p"]["value"] == 0.0
 
 

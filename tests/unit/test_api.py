@@ -47,7 +47,13 @@ def test_problem_overrides_by_short_name_and_key_path():
     p = ho.load(ROOT / "problems/standing.yaml", case="no_wheel_control", horizon=0.2)
     assert p.case == "no_wheel_control" and p.controllers["wheel"]["law"] == "none"
     q = p.with_values(wheel_law="pd", k_p="50 N m/rad", K_drag=2e-4, **{"controllers.hip.k_p": 30})
-    assert q.controllers["wheel"] == {"law": "pd", "k_p": 50.0, "k_d": 20.0, "k_i": 0.0, "tau_sat": 0.0}
+    assert q.controllers["wheel"] == {
+        "law": "pd",
+        "k_p": 50.0,
+        "k_d": 20.0,
+        "k_i": 0.0,
+        "tau_sat": 0.0,
+    }
     assert q.parameters["K_drag"] == 2e-4
     assert q.controllers["hip"]["k_p"] == 30.0
     assert q.simulation.horizon == 0.2
@@ -100,10 +106,14 @@ def test_tuning_and_comparison(example):
         assert lo <= t.tuned[k] <= hi
     assert "Tuned by hopper-opt tune" in t.tuned_yaml()
     fig, (a1, a2) = t.plot()
-    assert len(a1.lines) == 1 and len(a1.lines[0].get_xdata()) == len(t.outcome.solution.history["objective"])
+    assert len(a1.lines) == 1 and len(a1.lines[0].get_xdata()) == len(
+        t.outcome.solution.history["objective"]
+    )
     # the comparison ran over the tuning's horizon and carries the tuned gains
     assert c.report["tuned"]["gains"]["k_p"] == pytest.approx(t.tuned["k_p"], rel=1e-12)
-    assert c.report["tuned"]["horizon_s"] == pytest.approx([rep["horizon"]["t0"], rep["horizon"]["t1"]])
+    assert c.report["tuned"]["horizon_s"] == pytest.approx(
+        [rep["horizon"]["t0"], rep["horizon"]["t1"]]
+    )
     assert "| criterion |" in c.table()
     frame = c.to_frame()
     if isinstance(frame, dict):
@@ -113,7 +123,9 @@ def test_tuning_and_comparison(example):
         assert frame.loc["criterion", "tuned"] == c.report["tuned"]["criterion"]
     # a dict of gains gives the same comparison
     c2 = ho.compare(t.problem, t.tuned)
-    assert c2.report["tuned"]["criterion"] == pytest.approx(c.report["tuned"]["criterion"], rel=1e-12)
+    assert c2.report["tuned"]["criterion"] == pytest.approx(
+        c.report["tuned"]["criterion"], rel=1e-12
+    )
     plt.close("all")
 
 
@@ -139,7 +151,9 @@ def test_plot_and_save_errors_are_one_line(example, tmp_path):
     _, g = example
     c = g["c"]
     sim = c.simulations["tuned"]
-    with pytest.raises(ProblemFileError, match="theta_p: not a variable of this run; its variables are"):
+    with pytest.raises(
+        ProblemFileError, match="theta_p: not a variable of this run; its variables are"
+    ):
         sim.plot(var="theta_p")  # the pendulum's angle, on a monopod run
     with pytest.raises(ProblemFileError, match="alpah: not a variable of this run"):
         c.plot(var="alpah")

@@ -78,7 +78,6 @@ def test_cache_hit_runs_no_compiler(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == libs
 
 
-
 def _toys(n: int) -> list[ca.Function]:
     x = ca.SX.sym("x")
     return [ca.Function(f"toy_power_{k}", [x], [x ** (k + 1)]) for k in range(n)]
@@ -143,6 +142,7 @@ def test_an_interrupt_while_waiting_kills_every_compiler(tmp_path, monkeypatch):
         compiled_all(_toys(3))
     assert len(started) == 2 and all(p.killed for p in started)
     assert list(tmp_path.iterdir()) == []
+
 
 def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch):
     monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))

@@ -98,12 +98,21 @@ def test_a_crashed_tune_leaves_no_stale_result(tmp_path, monkeypatch):
     assert (prev / "tune.json").exists() and (prev / "ipopt.1.log").exists()
 
 
-@pytest.mark.parametrize("stop, code", [
-    (lambda: ProblemFileError("p.yaml", "tune.stability.max_spectral_radius", "below the gait's"), 2),
-    (lambda: KeyboardInterrupt(), 130),
-])
-def test_input_refused_mid_tuning_or_ctrl_c_leave_the_folder_as_it_was(tmp_path, monkeypatch,
-                                                                       capsys, stop, code):
+@pytest.mark.parametrize(
+    "stop, code",
+    [
+        (
+            lambda: ProblemFileError(
+                "p.yaml", "tune.stability.max_spectral_radius", "below the gait's"
+            ),
+            2,
+        ),
+        (lambda: KeyboardInterrupt(), 130),
+    ],
+)
+def test_input_refused_mid_tuning_or_ctrl_c_leave_the_folder_as_it_was(
+    tmp_path, monkeypatch, capsys, stop, code
+):
     # the stability bound is checked against the gait's own radius once the start has been
     # simulated, after the earlier tuning was set aside: it is put back, the folder as it was
     out = tmp_path / "tune"
@@ -139,7 +148,10 @@ def test_failed_then_good_tune(tmp_path, capsys):
     assert code == 4
     line = _one_error(capsys)
     assert "previous" in line
-    assert not (out / "tuned.yaml").exists() and json.loads((out / "tune.json").read_text())["ok"] is False
+    assert (
+        not (out / "tuned.yaml").exists()
+        and json.loads((out / "tune.json").read_text())["ok"] is False
+    )
     assert (out / "previous" / "tuned.yaml").read_text() == OLD_TUNED
     # compare by default finds no tuned.yaml, and says where the last good one is
     assert main(["compare", str(STANDING), *SHORT, "--out", str(out), "--quiet"]) == 2
@@ -158,7 +170,9 @@ def test_a_new_tuning_sets_the_old_comparison_aside_with_its_tuning(tmp_path):
     assert main(["tune", str(STANDING), *SHORT, "--set", "tune.ipopt.max_iter=1", "--out", str(out),
                  "--quiet"]) == 4  # fmt: skip
     assert not any((out / f).exists() for f in ("compare.md", "compare.json", "compare.png"))
-    assert (out / "previous" / "compare.md").is_file() and (out / "previous" / "tuned.yaml").is_file()
+    assert (out / "previous" / "compare.md").is_file() and (
+        out / "previous" / "tuned.yaml"
+    ).is_file()
 
 
 # ------------------------------------------------------------------ 2. IPOPT options
@@ -227,7 +241,16 @@ def test_simulate_gains_runs_the_tuned_case(tmp_path, tuned_file):
 def test_gains_of_another_case_are_refused(tmp_path, capsys, no_work, tuned_file, cmd):
     f = tuned_file(OLD_TUNED)
     flag = "--gains" if cmd == "simulate" else "--tuned"
-    args = [cmd, str(STANDING), flag, str(f), "--case", "no_wheel_control", "--out", str(tmp_path / "o")]
+    args = [
+        cmd,
+        str(STANDING),
+        flag,
+        str(f),
+        "--case",
+        "no_wheel_control",
+        "--out",
+        str(tmp_path / "o"),
+    ]
     assert main(args) == 2
     line = _one_error(capsys)
     assert f"{f}: tuned for case 'reaction_wheel' of standing, not 'no_wheel_control'" in line
@@ -250,7 +273,14 @@ def test_gains_of_another_problem_with_the_same_case_name_are_refused(tmp_path, 
     there deliberately)."""
     f = ROOT / "results" / "standing" / "tune" / "tuned.yaml"
     flag = "--gains" if cmd == "simulate" else "--tuned"
-    args = [cmd, str(ROOT / "problems" / "constant_angle.yaml"), flag, str(f), "--out", str(tmp_path / "o")]
+    args = [
+        cmd,
+        str(ROOT / "problems" / "constant_angle.yaml"),
+        flag,
+        str(f),
+        "--out",
+        str(tmp_path / "o"),
+    ]
     assert main(args) == 2
     line = _one_error(capsys)
     assert f"{f}: tuned for problem 'standing', not 'constant_angle'" in line
@@ -268,8 +298,10 @@ BAD_TUNED = {
     "case_list": ("case: [1, 2]\ncontrollers: {wheel: {k_p: 1}}\n", "case"),
     "unknown_key": ("case: drag_pid\ngains: {}\n", "gains"),
     # the motor's limit is the problem's: --gains would switch a limit of the problem off
-    "motor_limit": ("case: drag_pid\ncontrollers: {wheel: {law: pid, k_p: 1, tau_sat: 0.0}}\n",
-                    "controllers.wheel.tau_sat: a tuned file gives the wheel law and its gains"),
+    "motor_limit": (
+        "case: drag_pid\ncontrollers: {wheel: {law: pid, k_p: 1, tau_sat: 0.0}}\n",
+        "controllers.wheel.tau_sat: a tuned file gives the wheel law and its gains",
+    ),
     "directory": (None, "cannot be read"),
 }
 
@@ -338,7 +370,9 @@ OUT_COMMANDS = {
 
 
 @pytest.mark.parametrize("cmd", list(OUT_COMMANDS))
-def test_an_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys, monkeypatch, no_work, cmd):
+def test_an_out_that_is_a_file_is_refused_before_any_work(
+    tmp_path, capsys, monkeypatch, no_work, cmd
+):
     monkeypatch.chdir(ROOT)
     f = tmp_path / "afile"
     f.write_text("keep me\n")
@@ -356,7 +390,9 @@ def test_an_unwritable_out_is_refused(tmp_path, capsys, monkeypatch, no_work, cm
     ro.mkdir()
     real = results_mod.tempfile.mkstemp
 
-    def mkstemp(*a, dir=None, **k):  # permission bits do not stop root: refuse as a read-only folder would
+    def mkstemp(
+        *a, dir=None, **k
+    ):  # permission bits do not stop root: refuse as a read-only folder would
         if dir is not None and Path(dir) == ro:
             raise PermissionError(13, "Permission denied")
         return real(*a, dir=dir, **k)
@@ -373,7 +409,10 @@ def test_a_case_folder_that_is_a_file_is_refused_before_any_case_runs(tmp_path, 
     out.mkdir()
     (out / "no_wheel_control").write_text("")
     assert main(["simulate", str(STANDING), "--out", str(out)]) == 2
-    assert _one_error(capsys) == f"error: output folder {out / 'no_wheel_control'}: exists and is not a folder"
+    assert (
+        _one_error(capsys)
+        == f"error: output folder {out / 'no_wheel_control'}: exists and is not a folder"
+    )
     assert not (out / "reaction_wheel").exists()
 
 
@@ -382,7 +421,10 @@ def test_animate_out_checks(tmp_path, capsys, no_work):
     case.mkdir()
     (tmp_path / "x.gif").mkdir()
     assert main(["animate", str(case), "--out", str(tmp_path / "x.gif")]) == 2
-    assert _one_error(capsys) == f"error: --out {tmp_path / 'x.gif'}: is a folder (expected a file name)"
+    assert (
+        _one_error(capsys)
+        == f"error: --out {tmp_path / 'x.gif'}: is a folder (expected a file name)"
+    )
     (tmp_path / "f").write_text("")
     assert main(["animate", str(case), "--out", str(tmp_path / "f" / "a.gif")]) == 2
     assert "is not a folder" in _one_error(capsys)
@@ -418,7 +460,9 @@ def test_tune_json_is_pure_json_and_the_overrides_are_recorded(tmp_path, capsys)
     assert rep["sets"] == sets and rep["problem"] == "standing"
     assert json.loads((out / "tune.json").read_text())["sets"] == sets
     frag = yaml.safe_load((out / "tuned.yaml").read_text())
-    assert frag["sets"] == sets and frag["case"] == "reaction_wheel" and frag["problem"] == "standing"
+    assert (
+        frag["sets"] == sets and frag["case"] == "reaction_wheel" and frag["problem"] == "standing"
+    )
     quiet = subprocess.run([sys.executable, "-m", "hopper_opt.cli", "tune", str(STANDING), *SHORT,
                             "--out", str(tmp_path / "q"), "--quiet"], capture_output=True, text=True,
                            cwd=tmp_path)  # fmt: skip
@@ -436,7 +480,9 @@ def test_reproduce_checks_every_output_before_the_first_run(tmp_path, capsys, mo
     out.mkdir()
     (out / "standing").write_text("")
     assert main(["reproduce", "--out", str(out), "--quiet"]) == 2
-    assert _one_error(capsys) == f"error: output folder {out / 'standing'}: exists and is not a folder"
+    assert (
+        _one_error(capsys) == f"error: output folder {out / 'standing'}: exists and is not a folder"
+    )
     assert sorted(p.name for p in out.iterdir()) == ["standing"]  # pendulum (the first) not run
 
 
@@ -476,7 +522,9 @@ def test_compare_names_an_unknown_case_before_looking_for_the_tuned_file(tmp_pat
 def test_tuning_a_plain_wheel_case_says_how(tmp_path, capsys, no_work):
     assert main(["tune", str(LOCOMOTION), "--case", "rw_pid", "--out", str(tmp_path / "o")]) == 2
     line = _one_error(capsys)
-    assert "tune.variables.K_drag: the start, case rw_pid's parameters.K_drag = 0, is outside" in line
+    assert (
+        "tune.variables.K_drag: the start, case rw_pid's parameters.K_drag = 0, is outside" in line
+    )
     assert "leave K_drag out of tune.variables" in line
 
 
@@ -513,7 +561,9 @@ def test_every_command_checks_the_tune_section(tmp_path, capsys, cmd, bad, words
     args = cmd + ["--set", bad] + (["--out", str(tmp_path / "o")] if cmd[0] != "show" else [])
     assert main(args) == 2
     line = _one_error(capsys)
-    assert line.startswith(f"error: --set {bad.split('=')[0]}: ") and words.split(": ", 1)[1] in line
+    assert (
+        line.startswith(f"error: --set {bad.split('=')[0]}: ") and words.split(": ", 1)[1] in line
+    )
 
 
 def test_a_tune_section_is_not_held_to_a_case_it_does_not_tune(tmp_path, capsys):
@@ -522,7 +572,14 @@ def test_a_tune_section_is_not_held_to_a_case_it_does_not_tune(tmp_path, capsys)
     args = ["simulate", str(STANDING), "--case", "reaction_wheel", "--set", "controllers.wheel.law=none",
             "--set", "simulation.horizon=0.05", "--out", str(tmp_path / "o"), "--quiet"]  # fmt: skip
     assert main(args) == 0
-    args = ["tune", str(STANDING), "--set", "controllers.wheel.law=none", "--out", str(tmp_path / "t")]
+    args = [
+        "tune",
+        str(STANDING),
+        "--set",
+        "controllers.wheel.law=none",
+        "--out",
+        str(tmp_path / "t"),
+    ]
     assert main(args) == 2
     assert "has no wheel controller" in _one_error(capsys)
 
@@ -536,7 +593,9 @@ def test_an_error_every_case_shares_is_named_in_the_case_worked_on(tmp_path, cap
     args = cmd + ["--set", "controllers.wheel.k_p=-1", "--out", str(tmp_path / "o")]
     assert main(args) == 2
     line = _one_error(capsys)
-    assert "--set controllers.wheel.k_p: gains are magnitudes" in line and f"(in case {case})" in line
+    assert (
+        "--set controllers.wheel.k_p: gains are magnitudes" in line and f"(in case {case})" in line
+    )
 
 
 def test_a_bad_sweep_point_is_named_in_the_swept_case(tmp_path, capsys):
@@ -560,12 +619,16 @@ def test_another_tuning_is_told_by_its_values(now, differs):
 
 
 @pytest.mark.parametrize("command", ["tune", "compare"])
-@pytest.mark.parametrize("assignment, says", [
-    ("tune.ipopt.max_itr=10", "not an IPOPT option"),
-    ("tune.criterion.tau_max=15 kg", "unit 'kg' is not a unit of N m"),
-])
-def test_a_bad_tune_value_of_a_set_is_named_as_that_set(tmp_path, capsys, no_work, command,
-                                                        assignment, says):
+@pytest.mark.parametrize(
+    "assignment, says",
+    [
+        ("tune.ipopt.max_itr=10", "not an IPOPT option"),
+        ("tune.criterion.tau_max=15 kg", "unit 'kg' is not a unit of N m"),
+    ],
+)
+def test_a_bad_tune_value_of_a_set_is_named_as_that_set(
+    tmp_path, capsys, no_work, command, assignment, says
+):
     code = main([command, str(LOCOMOTION), "--set", assignment, "--out", str(tmp_path / "o")])
     assert code == 2
     line = _one_error(capsys)

@@ -104,7 +104,9 @@ def _two_cases(tmp_path: Path, top_sim: dict, case_b: dict) -> Path:
 def test_a_top_level_typo_is_named_at_the_top_level(tmp_path):
     path = _two_cases(tmp_path, {"horizn": 1}, {})
     msg = _error(path)
-    assert msg.startswith(f"{path}: simulation.horizn: unknown key; the keys of simulation are "), msg
+    assert msg.startswith(f"{path}: simulation.horizn: unknown key; the keys of simulation are "), (
+        msg
+    )
     assert "cases." not in msg and "(in case a)" in msg
 
 
@@ -173,7 +175,9 @@ def test_a_sweep_over_a_bad_loss_gain_writes_nothing(tmp_path, capsys):
 
 def test_a_gait_run_must_start_in_flight():
     msg = _error(LOCOMOTION, ["initial_state={phase: stance, y_b: 0, z_b: 0.15, y_t: 0, z_t: 0}"])
-    assert msg.startswith("--set initial_state: initial_state.phase: ") and "starts in flight" in msg, msg
+    assert (
+        msg.startswith("--set initial_state: initial_state.phase: ") and "starts in flight" in msg
+    ), msg
 
 
 # ------------------------------------------------------------------ integrator tolerances

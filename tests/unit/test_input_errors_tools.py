@@ -34,7 +34,9 @@ def _one_error_line(capsys) -> str:
 
 def test_stability_of_a_case_without_wheel_control_is_refused_at_once(tmp_path, capsys):
     out = tmp_path / "st"
-    assert main(["stability", str(LOCOMOTION), "--case", "no_wheel_control", "--out", str(out)]) == 2
+    assert (
+        main(["stability", str(LOCOMOTION), "--case", "no_wheel_control", "--out", str(out)]) == 2
+    )
     line = _one_error_line(capsys)
     assert "cases.no_wheel_control" in line and "needs a wheel controller" in line, line
     assert "law none" in line and "no isolated periodic orbit" in line
@@ -78,14 +80,16 @@ def test_a_singular_event_time_jacobian_is_a_clear_error():
     n = 2
     outs = [np.zeros(n), np.zeros(1), np.eye(n), np.zeros((n, 1)), np.zeros((n, 1)),
             np.ones((1, n)), np.zeros((1, 1)), np.zeros((1, 1))]  # dG/dT = 0  # fmt: skip
-    rmap._chain = lambda key, Dx, Dp: (lambda x0, p, T: outs)
+    rmap._chain = lambda key, Dx, Dp: lambda x0, p, T: outs
     rmap.system = SimpleNamespace(guards=[SimpleNamespace(name="touchdown")], param_names=["p"])
     rmap.names = ["x0", "x1"]
     st = SimpleNamespace(segments=[("flight", 0, 0.1)], x0=np.zeros(n), pvec=np.zeros(1))
     with pytest.raises(SimulationError, match="singular dG/dT.*events touchdown"):
         rmap.flow_jacobian(st)
     # directions of the wrong shape are refused before any integration
-    shape_msg = r"Dx must be a finite matrix with one row per state \(2 states\), got shape \(3, 1\)"
+    shape_msg = (
+        r"Dx must be a finite matrix with one row per state \(2 states\), got shape \(3, 1\)"
+    )
     with pytest.raises(SimulationError, match=shape_msg):
         rmap.flow_jacobian(st, Dx=np.ones((3, 1)))
     with pytest.raises(SimulationError, match=r"Dp must be a finite matrix .* got shape \(1,\)"):

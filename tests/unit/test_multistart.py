@@ -87,10 +87,12 @@ def test_the_best_converged_start_is_chosen_and_ties_keep_the_first():
 
 
 def test_starts_summary_counts_the_distinct_optima():
-    rows = [{"start": 1, "ok": True, "criterion_sim": 0.5511, "chosen": False},
-            {"start": 2, "ok": True, "criterion_sim": 0.5333, "chosen": True},
-            {"start": 3, "ok": False, "chosen": False},
-            {"start": 4, "ok": True, "criterion_sim": 0.5333 * (1 + 1e-9), "chosen": False}]
+    rows = [
+        {"start": 1, "ok": True, "criterion_sim": 0.5511, "chosen": False},
+        {"start": 2, "ok": True, "criterion_sim": 0.5333, "chosen": True},
+        {"start": 3, "ok": False, "chosen": False},
+        {"start": 4, "ok": True, "criterion_sim": 0.5333 * (1 + 1e-9), "chosen": False},
+    ]
     line = starts_summary(rows)
     assert line.startswith("4 starts: 3 converged within the limits, criterion 0.5333 to 0.5511")
     assert "at 2 distinct optima" in line and line.endswith("start 2 chosen")

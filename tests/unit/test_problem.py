@@ -109,8 +109,12 @@ def test_stiff_modes():
     assert load_problem(good).case(None).simulation.stiff_modes == ()
     p = load_problem(good, ["simulation.stiff_modes=[stance, stance]"]).case(None)
     assert p.simulation.stiff_modes == ("stance",)
-    assert load_problem(good, ["simulation.stiff_modes=stance"]).case(None).simulation.stiff_modes == ("stance",)
-    with pytest.raises(ProblemFileError, match=r"simulation\.stiff_modes.*'stanse' is not a mode.*flight, stance"):
+    assert load_problem(good, ["simulation.stiff_modes=stance"]).case(
+        None
+    ).simulation.stiff_modes == ("stance",)
+    with pytest.raises(
+        ProblemFileError, match=r"simulation\.stiff_modes.*'stanse' is not a mode.*flight, stance"
+    ):
         load_problem(good, ["simulation.stiff_modes=[stanse]"])
     with pytest.raises(ProblemFileError, match=r"simulation\.stiff_modes.*list of mode names"):
         load_problem(good, ["simulation.stiff_modes=3"])

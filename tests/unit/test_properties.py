@@ -187,6 +187,7 @@ def test_closed_loop_finite_where_physical(data, wheel, hip, mode, saturated):
 # the loader raises ProblemFileError and nothing else
 # ----------------------------------------------------------------------------
 
+
 def only_problem_file_errors(call) -> None:
     try:
         call()

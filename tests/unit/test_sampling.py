@@ -54,5 +54,7 @@ def test_the_integral_term_and_routh():
         assert sampled_radius(1.01 * T, I, k_p, k_d, k_i) > 1
     assert sampled_period_limit(I, k_p, k_d, 3420.0) is None
     # a tiny integral gain leaves a stable loop (its radius rounds to 1 at short periods)
-    assert sampled_period_limit(I, k_p, k_d, 1e-9) == pytest.approx(sampled_period_limit(I, k_p, k_d), rel=2e-3)
+    assert sampled_period_limit(I, k_p, k_d, 1e-9) == pytest.approx(
+        sampled_period_limit(I, k_p, k_d), rel=2e-3
+    )
     assert sampled_period_limit(I, -k_p, k_d) is None  # a sign error: unstable unsampled

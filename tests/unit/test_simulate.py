@@ -93,7 +93,6 @@ def test_energy_conserved_through_hops():
     assert run.column("E_impact")[-1] > 1e3 * drift * E[0]
 
 
-
 def test_outputs_are_evaluated_once_and_read_only():
     sys = monopod()
     x0 = dropped_vertical(sys, dalpha=1.0, dbeta=20.0)
@@ -110,6 +109,7 @@ def test_outputs_are_evaluated_once_and_read_only():
         first["energy"][0] = 0.0
     first.pop("energy")  # the dict is the caller's own
     assert "energy" in run.outputs()
+
 
 @pytest.mark.parametrize(
     ("problem", "name", "k_drag"),
@@ -477,12 +477,14 @@ def test_state_limit_bounds_the_mechanical_state_only():
     # the accumulated energies
     base = simulate_problem(_with_simulation("constant_angle", "drag_wheel", horizon=1.0)).run
     lim = simulate_problem(
-        _with_simulation("constant_angle", "drag_wheel", horizon=1.0, state_limit=300.0)).run
+        _with_simulation("constant_angle", "drag_wheel", horizon=1.0, state_limit=300.0)
+    ).run
     assert base.ok and lim.ok
     assert base.X[-1, base.system.index("E_drag")] > 300.0
     np.testing.assert_array_equal(lim.X, base.X)
     low = simulate_problem(
-        _with_simulation("constant_angle", "drag_wheel", horizon=1.0, state_limit=50.0)).run
+        _with_simulation("constant_angle", "drag_wheel", horizon=1.0, state_limit=50.0)
+    ).run
     assert low.stop_reason.startswith("diverged by t = ") and "|dbeta| = " in low.stop_reason
     i = [low.system.index(n) for n in low.system.mechanical]
     assert np.abs(low.X[:, i]).max() <= 50.0

@@ -51,7 +51,9 @@ def test_log_and_list_forms():
     a = parse_vary("K_drag=log:1e-5:1e-3:3", "monopod")
     assert a.spacing == "log" and a.values == (1e-5, 1e-4, 1e-3)
     b = parse_vary("K_drag=0,4e-4,1e-3", "monopod")
-    assert b.spacing == "list" and b.values == (0, 4e-4, 1e-3) and b.texts == ("0", "0.0004", "0.001")
+    assert (
+        b.spacing == "list" and b.values == (0, 4e-4, 1e-3) and b.texts == ("0", "0.0004", "0.001")
+    )
     c = parse_vary("controllers.wheel.k_p=40", "monopod")
     assert c.key == "controllers.wheel.k_p" and c.values == (40,) and c.texts == ("40",)
 
@@ -324,7 +326,9 @@ def test_an_other_sweep_in_out_is_refused_untouched(tmp_path, capsys):
     (out / "sweep.csv").write_text(text)
     assert _sweep(tmp_path, "--vary", "K_drag=1e-4,2e-4") == 2
     assert "another --out or delete the file" in capsys.readouterr().err
-    assert (out / "sweep.csv").read_text() == text and sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
+    assert (out / "sweep.csv").read_text() == text and sorted(p.name for p in out.iterdir()) == [
+        "sweep.csv"
+    ]
 
 
 def _one_second_plan(tmp_path):
