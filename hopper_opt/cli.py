@@ -122,6 +122,15 @@ def simulate_file(
                 (root / spec.file).unlink(missing_ok=True)
     elif all(r.problem.outputs.get("figures", True) for r in results.values()):
         problem_figures(pf.name, results, root)
+        from .figures import undrawn
+
+        for spec, missing in undrawn(pf.name, set(results)):
+            if not getattr(args, "quiet", False):
+                kept = " (the one there is left as it was)" if (root / spec.file).exists() else ""
+                what = f"case {missing[0]}" if len(missing) == 1 else f"cases {', '.join(missing)}"
+                print(f"note: {root / spec.file} not drawn: it also shows {what}, which this "
+                      f"command did not simulate{kept}",
+                      file=sys.stderr)  # fmt: skip
     if code == EXIT_INTERRUPTED:
         raise KeyboardInterrupt  # the interrupted case is written; end the command (main: 130)
     return code

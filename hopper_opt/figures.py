@@ -290,17 +290,29 @@ def draw(spec: FigureSpec, results: dict[str, CaseResult]):
 
 
 def problem_figures(name: str, results: dict[str, CaseResult], outdir: Path) -> list[Path]:
-    """The thesis figures of one problem whose cases were all simulated."""
+    """The thesis figures of one problem whose cases were all simulated (``results``); a
+    figure that also shows a case not in ``results`` is not drawn (see :func:`undrawn`)."""
     written = []
     for spec in THESIS_FIGURES.get(name, ()):
-        have = {c: results[c] for c in spec.cases if c in results}
-        if not have:
+        if not all(c in results for c in spec.cases):
             continue
-        fig = draw(spec, have)
+        fig = draw(spec, {c: results[c] for c in spec.cases})
         atomic_savefig(fig, Path(outdir) / spec.file)
         plt.close(fig)
         written.append(Path(outdir) / spec.file)
     return written
+
+
+def undrawn(name: str, cases: set[str]) -> list[tuple[FigureSpec, list[str]]]:
+    """The thesis figures of a problem that show some of ``cases`` and others besides, with
+    the others: a run of only ``cases`` leaves them as they were (an overlay redrawn from part
+    of its cases would replace the comparison it exists for)."""
+    out = []
+    for spec in THESIS_FIGURES.get(name, ()):
+        missing = [c for c in spec.cases if c not in cases]
+        if missing and len(missing) < len(spec.cases):
+            out.append((spec, missing))
+    return out
 
 
 def case_figures(res: CaseResult, outdir: Path) -> list[Path]:

@@ -47,6 +47,25 @@ def test_simulate_standing_writes_every_file(tmp_path):
     assert not list(tmp_path.rglob("*.tmp"))
 
 
+def test_a_case_alone_does_not_redraw_a_figure_of_several_cases(tmp_path, capsys):
+    # Fig. 5.7 compares drag_pid with rw_pid: drawn from drag_pid alone it would replace the
+    # comparison; Fig. 5.8 shows drag_pid only and is drawn
+    (tmp_path / "fig5_7_body_angle_wheel_speed_drag.png").write_bytes(b"earlier overlay")
+    code = main(["simulate", str(ROOT / "problems/locomotion.yaml"), "--out", str(tmp_path),
+                 "--case", "drag_pid", "--set", "simulation.horizon=0.3", "--quiet"])  # fmt: skip
+    assert code == 0
+    assert (tmp_path / "fig5_7_body_angle_wheel_speed_drag.png").read_bytes() == b"earlier overlay"
+    assert (tmp_path / "fig5_8_torque_speed_drag.png").stat().st_size > 1000
+    assert not (tmp_path / "apex_per_stride.png").exists()
+    code = main(["simulate", str(ROOT / "problems/locomotion.yaml"), "--out", str(tmp_path),
+                 "--case", "drag_pid", "--set", "simulation.horizon=0.3"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 0
+    assert "fig5_7_body_angle_wheel_speed_drag.png not drawn: it also shows case rw_pid" in err
+    assert "(the one there is left as it was)" in err
+    assert "apex_per_stride.png not drawn: it also shows cases rw_pd, rw_pid" in err
+
+
 def test_simulate_pendulum_columns(tmp_path):
     code = main(["simulate", str(ROOT / "problems/pendulum.yaml"), "--out", str(tmp_path),
                  "--case", "pd", "--set", "simulation.horizon=0.2", "--quiet"])  # fmt: skip
