@@ -8,6 +8,7 @@ accept ``ax=`` where they draw one panel and return the figure.
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -284,7 +285,8 @@ def draw(spec: FigureSpec, results: dict[str, CaseResult]):
         fig, _ = plot_apex(results)
     else:
         raise ValueError(f"unknown figure kind {spec.kind!r}")
-    fig.suptitle(spec.title, fontsize=10)
+    # wrapped to the figure's width (~11 characters of 10 pt per inch)
+    fig.suptitle(textwrap.fill(spec.title, int(11 * fig.get_figwidth())), fontsize=10)
     fig.tight_layout()
     return fig
 
