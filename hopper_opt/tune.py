@@ -371,6 +371,9 @@ def _captured_output():
         buf.close()
 
 
+C_INT_MAX = 2**31 - 1  # IPOPT's whole-number options are C ints
+
+
 def _ipopt_probe(options: dict[str, Any], solve: bool = False, capture: bool = False,
                  quiet: bool = True):  # fmt: skip
     """Build (and with ``solve`` run) IPOPT on min (x - 1)^2 with these options
@@ -453,6 +456,19 @@ def check_ipopt(src: str, raw: Any) -> dict[str, Any]:
             raise _err(src, path, f"expected a number or a text, not {v!r}")
         if isinstance(v, float) and not math.isfinite(v):
             raise _err(src, path, f"{v!r} is not a finite number")
+        if isinstance(v, int) and not -C_INT_MAX <= v <= C_INT_MAX:
+            # IPOPT's whole numbers are C ints: a larger value would wrap around (3e19 became
+            # a max_iter that stopped at once); a real option takes it as a float
+            doc = _ipopt_documentation().get(k)
+            if doc is None:
+                _check_one_ipopt_option(src, k, 0)  # an unknown name is said to be one
+            if doc is None or doc[0] == "integer":
+                raise _err(src, path, f"{v} is too large: IPOPT's whole-number options are "
+                           f"at most {C_INT_MAX}" + (f" ({doc[1]})" if doc and doc[1] else ""))  # fmt: skip
+            try:
+                v = float(v)
+            except OverflowError:
+                raise _err(src, path, "too large for a floating-point number") from None
         out[k] = v
     for k, v in out.items():
         if k in IPOPT_FILE_OPTIONS:

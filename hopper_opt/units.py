@@ -77,7 +77,13 @@ def to_si(value: float | int | str, expected: str) -> float:
     if isinstance(value, bool):
         raise UnitError("a number is expected, not a boolean")
     if isinstance(value, (int, float)):
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer of more than ~308 digits
+            digits = int(value.bit_length() * math.log10(2))  # within one of the count
+            digits += 10**digits <= abs(value)
+            raise UnitError(f"an integer of {digits} digits is too large for a floating-point "
+                            "number (at most ~1.8e308)") from None  # fmt: skip
     if not isinstance(value, str):
         raise UnitError(f"a number or 'number unit' is expected, not {type(value).__name__}")
     m = _VALUE_RE.match(value)

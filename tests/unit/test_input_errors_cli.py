@@ -186,6 +186,11 @@ def test_a_new_tuning_sets_the_old_comparison_aside_with_its_tuning(tmp_path):
     ("hessian_approximation=foo", ["tune.ipopt.hessian_approximation", "limited-memory"]),
     ("mu_strategy=3", ["tune.ipopt.mu_strategy", "text setting"]),
     ("linear_solver=ma27", ["tune.ipopt", "Invalid_Option"]),
+    # C ints: 3e19 wrapped around to a max_iter that stopped the tuning at once
+    ("max_iter=30000000000000000000", ["tune.ipopt.max_iter", "too large", "2147483647"]),
+    ("max_iter=3000000000", ["tune.ipopt.max_iter", "too large", "2147483647"]),
+    ("max_itr=30000000000000000000", ["tune.ipopt.max_itr", "not an IPOPT option", "max_iter"]),
+    ("acceptable_obj_change_tol=" + "9" * 400, ["acceptable_obj_change_tol", "too large"]),
 ])  # fmt: skip
 def test_bad_ipopt_options_are_refused_up_front(tmp_path, capsys, no_work, option, words):
     out = tmp_path / "t"
@@ -201,6 +206,10 @@ def test_good_ipopt_options_pass_and_yaml_booleans_become_yes_no():
     got = T.check_ipopt("p.yaml", {"max_iter": 5, "tol": 1e-6, "warm_start_init_point": True,
                                    "hessian_approximation": "limited-memory", "output_file": "x.log"})  # fmt: skip
     assert got["warm_start_init_point"] == "yes" and got["max_iter"] == 5
+    # a whole number beyond a C int for a real option is taken as a float
+    assert T.check_ipopt("p.yaml", {"acceptable_obj_change_tol": 10**20}) == {
+        "acceptable_obj_change_tol": 1e20
+    }
     with pytest.raises(ProblemFileError, match="tune.ipopt"):
         T.check_ipopt("p.yaml", [1])
 

@@ -85,6 +85,21 @@ def test_hertz_is_refused_for_an_angle_rate():
         load_problem(ROOT / "problems" / "standing.yaml", ["initial_state.dbeta=10 Hz"])
 
 
+def test_an_integer_beyond_a_float_is_an_input_error_everywhere(tmp_path):
+    # YAML reads 400 nines as a Python int, and float() of it raises OverflowError
+    huge = "9" * 400
+    with pytest.raises(UnitError, match="an integer of 400 digits is too large"):
+        to_si(int(huge), "s")
+    assert to_si(10**308, "s") == 1e308
+    text = (ROOT / "problems" / "standing.yaml").read_text()
+    path = tmp_path / "huge.yaml"
+    path.write_text(text.replace("horizon: 5 s", f"horizon: {huge}", 1))
+    with pytest.raises(ProblemFileError, match="simulation.horizon: an integer of 400 digits"):
+        load_problem(path)
+    with pytest.raises(ProblemFileError, match="--set parameters.k: an integer of 400 digits"):
+        load_problem(ROOT / "problems" / "standing.yaml", [f"parameters.k={huge}"])
+
+
 def test_set_overrides_and_unknown_case():
     good = ROOT / "tests" / "data" / "good_minimal.yaml"
     pf = load_problem(good, ["controllers.wheel.k_p=55", "parameters.K_drag=1e-4"])
