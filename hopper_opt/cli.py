@@ -90,8 +90,8 @@ def simulate_file(
     for prob in cases:
         prog = _progress_printer(args, prob.case, prob.simulation.horizon)
         res = simulate_problem(prob, progress=prog)
-        if prog is not None:
-            print("\r", end="")
+        if prog is not None:  # the progress line: cleared on a terminal, ended in a file
+            sys.stdout.write("\r\033[K" if sys.stdout.isatty() else "\n")
         write_case(res, root / prob.case)
         results[prob.case] = res
         m = res.metrics
@@ -215,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reproduce)
     t = sub.add_parser("tune", help="tune wheel gains and K_drag with IPOPT")
     t.add_argument("problem")
+    t.add_argument("--progress", action="store_true",
+                   help="a line per IPOPT iteration even when stdout is not a terminal")  # fmt: skip
     t.add_argument("--case")
     t.add_argument("--out", type=Path)
     t.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",

@@ -1376,16 +1376,17 @@ def load_tuned(path: Path, tuned: TunedGains, sets: list[str] | None = None,
 
 def _progress(args):
     quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
-    if quiet or not sys.stdout.isatty():
+    if quiet or not (sys.stdout.isatty() or getattr(args, "progress", False)):
         return None
+
+    live = sys.stdout.isatty()  # one line rewritten on a terminal, a line per iteration in a file
 
     def show(it: int, f: float, inf: float, p: dict) -> None:
         gains = " ".join(f"{_short(k)}={v:.4g}" for k, v in p.items())
-        print(
-            f"\r  iter {it:3d}  objective {f:.6g}  infeasibility {inf:.2e}  {gains}   ",
-            end="",
-            flush=True,
-        )
+        line = f"  iter {it:3d}  objective {f:.6g}  infeasibility {inf:.2e}  {gains}"
+        print(f"\r{line}   " if live else line, end="" if live else "\n", flush=True)
+
+    show.live = live
 
     return show
 
@@ -1588,14 +1589,16 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
     show = _progress(args)
     quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
 
+    live = show is not None and show.live  # a progress line that the next print must end
+
     def note(text: str) -> None:
         if not quiet:
-            print(("\n" if show is not None and note.said else "") + f"  {text}", flush=True)
+            print(("\n" if live and note.said else "") + f"  {text}", flush=True)
         note.said = True
 
     note.said = False
     out = tune(pf, spec, progress=show, note=note)
-    if show is not None:
+    if live:
         print()
     sol = out.solution
     grad = {_key(n): -sol.multipliers[n] for n in sol.params}

@@ -66,6 +66,31 @@ def test_a_case_alone_does_not_redraw_a_figure_of_several_cases(tmp_path, capsys
     assert "apex_per_stride.png not drawn: it also shows cases rw_pd, rw_pid" in err
 
 
+def test_progress_in_a_file_ends_before_the_summary(tmp_path, capsys):
+    # stdout is not a terminal here: --progress frames, then the summary on a line of its own
+    code = main(["simulate", str(ROOT / "problems/standing.yaml"), "--out", str(tmp_path),
+                 "--case", "reaction_wheel", "--set", "simulation.horizon=0.3", "--progress"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0 and "reaction_wheel: t = " in out
+    assert any(ln.startswith("standing/reaction_wheel: ok") for ln in out.split("\n")), out
+
+
+def test_tune_progress_off_a_terminal_is_a_line_per_iteration(capsys):
+    import argparse
+
+    from hopper_opt.tune import _progress
+
+    assert _progress(argparse.Namespace(quiet=False, json=False, progress=False)) is None
+    assert _progress(argparse.Namespace(quiet=True, json=False, progress=True)) is None
+    show = _progress(argparse.Namespace(quiet=False, json=False, progress=True))
+    show(0, 4.9, 1e-6, {"k_p": 40.0})
+    show(1, 3.2, 2e-3, {"k_p": 41.5})
+    assert capsys.readouterr().out.splitlines() == [
+        "  iter   0  objective 4.9  infeasibility 1.00e-06  k_p=40",
+        "  iter   1  objective 3.2  infeasibility 2.00e-03  k_p=41.5",
+    ]
+
+
 def test_simulate_pendulum_columns(tmp_path):
     code = main(["simulate", str(ROOT / "problems/pendulum.yaml"), "--out", str(tmp_path),
                  "--case", "pd", "--set", "simulation.horizon=0.2", "--quiet"])  # fmt: skip
