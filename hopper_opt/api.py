@@ -314,7 +314,7 @@ class Tuning:
             "status": sol.status, "ok": out.ok, "message": out.message, "case": spec.case,
             "iterations": sol.iterations, "objective": sol.objective,
             "infeasibility": sol.infeasibility, "wall_time_s": sol.wall_time_s,
-            "tuned": self.tuned,
+            "tuned": self.tuned, "gradient": dict(out.gradient),
             "start": {n.split(".")[-1]: v[2] for n, v in spec.variables.items()},
             "bounds": {n.split(".")[-1]: [v[0], v[1]] for n, v in spec.variables.items()},
             "limits_ratio": dict(sol.limits),

@@ -42,7 +42,7 @@ import numpy as np
 import yaml
 
 from .closed_loop import HybridSystem, monopod_system
-from .errors import ProblemFileError, TuningError
+from .errors import ProblemFileError, SimulationError, TuningError
 from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, OrbitBound, Phase
 from .problem import (
     MONOPOD_PARAMETERS,
@@ -704,6 +704,9 @@ class TuneOutcome:
     message: str
     stability: dict[str, Any] | None = None  # spectral radii at the empirical and tuned gains
     starts: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # one row per start
+    gradient: dict[str, float | None] = dataclasses.field(
+        default_factory=dict
+    )  # criterion_gradient
 
 
 def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
@@ -716,6 +719,28 @@ def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult
         prob, simulation=dataclasses.replace(prob.simulation, horizon=horizon)
     )
     return uninterrupted(simulate_problem(prob, overrides=gains))
+
+
+GRADIENT_STEP = 1e-4  # of a variable's bound range: the central-difference step of `gradient`
+
+
+def criterion_gradient(prob: Problem, spec: TuneSpec, values: dict[str, float], t0: float,
+                       t1: float) -> dict[str, float | None]:  # fmt: skip
+    """d criterion / d value at ``values`` (long name -> value), per unit of each value: central
+    differences of the re-simulated criterion over [t0, t1], step GRADIENT_STEP of the
+    variable's bound range (the criterion is smooth in the gains: the event times move
+    with them).  The total derivative, the active limits' share included: IPOPT's bound
+    multipliers give it only where a bound alone is active.  None where a step's run stops."""
+    weights = criterion_values(spec)
+    out: dict[str, float | None] = {}
+    for name, (lo, hi, _) in spec.variables.items():
+        h = GRADIENT_STEP * (hi - lo)
+        J = []
+        for sign in (1.0, -1.0):
+            res = _resimulate(prob, values | {name: values[name] + sign * h} | weights, t1)
+            J.append(criterion_of_run(res, t0, t1)["criterion"] if res.ok else None)
+        out[_key(name)] = None if None in J else (J[0] - J[1]) / (2 * h)
+    return out
 
 
 def with_output_dt(prob: Problem, dt: float) -> Problem:
@@ -1015,8 +1040,9 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
     ok = not msgs
     resim["rk4_steps"] = steps
     resim["lambda_max"] = lam
+    gradient = criterion_gradient(prob, spec, sol.params, t0, t1) if tuned_res.ok else {}
     return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
-                       "; ".join(msgs) if msgs else "ok", stability, starts)  # fmt: skip
+                       "; ".join(msgs) if msgs else "ok", stability, starts, gradient)  # fmt: skip
 
 
 def _verdict(ocp: MultiPhaseOcp, prob: Problem, spec: TuneSpec, run: tuple, t0: float,
@@ -1056,7 +1082,20 @@ def _verdict(ocp: MultiPhaseOcp, prob: Problem, spec: TuneSpec, run: tuple, t0: 
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
     stability = None
     if stab0 is not None:
-        stab1 = _stability(prob, sol.params)
+        try:
+            stab1 = _stability(prob, sol.params)
+        except SimulationError as e:
+            # a failed solve's gains may not even complete a stride: what failed is reported,
+            # with the solve's own failures above, instead of ending the tuning on it
+            msgs.append(f"the tuned gains' return map could not be computed ({e})")
+            return msgs, resim, tuned_res, {
+                "max_spectral_radius": spec.max_spectral_radius,
+                "spectral_radius_empirical": stab0.data["spectral_radius"],
+                "periodic_empirical": stab0.data["periodic"],
+                "error_tuned": str(e),
+                "note": "exact return map (hopper-opt stability) at the empirical gains; at the "
+                        "tuned gains it could not be computed",
+            }  # fmt: skip
         stability = {
             "max_spectral_radius": spec.max_spectral_radius,
             "spectral_radius_empirical": stab0.data["spectral_radius"],
@@ -1601,7 +1640,7 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
     if live:
         print()
     sol = out.solution
-    grad = {_key(n): -sol.multipliers[n] for n in sol.params}
+    multipliers = {_key(n): -sol.multipliers[n] for n in sol.params}
     active = []
     for n, (lo, hi, _) in spec.variables.items():
         v = sol.params[n]
@@ -1636,8 +1675,13 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
             else {_key(n): v[2] for n, v in spec.variables.items()}
         ),
         "bounds": {_key(n): [v[0], v[1]] for n, v in spec.variables.items()},
-        "gradient": grad,
-        "gradient_note": "d criterion / d value at the solution: minus IPOPT's bound multipliers (zero where no bound is active)",
+        "gradient": out.gradient,
+        "gradient_note": "d criterion / d value at the solution, per unit of the value: central "
+        f"differences of the re-simulated criterion (step {GRADIENT_STEP:g} of "
+        "the bound range), the active limits' share included",
+        "bound_multipliers": multipliers,
+        "bound_multipliers_note": "minus IPOPT's bound multipliers: what moving a bound would "
+        "change the optimum by, per unit (zero where no bound is active)",
         "active": active,
         "limits_ratio": sol.limits,
         "criterion_empirical": out.empirical["criterion"],

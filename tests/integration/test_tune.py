@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from hopper_opt import tune as T
 from hopper_opt.cli import main
+from hopper_opt.errors import SimulationError
 from hopper_opt.problem import load_problem
 from hopper_opt.tune import LIMIT_GAP, ROBUSTNESS, _set_aside, limit_peaks, parse_tune
 
@@ -49,6 +51,24 @@ def test_tune_then_compare(tmp_path, short_locomotion):
     fine = limit_peaks(pf.cases[spec.case], spec, g, h["t0"], h["t1"], dt=4e-6)
     assert fine["ok"] and fine["tau_max"] <= 1 + 1e-6 and fine["omega_max"] <= 1 + 1e-6
     assert fine["tau_rw_peak"] == pytest.approx(rs["tau_rw_peak"], rel=1e-6)
+    # gradient: d criterion / d value of the re-simulated criterion, the active torque limit's
+    # share included, against central differences with a step ten times larger; IPOPT's bound
+    # multipliers (zero off the bounds) would miss it: with tau_max active, an interior
+    # gain's derivative is far from zero
+    assert set(rep["gradient"]) == set(rep["tuned"]) == set(rep["bound_multipliers"])
+    interior = []
+    for name, (lo, hi, _) in spec.variables.items():
+        key = name.split(".")[-1]
+        H = 1e-3 * (hi - lo)
+        J = [limit_peaks(pf.cases[spec.case], spec, g | {name: g[name] + s * H}, h["t0"],
+                         h["t1"])["criterion"] for s in (1, -1)]  # fmt: skip
+        assert rep["gradient"][key] == pytest.approx((J[0] - J[1]) / (2 * H), rel=1e-4, abs=1e-9)
+        if lo + 1e-6 * (hi - lo) < g[name] < hi - 1e-6 * (hi - lo):
+            interior.append(key)
+            assert abs(rep["bound_multipliers"][key]) * (hi - lo) < 1e-6
+    assert any(abs(rep["gradient"][k]) * (spec.variables[n][1] - spec.variables[n][0])
+               > 1e-2 * rep["criterion_tuned_resimulated"]
+               for n in spec.variables for k in [n.split(".")[-1]] if k in interior)  # fmt: skip
     assert (out / "ipopt.log").stat().st_size > 0
     assert (out / "convergence.png").exists() and (out / "ocp_vs_resimulation.png").exists()
     # the fragment loads back into simulate
@@ -130,17 +150,30 @@ def test_a_tuned_value_on_a_bound_is_named():
     assert _bound_lines(rep) == []
 
 
-def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion):
+def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion, monkeypatch):
     # the hip's stance torque alone is ~14 N m: no wheel gains stay under 0.5 N m
     prob = short_locomotion(criterion={"tau_max": "0.5 N m"})
     out = tmp_path / "tune"
+    # over the full 8 s horizon the failed solve's gains diverge within their first stride:
+    # the return map of the tuned gains (the second analysis) raises as it did there
+    real, calls = T._stability, []
+
+    def diverging(case, gains):
+        calls.append(gains)
+        if len(calls) > 1:
+            raise SimulationError("the stride did not reach the next apex: diverged by t = 0.081 s")
+        return real(case, gains)
+
+    monkeypatch.setattr(T, "_stability", diverging)
     code = main(["tune", str(prob), "--out", str(out), "--quiet"])
     assert code == 4
     err = capsys.readouterr().err
     assert "tau_max" in err and "Traceback" not in err
+    assert "the tuned gains' return map could not be computed (the stride did not" in err
     assert not (out / "tuned.yaml").exists()
     rep = json.loads((out / "tune.json").read_text())
-    assert rep["ok"] is False
+    assert rep["ok"] is False and len(calls) == 2
+    assert rep["stability"]["error_tuned"].startswith("the stride did not reach the next apex")
 
 
 def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_locomotion):
