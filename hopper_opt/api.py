@@ -16,6 +16,8 @@ Example (tests/unit/test_api.py runs it, from the repository's root):
 >>> t = ho.tune("problems/locomotion.yaml", strides=1, horizon=1)   # one stride: ~5 s
 >>> t.status, t.ok, sorted(t.tuned)
 ('Solve_Succeeded', True, ['K_drag', 'k_d', 'k_i', 'k_p'])
+>>> t.warnings[0][:57]   # the return map: what one stride of criterion cannot see
+'the tuned gains are unstable stride to stride: spectral r'
 >>> c = ho.compare("problems/locomotion.yaml", t)
 >>> c.report["tuned"]["criterion"] < c.report["empirical"]["criterion"]
 True
@@ -307,6 +309,11 @@ class Tuning:
         return self.outcome.message
 
     @property
+    def warnings(self) -> list[str]:
+        """What holds against a tuning that is ``ok`` (e.g. gains unstable stride to stride)."""
+        return list(self.outcome.warnings)
+
+    @property
     def report(self) -> dict[str, Any]:
         out, sol, spec = self.outcome, self.outcome.solution, self.outcome.spec
         crit_t = out.resim["criterion_sim"]
@@ -320,7 +327,7 @@ class Tuning:
             "limits_ratio": dict(sol.limits),
             "criterion_empirical": out.empirical["criterion"],
             "criterion_tuned_resimulated": crit_t,
-            "improvement": 1 - crit_t / out.empirical["criterion"],
+            "improvement": 1 - crit_t / out.empirical["criterion"], "warnings": list(out.warnings),
             "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
             "resimulation": dict(out.resim),
             "starts": list(out.starts),

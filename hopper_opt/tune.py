@@ -32,6 +32,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -704,9 +705,9 @@ class TuneOutcome:
     message: str
     stability: dict[str, Any] | None = None  # spectral radii at the empirical and tuned gains
     starts: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # one row per start
-    gradient: dict[str, float | None] = dataclasses.field(
-        default_factory=dict
-    )  # criterion_gradient
+    # d criterion / d value (criterion_gradient), short name -> value
+    gradient: dict[str, float | None] = dataclasses.field(default_factory=dict)
+    warnings: list[str] = dataclasses.field(default_factory=list)  # of a tuning that is ok
 
 
 def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
@@ -1042,7 +1043,31 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
     resim["lambda_max"] = lam
     gradient = criterion_gradient(prob, spec, sol.params, t0, t1) if tuned_res.ok else {}
     return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
-                       "; ".join(msgs) if msgs else "ok", stability, starts, gradient)  # fmt: skip
+                       "; ".join(msgs) if msgs else "ok", stability, starts, gradient,
+                       stability_warnings(stability, spec))  # fmt: skip
+
+
+UNSTABLE_RADIUS = 1 + 1e-6  # a plain wheel's speed is neutral (multiplier 1 to ~1e-9), not unstable
+
+
+def stability_warnings(stability: dict | None, spec: TuneSpec) -> list[str]:
+    """What the exact return map says against the tuned gains though the criterion is met: a
+    Floquet multiplier outside the unit circle (perturbations grow stride to stride, beyond
+    what a criterion over a few strides sees)."""
+    if not stability or "spectral_radius_tuned" not in stability:
+        return []
+    r, r0 = stability["spectral_radius_tuned"], stability["spectral_radius_empirical"]
+    if not r > UNSTABLE_RADIUS:
+        return []
+    n = (
+        f"{spec.strides} stride{'s' if spec.strides != 1 else ''}"
+        if spec.strides
+        else "the horizon"
+    )
+    return [f"the tuned gains are unstable stride to stride: spectral radius {r:.4g} of the "
+            f"return map (empirical gains {r0:.4g}); the criterion over {n} does not see "
+            "perturbations grow.  Tune over more strides, or bound it with "
+            "tune.stability.max_spectral_radius"]  # fmt: skip
 
 
 def _verdict(ocp: MultiPhaseOcp, prob: Problem, spec: TuneSpec, run: tuple, t0: float,
@@ -1579,6 +1604,7 @@ def run_tune(args) -> int:
     previous = _set_aside(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     try:
+        began = time.perf_counter()
         report, out = _tune_and_write(args, pf, spec, path, outdir, sets)
     except BaseException as err:
         # refused input and Ctrl-C write nothing; a crash keeps its logs to be looked at
@@ -1605,13 +1631,17 @@ def run_tune(args) -> int:
     elif not getattr(args, "quiet", False):
         gains = ", ".join(f"{k} = {v:.6g}" for k, v in report["tuned"].items())
         print(
-            f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, {sol.wall_time_s:.2f} s; {gains}"
+            f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, IPOPT "
+            f"{sol.wall_time_s:.2f} s of {time.perf_counter() - began:.1f} s; {gains}"
         )
         if out.ok:
             print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
                   f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
         if len(out.starts) > 1:
             print(f"  {starts_summary(out.starts)}")
+    if not getattr(args, "quiet", False):
+        for w in out.warnings if out.ok else []:
+            print(f"warning: {w}", file=sys.stderr)
     if not out.ok:
         kept = f"; the previous tuning is kept in {previous}" if previous is not None else ""
         raise TuningError(
@@ -1687,6 +1717,7 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         "criterion_empirical": out.empirical["criterion"],
         "criterion_tuned_resimulated": out.resim["criterion_sim"],
         "improvement": 1 - out.resim["criterion_sim"] / out.empirical["criterion"],
+        "warnings": out.warnings,
         "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
         "resimulation": out.resim,
         "nlp": {

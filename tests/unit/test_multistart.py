@@ -110,3 +110,21 @@ def test_the_logs_of_every_start_are_the_tunings_files():
         assert IPOPT_LOG.fullmatch(name)
     for name in ("ipopt.old.log", "ipopt.start.log", "ipopt.start2.x.log", "my.log"):
         assert not IPOPT_LOG.fullmatch(name)
+
+
+def test_a_tuning_whose_gains_are_unstable_stride_to_stride_is_warned_of():
+    import types
+
+    from hopper_opt.tune import stability_warnings
+
+    spec = types.SimpleNamespace(strides=1)
+    st = {"spectral_radius_tuned": 1.0259, "spectral_radius_empirical": 0.7635}
+    (w,) = stability_warnings(st, spec)
+    assert "unstable stride to stride: spectral radius 1.026" in w and "over 1 stride " in w
+    assert "empirical gains 0.7635" in w and "tune.stability.max_spectral_radius" in w
+    # a plain wheel's speed is neutral (multiplier 1 within round-off), not a growing mode
+    assert stability_warnings(st | {"spectral_radius_tuned": 1 + 1e-9}, spec) == []
+    assert stability_warnings(st | {"spectral_radius_tuned": 0.73}, spec) == []
+    # no analysis (no gait), or one that could not be made at the tuned gains
+    assert stability_warnings(None, spec) == []
+    assert stability_warnings({"spectral_radius_empirical": 0.76, "error_tuned": "x"}, spec) == []
