@@ -1767,7 +1767,14 @@ def run_compare(args) -> int:
     if case is None and tuned.case is None:  # a fragment naming no case: the tune section's
         case = parse_tune_of(pf, str(path), sets, tuning=False).case
     _, tuned_pf, case = load_tuned(path, tuned, sets, case)
-    spec = parse_tune_of(pf, str(path), sets, case=case, tuning=False)
+    try:
+        spec = parse_tune_of(pf, str(path), sets, case=case, tuning=False)
+    except ProblemFileError as e:
+        if getattr(args, "case", None) is not None or tuned.case is None:
+            raise
+        # the case came from the tuned file: say so, the tune section may not fit it
+        raise ProblemFileError(e.source, e.path, f"{e.expected}; the case {case} is the one "
+                               f"{tuned_path} was tuned for") from None  # fmt: skip
     check_out_dir(outdir)
     if not getattr(args, "quiet", False) and tuned_on_another_case(path, tuned, sets, case):
         print(f"note: {tuned_path} was tuned with {sets_text(tuned.sets)}, compared with "

@@ -528,6 +528,17 @@ def test_compare_names_an_unknown_case_before_looking_for_the_tuned_file(tmp_pat
     assert "no case 'nope'; the cases are rw_pd, rw_pid, drag_pid" in line
 
 
+def test_compare_names_the_tuned_file_that_chose_a_case_the_tune_section_does_not_fit(
+    tmp_path, capsys, no_work, tuned_file
+):
+    f = tuned_file(LOCOMOTION_TUNED.replace("case: drag_pid", "case: rw_pd"))
+    assert main(["compare", str(LOCOMOTION), "--tuned", str(f), "--out", str(tmp_path / "o")]) == 2
+    line = _one_error(capsys)
+    assert "tune.variables.k_i: k_i needs the wheel law pid (case rw_pd has pd)" in line
+    assert line.endswith(f"the case rw_pd is the one {f} was tuned for"), line
+    assert not (tmp_path / "o").exists()
+
+
 def test_tuning_a_plain_wheel_case_says_how(tmp_path, capsys, no_work):
     assert main(["tune", str(LOCOMOTION), "--case", "rw_pid", "--out", str(tmp_path / "o")]) == 2
     line = _one_error(capsys)
