@@ -10,7 +10,8 @@ through touchdowns and liftoffs, and the free pendulum); the energy balance of t
 controller in the loop (its stance law (3.18), its virtual-toe reset and its stride
 commands changing the parameters at each apex); the pendulum's balance
 E - E0 = W_motor + W_dist; the drag wheel's closed-form spin-down; and what the contact
-model asks of the ground (the statics of the constant-angle start).  Every energy and
+model asks of the ground (the statics of the constant-angle start); and SLIP-T's stance
+(3.5): its power balance with the hip torque and damper, its central-force momentum.  Every energy and
 closed form is written here, not taken from the package.
 """
 
@@ -259,3 +260,46 @@ def test_toe_dips_below_the_ground_after_liftoff_in_forward_running():
     assert np.all(z_t[stance] == 0.0)
     assert 1e-4 < res.metrics["toe_below_ground_peak"] < 1e-3
     assert res.metrics["ground_pull_peak"] == 0.0  # the gait's stances only push
+
+
+@pytest.mark.parametrize("tau, d, g", [(0.0, 0.0, 9.81), (0.8, 72.0, 9.81), (0.0, 0.0, 0.0)])
+def test_slipt_stance_power_balance_and_momentum(tau, d, g):
+    """SLIP-T in stance (3.5), toe pinned: the body's energy m v^2/2 + m g z + k (rho -
+    rho_0)^2/2 changes by the hip torque's work int tau phi' dt less the damper's
+    int d rho'^2 dt (the torque acts between the pinned leg and the body: F . v = tau phi');
+    without torque and gravity the force is central, so the angular momentum about the toe
+    is conserved.  Written here from the mechanics, integrated by CVODES at 1e-12."""
+    import casadi as ca
+
+    from hopper_opt.models import SlipT
+
+    m = SlipT.build()
+    vals = {"g": g, "k": 12000.0, "d": d, "m_b": 6.0, "m_t": 0.2, "rho_0": 0.19}
+    p = ca.DM([vals[n] for n in m.params])
+    x = m.x
+    f = ca.substitute(m.rhs("stance"), ca.vertcat(m.p, m.tau), ca.vertcat(p, tau))
+    ly, lz = x[2] - x[0], x[3] - x[1]
+    rho = ca.sqrt(ly**2 + lz**2)
+    drho = (ly * (x[6] - x[4]) + lz * (x[7] - x[5])) / rho
+    dphi = (-lz * (x[6] - x[4]) + ly * (x[7] - x[5])) / rho**2
+    power = tau * dphi - d * drho**2
+    W = ca.SX.sym("W")
+    F = ca.integrator("stance", "cvodes", {"x": ca.vertcat(x, W), "ode": ca.vertcat(f, power)},
+                      0.0, 0.04, {"abstol": 1e-12, "reltol": 1e-12})  # fmt: skip
+    # touchdown at 30 deg behind the body, moving forward and down: the spring compresses
+    x0 = [-0.095, 0.1645, 0.0, 0.0, 1.2, -0.6, 0.0, 0.0, 0.0]
+    xf = np.asarray(F(x0=x0)["xf"]).ravel()
+
+    def energy(s):
+        r = math.hypot(s[2] - s[0], s[3] - s[1])
+        return 3.0 * (s[4] ** 2 + s[5] ** 2) + 6.0 * g * s[1] + 6000.0 * (r - 0.19) ** 2
+
+    def momentum(s):  # about the toe, per unit mass
+        return (s[0] - s[2]) * s[5] - (s[1] - s[3]) * s[4]
+
+    e0, e1 = energy(x0), energy(xf)
+    r1 = math.hypot(xf[2] - xf[0], xf[3] - xf[1])
+    assert r1 < 0.19 and abs(xf[2]) < 1e-15 and abs(xf[3]) < 1e-15  # compressed; toe pinned
+    assert abs(e1 - e0 - xf[8]) <= 1e-9 * max(abs(e0), abs(xf[8]), 1.0)
+    if tau == 0.0 and d == 0.0 and g == 0.0:
+        assert momentum(xf) == pytest.approx(momentum(x0), rel=1e-9)
