@@ -1517,6 +1517,7 @@ TUNE_RESULTS = (
     "compare.png",
 )
 PREVIOUS = "previous"  # OUT/previous/: the last good tuning, set aside while a new one runs
+INTERRUPTED = "interrupted"  # OUT/interrupted/: the IPOPT logs of a tuning stopped by Ctrl-C
 
 
 # the logs of the re-solves (ipopt.1.log, ...) and of the other starts (ipopt.start2.log,
@@ -1562,6 +1563,25 @@ def _put_back(outdir: Path) -> None:
         pass  # something else is kept there
 
 
+def _keep_interrupted(outdir: Path, logs: list[Path]) -> Path | None:
+    """OUT/interrupted/ holding ``logs`` (moved there) and nothing else; removed when there
+    are none.  Returns the folder if it holds logs."""
+    folder = outdir / INTERRUPTED
+    if folder.is_dir():
+        for p in folder.glob("ipopt*.log"):
+            p.unlink()
+    if not logs:
+        try:
+            folder.rmdir()
+        except OSError:
+            pass  # absent, or something else is kept there
+        return None
+    folder.mkdir(exist_ok=True)
+    for p in logs:
+        os.replace(p, folder / p.name)
+    return folder
+
+
 def _drop_previous(outdir: Path) -> None:
     """Remove OUT/previous/ once a new tuning has succeeded (it replaces it)."""
     prev = outdir / PREVIOUS
@@ -1578,9 +1598,11 @@ def _check_tune_out(outdir: Path) -> None:
     from .results import check_out_dir
 
     check_out_dir(outdir)
-    if (outdir / PREVIOUS).exists() and not (outdir / PREVIOUS).is_dir():
-        raise ProblemFileError(f"--out {outdir}", "", f"{outdir / PREVIOUS} exists and is not a folder "
-                               "(a new tuning keeps the previous one there)")  # fmt: skip
+    for sub, why in ((PREVIOUS, "a new tuning keeps the previous one there"),
+                     (INTERRUPTED, "an interrupted tuning keeps its IPOPT logs there")):  # fmt: skip
+        if (outdir / sub).exists() and not (outdir / sub).is_dir():
+            raise ProblemFileError(f"--out {outdir}", "", f"{outdir / sub} exists and is not a "
+                                   f"folder ({why})")  # fmt: skip
 
 
 def run_tune(args) -> int:
@@ -1591,8 +1613,8 @@ def run_tune(args) -> int:
     one fails before its report is written, its partial files are removed (the
     IPOPT logs are kept) and a folder it created empty is removed too.  Input refused
     only once the tuning has begun (a stability bound below the gait's own radius) and
-    Ctrl-C leave the folder as it was: the partial files and logs are removed and the
-    earlier tuning is put back (_put_back)."""
+    Ctrl-C leave the folder as it was: the partial files are removed and the earlier
+    tuning is put back (_put_back); Ctrl-C keeps the run's IPOPT logs in OUT/interrupted/."""
     path = Path(args.problem)
     sets = list(getattr(args, "set", None) or [])
     pf = load_problem(path, sets)
@@ -1603,12 +1625,20 @@ def run_tune(args) -> int:
     moved = (outdir / "tuned.yaml").is_file()  # _set_aside moves this tuning to previous/
     previous = _set_aside(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
+    _keep_interrupted(outdir, [])  # the logs of an earlier interrupted tuning are superseded
     try:
         began = time.perf_counter()
         report, out = _tune_and_write(args, pf, spec, path, outdir, sets)
     except BaseException as err:
-        # refused input and Ctrl-C write nothing; a crash keeps its logs to be looked at
+        # refused input writes nothing; a crash keeps its logs to be looked at, and Ctrl-C
+        # keeps them in OUT/interrupted/, where they cannot pass for a tuning's
         as_before = isinstance(err, (ProblemFileError, KeyboardInterrupt))
+        if isinstance(err, KeyboardInterrupt):
+            kept = _keep_interrupted(
+                outdir, [p for p in _tune_results(outdir) if p.suffix == ".log"]
+            )
+            if kept is not None and not getattr(args, "quiet", False):
+                print(f"note: the interrupted tuning's IPOPT logs are in {kept}", file=sys.stderr)
         for p in _tune_results(outdir):
             if as_before or p.suffix != ".log":
                 p.unlink()

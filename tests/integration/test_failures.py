@@ -333,6 +333,10 @@ def test_sigint_to_a_tuning(tmp_path, short_locomotion):
     assert code == EXIT_INTERRUPTED, err
     assert "Traceback" not in err and err.strip().endswith("interrupted")
     assert not (out / "tune.json").exists() and not (out / "tuned.yaml").exists()
+    # IPOPT's log up to the interrupt is kept apart, where it cannot pass for a tuning's
+    assert "note: the interrupted tuning's IPOPT logs are in" in err
+    assert (out / "interrupted" / "ipopt.log").stat().st_size > 0
+    assert not (out / "ipopt.log").exists()
     assert time.monotonic() - t0 < 100
 
 

@@ -126,8 +126,23 @@ def test_input_refused_mid_tuning_or_ctrl_c_leave_the_folder_as_it_was(
 
     monkeypatch.setattr(T, "tune", refused)
     assert main(["tune", str(STANDING), *SHORT, "--out", str(out)]) == code
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    assert "previous" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert "previous" not in err
+    # Ctrl-C keeps the partial logs, apart, where they cannot pass for a tuning's
+    kept = out / "interrupted"
+    if code == 130:
+        assert {p.name: p.read_text() for p in kept.iterdir()} == {
+            "ipopt.log": "this run's log\n",
+            "ipopt.start2.log": "another start's log\n",
+        }
+        assert f"note: the interrupted tuning's IPOPT logs are in {kept}" in err
+        # the next tuning supersedes them
+        monkeypatch.setattr(T, "tune", lambda *a, **k: (_ for _ in ()).throw(stop()))
+        assert main(["tune", str(STANDING), *SHORT, "--out", str(out), "--quiet"]) == code
+        assert not kept.exists() or not list(kept.iterdir())
+    else:
+        assert not kept.exists()
 
 
 def test_a_crashed_tune_into_a_fresh_folder_leaves_no_folder(tmp_path, monkeypatch):
