@@ -323,9 +323,11 @@ def case_figures(res: CaseResult, outdir: Path) -> list[Path]:
         ys = ("theta_p", "dbeta", "tau")
     else:
         ys = ("alpha", "dbeta", "tau_rw", "phi")
-    fig, axes = plt.subplots(len(ys), 1, figsize=(7, 1.9 * len(ys)), sharex=True)
+    fig, axes = plt.subplots(len(ys), 1, figsize=(7, 2.2 * len(ys)), sharex=True)
     for ax, y in zip(axes, ys):
         plot_time({res.problem.case: res}, y, ax=ax)
+        ax.yaxis.label.set_size(9)  # the long labels (leg angle) within their panel's height
+    fig.align_ylabels(axes)
     for ax in axes[:-1]:
         ax.set_xlabel("")
     fig.suptitle(f"{res.problem.name} / {res.problem.case}: {res.run.stop_reason}", fontsize=10)
