@@ -14,7 +14,8 @@ hopper_opt.problem), with its origin:
   the comment lines directly above the header, or those between the header
   and its first key);
 * ``default``: not in the file, the schema's default;
-* ``override``: set by the case (``cases.<case>....``) or by ``--set``.
+* ``override``: set by the case (``cases.<case>....``) or by ``--set``; a case's value
+  that a comment marks reconstructed, as above, is ``reconstructed`` (via the case).
 
 The origins are read from the YAML text: ``yaml.compose`` gives each key's
 line, the comments are found on those lines and the lines above.  The nearest
@@ -231,9 +232,11 @@ def resolve_origins(
         if by_set is not None:
             origin, via = ("override", "--set") if by_set else ("default", "schema default")
         elif pos.has(("cases", prob.case) + p):
-            origin, via = "override", f"case {prob.case}"
+            # a case's value is marked reconstructed by the same comments as a top-level one
             own, sec = pos.comments(("cases", prob.case) + p)
-            comment = (own + sec + [""])[0]
+            recon = next((c for c in own + sec if "reconstructed" in c.lower()), None)
+            origin, via = ("reconstructed" if recon else "override"), f"case {prob.case}"
+            comment = recon or (own + sec + [""])[0]
         elif pos.has(p):
             own, sec = pos.comments(p)
             recon = any("reconstructed" in c.lower() for c in own + sec)
@@ -299,7 +302,7 @@ def table_text(info: dict[str, Any], width: int = 60) -> str:
         lines.append(head)
         for leaf, r in rows:
             note = r["comment"]
-            if r["origin"] == "override":
+            if r["via"].startswith("case ") or r["origin"] == "override":
                 note = f"{r['via']}" + (f": {note}" if note else "")
             if len(note) > width:
                 note = note[: width - 3] + "..."

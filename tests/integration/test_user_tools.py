@@ -374,3 +374,16 @@ def test_shipped_bench_columns():
     assert rows[0] == ["omega", "current_without", "current_with"]
     w = np.array([float(r[0]) for r in rows[1:]])
     assert w.min() == 5 and w.max() == 40
+
+
+def test_show_a_case_value_marked_reconstructed(capsys):
+    # rw_pid's gains are set by the case under a "Reconstructed: ..." comment: they are not
+    # the thesis's, and a plain "override" would hide that
+    v = _show(capsys, str(ROOT / "problems/locomotion.yaml"), "--case", "rw_pid")["values"]
+    k_i = v["controllers.wheel.k_i"]
+    assert (k_i["origin"], k_i["via"], k_i["value"]) == ("reconstructed", "case rw_pid", 100.0)
+    assert k_i["comment"].startswith("Reconstructed: the gains of the Ch. 4 PID run")
+    # drag_pid's K_drag is the case's, from Sec. 5.4: an override, with its comment
+    v = _show(capsys, str(ROOT / "problems/locomotion.yaml"), "--case", "drag_pid")["values"]
+    assert v["parameters.K_drag"] | {} == {**v["parameters.K_drag"], "origin": "override",
+                                           "via": "case drag_pid", "comment": "Sec. 5.4"}  # fmt: skip
