@@ -315,23 +315,12 @@ class Tuning:
 
     @property
     def report(self) -> dict[str, Any]:
-        out, sol, spec = self.outcome, self.outcome.solution, self.outcome.spec
-        crit_t = out.resim["criterion_sim"]
-        return {
-            "status": sol.status, "ok": out.ok, "message": out.message, "case": spec.case,
-            "iterations": sol.iterations, "objective": sol.objective,
-            "infeasibility": sol.infeasibility, "wall_time_s": sol.wall_time_s,
-            "tuned": self.tuned, "gradient": dict(out.gradient),
-            "start": {n.split(".")[-1]: v[2] for n, v in spec.variables.items()},
-            "bounds": {n.split(".")[-1]: [v[0], v[1]] for n, v in spec.variables.items()},
-            "limits_ratio": dict(sol.limits),
-            "criterion_empirical": out.empirical["criterion"],
-            "criterion_tuned_resimulated": crit_t,
-            "improvement": 1 - crit_t / out.empirical["criterion"], "warnings": list(out.warnings),
-            "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
-            "resimulation": dict(out.resim),
-            "starts": list(out.starts),
-        }  # fmt: skip
+        """tune.json's content (hopper_opt.tune.tune_report), ``sets`` the overrides it ran
+        with, ``ipopt_log`` None (no log is written)."""
+        from .tune import tune_report
+
+        return tune_report(self.outcome) | {"sets": list(self.problem.sets),
+                                            "problem": self.problem.file.name}  # fmt: skip
 
     def simulation(self) -> Simulation:
         """The tuned gains re-simulated over the tuning horizon."""

@@ -1680,25 +1680,10 @@ def run_tune(args) -> int:
     return 0
 
 
-def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: list[str]):
-    """The tuning of run_tune and its files: (the tune.json report, the TuneOutcome)."""
-    log_path = outdir / "ipopt.log"
-    spec = dataclasses.replace(spec, ipopt={"output_file": str(log_path), "print_level": 0,
-                                            "file_print_level": 5, **spec.ipopt})  # fmt: skip
-    show = _progress(args)
-    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
-
-    live = show is not None and show.live  # a progress line that the next print must end
-
-    def note(text: str) -> None:
-        if not quiet:
-            print(("\n" if live and note.said else "") + f"  {text}", flush=True)
-        note.said = True
-
-    note.said = False
-    out = tune(pf, spec, progress=show, note=note)
-    if live:
-        print()
+def tune_report(out: TuneOutcome, log_path: Path | None = None) -> dict[str, Any]:
+    """tune.json of a tuning but for the command's own keys (``sets``, ``problem``):
+    ``ipopt_log`` names the answer's log beside ``log_path`` (None: no log was written)."""
+    spec = out.spec
     sol = out.solution
     multipliers = {_key(n): -sol.multipliers[n] for n in sol.params}
     active = []
@@ -1718,7 +1703,7 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
             active.append(f"{name} (|{what}| reaches {ratio:.6f} of the limit at the nodes and inner RK4 "
                           f"steps, {f:.6f} allowed there; {peak / lim:.6f} re-simulated on a "
                           f"{spec.limit_check_dt:g} s grid)")  # fmt: skip
-    report = {
+    return {
         "status": sol.status,
         "ok": out.ok,
         "message": out.message,
@@ -1756,7 +1741,9 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
             "jacobian_nonzeros": sol.jac_nnz,
         },
         "ipopt_log": (
-            log_path.name
+            None
+            if log_path is None
+            else log_path.name
             if _chosen(out) == 0
             else f"{log_path.stem}.start{_chosen(out) + 1}{log_path.suffix}"
         ),  # the answer's
@@ -1764,6 +1751,29 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         "iterations_all_starts": sum(r.get("iterations", 0) for r in out.starts),
         "ipopt_s_all_starts": sum(r.get("ipopt_s", 0.0) for r in out.starts),
         "stability": out.stability,
+    }
+
+
+def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: list[str]):
+    """The tuning of run_tune and its files: (the tune.json report, the TuneOutcome)."""
+    log_path = outdir / "ipopt.log"
+    spec = dataclasses.replace(spec, ipopt={"output_file": str(log_path), "print_level": 0,
+                                            "file_print_level": 5, **spec.ipopt})  # fmt: skip
+    show = _progress(args)
+    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
+
+    live = show is not None and show.live  # a progress line that the next print must end
+
+    def note(text: str) -> None:
+        if not quiet:
+            print(("\n" if live and note.said else "") + f"  {text}", flush=True)
+        note.said = True
+
+    note.said = False
+    out = tune(pf, spec, progress=show, note=note)
+    if live:
+        print()
+    report = tune_report(out, log_path) | {
         "sets": list(sets),  # the --set overrides of this tuning
         "problem": pf.name,
     }

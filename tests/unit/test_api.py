@@ -100,6 +100,11 @@ def test_tuning_and_comparison(example):
     t, c = g["t"], g["c"]
     rep = t.report
     assert rep["ok"] and rep["case"] == "drag_pid" and rep["horizon"]["strides"] == 1
+    # the report is tune.json's (one builder for both), with no log file to name
+    assert {"gradient", "bound_multipliers", "active", "warnings", "stability", "nlp",
+            "starts", "sets", "problem"} <= set(rep)  # fmt: skip
+    assert rep["ipopt_log"] is None and rep["problem"] == "locomotion"
+    assert rep["warnings"] == t.warnings and set(rep["gradient"]) == set(t.tuned)
     assert rep["criterion_tuned_resimulated"] < rep["criterion_empirical"]
     assert set(t.tuned) == set(rep["bounds"])
     for k, (lo, hi) in rep["bounds"].items():
