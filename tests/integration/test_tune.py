@@ -152,7 +152,8 @@ def test_a_tuned_value_on_a_bound_is_named():
 
 def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion, monkeypatch):
     # the hip's stance torque alone is ~14 N m: no wheel gains stay under 0.5 N m
-    prob = short_locomotion(criterion={"tau_max": "0.5 N m"})
+    # (IPOPT stops at 40 iterations: no number of them makes it feasible)
+    prob = short_locomotion(criterion={"tau_max": "0.5 N m"}, ipopt={"max_iter": 40})
     out = tmp_path / "tune"
     # over the full 8 s horizon the failed solve's gains diverge within their first stride:
     # the return map of the tuned gains (the second analysis) raises as it did there
