@@ -124,9 +124,13 @@ def test_integrator_failure(tmp_path, capfd):
     out = tmp_path / "out"
     stale = _stale_thesis_figures(out, "standing", "reaction_wheel")
     # a leg spring 1e7 times stiffer at the tightest tolerance allowed: the explicit pair cannot
-    # cross one output interval of the toe's oscillation within its step budget
+    # cross one output interval of the toe's oscillation within its step budget.  With 10 ms
+    # output intervals the budget runs out in the first one (at t ~ 1e-4 s, after a few of the
+    # body's fast flight apexes); with the problem's 1 ms it would take 225 intervals of
+    # nearly 100000 steps each, two minutes.
     code = _simulate(out, "simulation.reltol=1e-14", "simulation.abstol=1e-14",
-                     "simulation.horizon=0.5", "parameters.k=1e11")  # fmt: skip
+                     "simulation.horizon=0.5", "parameters.k=1e11",
+                     "simulation.dt=0.01")  # fmt: skip
     assert code == EXIT_INTEGRATOR == 6
     folder = out / "reaction_wheel"
     m = json.loads((folder / "metrics.json").read_text())
