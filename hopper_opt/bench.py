@@ -931,7 +931,11 @@ def run_blackbox(method: str, cfg: BenchConfig, prob_bb, prob_chk, spec, t0, t1,
     }  # fmt: skip
 
 
-def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
+def bench_tuning(
+    cfg: BenchConfig, say, tmp: Path, runs: dict[int, dict] | None = None
+) -> dict[str, Any]:
+    """The tuning benchmark; ``runs`` (if given) gets the timed tuning by its stride count,
+    for the scaling to take instead of running it again."""
     from .ocp import OcpOptions
     from .runner import simulate_problem
     from .tune import _start_state, criterion_of_run, criterion_values, phase_plan
@@ -939,6 +943,8 @@ def bench_tuning(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
     pf, spec = _tune_setup(cfg, tmp)
     say(f"tuning: hopper-opt tune ({spec.strides} strides)")
     h = run_hopper_tune(pf, spec, tmp / "ipopt_tune.log")
+    if runs is not None:
+        runs[spec.strides] = h
     say(f"  IPOPT {h['ipopt_s']:.2f} s, total {h['total_s']:.2f} s, {h['iterations']} iterations, "
         f"criterion {h['criterion_start']:.5g} -> {h['criterion_sim']:.5g}")  # fmt: skip
     prob = pf.cases[spec.case]
@@ -1089,12 +1095,20 @@ def _tune_diagnostics(
 # ---------------------------------------------------------------------------- scaling
 
 
-def bench_scaling(cfg: BenchConfig, say, tmp: Path) -> dict[str, Any]:
+def bench_scaling(
+    cfg: BenchConfig, say, tmp: Path, runs: dict[int, dict] | None = None
+) -> dict[str, Any]:
+    """`tune` at each of the configuration's stride counts; a count in ``runs`` (the same
+    problem, timed the same way by the tuning benchmark) is taken from there."""
     pf, spec = _tune_setup(cfg, tmp)
     rows = []
     for n in cfg.scaling_strides:
-        say(f"scaling: {n} strides")
-        h = run_hopper_tune(pf, dataclasses.replace(spec, strides=n), tmp / f"ipopt_{n}.log")
+        if runs and n in runs:
+            say(f"scaling: {n} strides (the tuning benchmark's run)")
+            h = runs[n]
+        else:
+            say(f"scaling: {n} strides")
+            h = run_hopper_tune(pf, dataclasses.replace(spec, strides=n), tmp / f"ipopt_{n}.log")
         it = max(1, h["iterations"])
         rows.append({
             "strides": n, "wall_s": h["ipopt_s"], "total_s": h["total_s"],
@@ -1715,8 +1729,9 @@ def run_bench(args, config: BenchConfig | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="hopper-bench-") as td:
         tmp = Path(td)
         sim = bench_simulation(cfg, say)
-        tun = bench_tuning(cfg, say, tmp)
-        sca = bench_scaling(cfg, say, tmp)
+        runs: dict[int, dict] = {}
+        tun = bench_tuning(cfg, say, tmp, runs)
+        sca = bench_scaling(cfg, say, tmp, runs)
     targets = assess(sim, tun, sca)
     data = {
         "machine": machine,
