@@ -371,12 +371,13 @@ def _tune_sets(case, strides, time, criterion, ipopt, starts=None) -> list[str]:
 
 def tune(problem: HopperProblem | str | Path, *, case: str | None = None, strides: int | None = None,
          time: float | None = None, ipopt: dict[str, Any] | None = None, verbose: bool = False,
-         starts: int | None = None, **options: Any) -> Tuning:  # fmt: skip
+         starts: int | None = None, jobs: int = 1, **options: Any) -> Tuning:  # fmt: skip
     """Tune the wheel gains and K_drag (hopper_opt.tune), as ``hopper-opt tune``.
 
     ``strides``/``time`` replace the tune section's horizon, ``starts`` its
     ``starts`` (solves from the start values and from points spread over the
-    bounds; the best is kept), ``ipopt`` adds IPOPT options, the criterion's
+    bounds; the best is kept; ``jobs`` processes solve them at once, to the same
+    answer), ``ipopt`` adds IPOPT options, the criterion's
     keys (w_alpha, ..., omega_max, tau_max) set the criterion; other keywords are overrides of the problem (short names or
     key paths, e.g. ``horizon=1`` for the simulation horizon).  IPOPT prints
     nothing unless ``verbose``.  A failed tuning is returned (``ok`` False,
@@ -385,6 +386,8 @@ def tune(problem: HopperProblem | str | Path, *, case: str | None = None, stride
     from .tune import parse_tune
     from .tune import tune as run
 
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ProblemFileError("jobs", "", f"{jobs!r}: expected a whole number of processes >= 1")
     if isinstance(problem, HopperProblem):
         base = problem
         if case is None and problem.case_given:
@@ -401,7 +404,7 @@ def tune(problem: HopperProblem | str | Path, *, case: str | None = None, stride
         hp = _load(base.path, spec.case, sets, True)
     if not verbose:
         spec = dataclasses.replace(spec, ipopt={"print_level": 0, "sb": "yes", **spec.ipopt})
-    outcome = run(hp.file, spec)
+    outcome = run(hp.file, spec, jobs=jobs)
     return Tuning(outcome=outcome, source=str(hp.path), problem=hp)
 
 

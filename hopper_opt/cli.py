@@ -223,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a value, e.g. tune.stability.max_spectral_radius=0.6")  # fmt: skip
     t.add_argument("--quiet", action="store_true")
     t.add_argument("--json", action="store_true", help="print tune.json to stdout")
+    t.add_argument("--jobs", type=int,
+                   help="processes solving the starts at once (tune.starts > 1; default: the "
+                        "CPUs; the same answer with any number)")  # fmt: skip
     t.set_defaults(func=cmd_tune)
     c = sub.add_parser("compare", help="simulate empirical and tuned gains side by side")
     c.add_argument("problem")

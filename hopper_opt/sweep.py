@@ -56,13 +56,11 @@ import io
 import itertools
 import json
 import math
-import multiprocessing
 import os
 import re
-import signal
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +79,7 @@ from .problem import (
     resolve,
 )
 from .units import UnitError, parse_unit, to_si
+from .workers import default_jobs, process_pool, stop_pool
 
 CSV_NAME, JSON_NAME, PNG_NAME = "sweep.csv", "sweep.json", "sweep.png"
 MAX_POINTS = 10_000  # a grid larger than this is almost surely a typo
@@ -365,11 +364,6 @@ def point_row(res, omega_max: float | None) -> dict[str, Any]:
     # the thesis's no-wheel baselines do, is no design however low its other objectives
     row["body_upright"] = bool(m["alpha_peak"] < UPRIGHT)
     return row
-
-
-def _ignore_sigint() -> None:
-    # pool workers: Ctrl-C is the parent's to handle (it ends the workers)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def run_point(task: PointTask) -> dict[str, Any]:
@@ -1021,32 +1015,20 @@ def _execute(tasks: list[PointTask], jobs: int, client, done) -> None:
         for t in tasks:
             done(t, run_point(t))
         return
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
-                               mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_ignore_sigint)  # fmt: skip
+    pool = process_pool(min(jobs, len(tasks)))
     futures = {}
     try:
         futures = {pool.submit(run_point, t): t for t in tasks}
         for f in as_completed(futures):
             done(futures[f], f.result())
     except BrokenProcessPool:
-        _stop_pool(pool, futures)
+        stop_pool(pool, futures)
         raise HopperOptError("a worker process ended unexpectedly; the rows done are in "
                              "sweep.csv: run the same command again to resume") from None  # fmt: skip
     except BaseException:
-        _stop_pool(pool, futures)
+        stop_pool(pool, futures)
         raise
     pool.shutdown()
-
-
-def _stop_pool(pool: ProcessPoolExecutor, futures) -> None:
-    for f in futures:
-        f.cancel()
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    for p in procs:  # the pool's own workers, by their process objects
-        if p.is_alive():
-            p.terminate()
-    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _connect(address: str):
@@ -1094,7 +1076,7 @@ def run_sweep(args) -> int:
     done_keys = set(existing.lines) if existing else set()
     tasks = _tasks(plan, done_keys)
     total = len(grid(list(plan.axes)))
-    jobs = getattr(args, "jobs", None) or os.cpu_count() or 1
+    jobs = getattr(args, "jobs", None) or default_jobs()
     scheduler = getattr(args, "scheduler", None)
     say = (lambda msg: None) if quiet else (lambda msg: print(msg, flush=True))
     held_note = ""

@@ -960,12 +960,27 @@ def _start_row(k: int, run: tuple, chosen: bool) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
-    """Run the whole tuning (see the module docstring).
+@dataclass
+class _Setup:
+    """What every solve of a tuning needs: the start simulation, the phase plan, the NLP."""
 
-    With ``spec.starts`` > 1 the NLP is solved from each of start_points (each with its
-    limit re-solves) and the best re-simulated criterion among the solves that converged
-    within the limits is the answer; ``note(text)`` is told each start."""
+    spec: TuneSpec
+    prob: Problem
+    base: CaseResult
+    t0: float
+    t1: float
+    ocp: MultiPhaseOcp
+    ip: dict[str, Any]
+    durations: list[float]
+    gait: bool
+    stab0: Any
+    orbit: OrbitBound | None
+    steps: int
+    lam: float
+
+
+def _setup(problem_file: ProblemFile, spec: TuneSpec) -> _Setup:
+    """Steps (1) and (2) of the module docstring, and the NLP of step (3)."""
     prob = problem_file.cases[spec.case]
     start = {n: v[2] for n, v in spec.variables.items()}
     base = uninterrupted(simulate_problem(prob, overrides=start | criterion_values(spec)))
@@ -1004,23 +1019,105 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None) -> TuneOutcome:
     # sb: no IPOPT banner on stdout (``tune --json`` prints JSON only); an option can say otherwise
     ip = {f"ipopt.{k}": v for k, v in ({"sb": "yes"} | spec.ipopt).items()}
     durations = [p.duration_guess for p in phases]
-    runs = []  # per start: (start values, solution, peaks, refinements) or a skipped start
-    for k, p0 in enumerate(start_points(spec)):
+    return _Setup(spec, prob, base, t0, t1, ocp, ip, durations, gait, stab0, orbit, steps, lam)
+
+
+def _solve_start(su: _Setup, k: int, p0: dict[str, float], progress=None) -> tuple:
+    """Start k (0: the start values) of the tuning: (start values, solution, peaks, records)
+    of _solve_within_limits, or (p0, None, None, None) if the roll-out of p0 diverges."""
+    w0 = su.ocp.guess(su.durations, p0)
+    if not np.isfinite(w0).all():  # the roll-out of these gains diverges: no start
+        return p0, None, None, None
+    return (p0, *_solve_within_limits(su.ocp, w0, _log_of_start(su.ip, k), progress, su.prob,
+                                      su.spec, su.t0, su.t1))  # fmt: skip
+
+
+_WORKER: dict[str, _Setup] = {}  # a start worker's own set-up (workers.process_pool)
+
+
+def _worker_setup(problem_file: ProblemFile, spec: TuneSpec) -> None:
+    _WORKER["setup"] = _setup(problem_file, spec)
+
+
+def _worker_start(k: int, p0: dict[str, float]) -> tuple:
+    return _solve_start(_WORKER["setup"], k, p0)
+
+
+def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[tuple]:
+    """Every start's _solve_start, in order: here, or with jobs > 1 (and more than one
+    start) over that many worker processes, each of which builds the same set-up once
+    (the same NLP, so the same solves bit for bit).  With workers the iterations are not
+    reported (``progress``); ``note`` is told each start as it is given out and as it ends."""
+    spec = su.spec
+    points = start_points(spec)
+
+    def told(k: int, p0: dict[str, float]) -> None:
         if note is not None and spec.starts > 1:
             note(f"start {k + 1}/{spec.starts}: " + ", ".join(f"{_key(n)} = {v:.4g}"
                                                              for n, v in p0.items()))  # fmt: skip
-        w0 = ocp.guess(durations, p0)
-        if not np.isfinite(w0).all():  # the roll-out of these gains diverges: no start
-            runs.append((p0, None, None, None))
-            continue
-        runs.append((p0, *_solve_within_limits(ocp, w0, _log_of_start(ip, k), progress, prob,
-                                               spec, t0, t1)))  # fmt: skip
+
+    workers = min(jobs, len(points))
+    if workers <= 1:
+        runs = []
+        for k, p0 in enumerate(points):
+            told(k, p0)
+            runs.append(_solve_start(su, k, p0, progress))
+        return runs
+    from concurrent.futures import as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .workers import process_pool, stop_pool
+
+    pool = process_pool(workers, _worker_setup, (problem_file, spec))
+    futures: dict = {}
+    runs: list = [None] * len(points)
+    try:
+        for k, p0 in enumerate(points):
+            told(k, p0)
+            futures[pool.submit(_worker_start, k, p0)] = k
+        for f in as_completed(futures):
+            k = futures[f]
+            runs[k] = f.result()
+            if note is not None:
+                note(f"start {k + 1}/{spec.starts} done: {_start_outcome(runs[k])}")
+    except BrokenProcessPool:
+        stop_pool(pool, futures)
+        raise TuningError("a worker process of the starts ended unexpectedly (out of memory?): "
+                          "tune again with --jobs 1") from None  # fmt: skip
+    except BaseException:
+        stop_pool(pool, futures)
+        raise
+    pool.shutdown()
+    return runs
+
+
+def _start_outcome(run: tuple) -> str:
+    """One start's result in a few words (for the note of a finished start)."""
+    _, sol, peaks, _ = run
+    if sol is None:
+        return "the roll-out of these values diverges, not solved"
+    crit = peaks.get("criterion") if peaks else None
+    value = f", criterion {crit:.6g}" if crit is not None and math.isfinite(crit) else ""
+    return f"{sol.status}, {sol.iterations} iterations in {sol.wall_time_s:.1f} s{value}"
+
+
+def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1) -> TuneOutcome:
+    """Run the whole tuning (see the module docstring).
+
+    With ``spec.starts`` > 1 the NLP is solved from each of start_points (each with its
+    limit re-solves) and the best re-simulated criterion among the solves that converged
+    within the limits is the answer; ``note(text)`` is told each start.  ``jobs`` > 1
+    solves the starts in that many processes at once (the same answer)."""
+    su = _setup(problem_file, spec)
+    prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
+    stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
+    runs = _solve_starts(problem_file, su, progress, note, jobs)
     if all(r[1] is None for r in runs):
         raise TuningError("the roll-out of the start values diverges (non-finite states): "
                           "give other tune.variables.<name>.start values")  # fmt: skip
     empirical = criterion_of_run(base, t0, t1)
     if gait:
-        stab0 = stab0 or _stability(prob, start)
+        stab0 = stab0 or _stability(prob, {n: v[2] for n, v in spec.variables.items()})
     # the starts in order of their criterion (converged within the limits first); the answer
     # is the first whose every check holds, else the first one's failure is reported
     order = start_order([r[2]["criterion"] if r[1] is not None and r[1].success
@@ -1619,6 +1716,9 @@ def run_tune(args) -> int:
     sets = list(getattr(args, "set", None) or [])
     pf = load_problem(path, sets)
     spec = parse_tune_of(pf, str(path), sets, case=getattr(args, "case", None))
+    jobs = getattr(args, "jobs", None)
+    if jobs is not None and jobs < 1:
+        raise ProblemFileError("--jobs", "", f"{jobs}: at least one process is needed")
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     _check_tune_out(outdir)
     fresh = not outdir.exists()
@@ -1770,12 +1870,16 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         note.said = True
 
     note.said = False
-    out = tune(pf, spec, progress=show, note=note)
+    from .workers import default_jobs
+
+    jobs = min(getattr(args, "jobs", None) or default_jobs(), spec.starts)
+    out = tune(pf, spec, progress=show, note=note, jobs=jobs)
     if live:
         print()
     report = tune_report(out, log_path) | {
         "sets": list(sets),  # the --set overrides of this tuning
         "problem": pf.name,
+        "jobs": jobs,  # processes that solved the starts (1: the command's own)
     }
     _figures(out, outdir)
     atomic_write_text(outdir / "tune.json", json_text(report))

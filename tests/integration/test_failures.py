@@ -285,9 +285,28 @@ def _simulate_quietly() -> int:
     return 0 if simulate_problem(prob).ok else 1
 
 
-def _run_on_a_pty_and_interrupt(cmd: list[str], ready: bytes) -> tuple[int, str]:
-    """Run cmd with stdout on a pseudo-terminal, send SIGINT once ``ready`` is printed;
-    the exit code and stderr."""
+def _children(pid: int) -> list[int]:
+    """The child processes of pid (Linux /proc; [] elsewhere)."""
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    """pid runs (and is no zombie)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _run_on_a_pty_and_interrupt(
+    cmd: list[str], ready: bytes, children: list[int] | None = None, wait_for_children: int = 0
+) -> tuple[int, str]:
+    """Run cmd with stdout on a pseudo-terminal, send SIGINT once ``ready`` is printed
+    (and, with wait_for_children, once it has that many child processes, which are put
+    in ``children``); the exit code and stderr."""
     import pty
 
     master, slave = pty.openpty()
@@ -298,6 +317,10 @@ def _run_on_a_pty_and_interrupt(cmd: list[str], ready: bytes) -> tuple[int, str]
         while ready not in seen and time.monotonic() - t0 < 120:
             seen += os.read(master, 1024)
         assert ready in seen, seen
+        while len(_children(proc.pid)) < wait_for_children and time.monotonic() - t0 < 120:
+            time.sleep(0.05)
+        if children is not None:
+            children.extend(_children(proc.pid))
         proc.send_signal(signal.SIGINT)
         while proc.poll() is None and time.monotonic() - t0 < 180:  # keep the pty drained
             if select.select([master], [], [], 0.1)[0]:
@@ -342,6 +365,25 @@ def test_sigint_to_a_tuning(tmp_path, short_locomotion):
     assert (out / "interrupted" / "ipopt.log").stat().st_size > 0
     assert not (out / "ipopt.log").exists()
     assert time.monotonic() - t0 < 100
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_sigint_to_a_tuning_with_starts_in_processes(tmp_path, short_locomotion):
+    """SIGINT while worker processes solve the starts: interrupted (130), nothing written,
+    and the workers are ended with the command, none left running."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hopper_opt.cli", "tune", str(short_locomotion()),
+           "--out", str(out), "--set", "tune.starts=2", "--jobs", "2"]  # fmt: skip
+    workers: list[int] = []
+    code, err = _run_on_a_pty_and_interrupt(cmd, b"start 2/2: ", workers, wait_for_children=2)
+    assert code == EXIT_INTERRUPTED, err
+    assert "Traceback" not in err and err.strip().endswith("interrupted")
+    assert not (out / "tune.json").exists() and not (out / "tuned.yaml").exists()
+    assert len(workers) >= 2
+    t0 = time.monotonic()
+    while any(_alive(p) for p in workers) and time.monotonic() - t0 < 10:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers)
 
 
 @pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGINT")

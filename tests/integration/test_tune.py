@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -180,11 +181,15 @@ def test_tuning_that_cannot_succeed(tmp_path, capsys, short_locomotion, monkeypa
 def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_locomotion):
     prob = short_locomotion()
     out = tmp_path / "tune"
-    assert main(["tune", str(prob), "--out", str(out), "--set", "tune.starts=2"]) == 0
+    assert main(["tune", str(prob), "--out", str(out), "--set", "tune.starts=2",
+                 "--jobs", "2"]) == 0  # fmt: skip
     said = capsys.readouterr().out
     assert "start 1/2: " in said and "start 2/2: " in said
+    # solved in two processes: each start's outcome is told as it ends
+    assert "start 1/2 done: Solve_Succeeded, " in said and "start 2/2 done: " in said
     assert "2 starts: 2 converged within the limits" in said
     rep = json.loads((out / "tune.json").read_text())
+    assert rep["jobs"] == 2
     rows = rep["starts"]
     assert [r["start"] for r in rows] == [1, 2] and sum(r["chosen"] for r in rows) == 1
     chosen = next(r for r in rows if r["chosen"])
@@ -206,3 +211,26 @@ def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_
     assert not (out / "ipopt.start2.log").exists() and not (out / "tuned.yaml").exists()
     assert (out / "previous" / "ipopt.start2.log").exists()
     assert (out / "previous" / "tuned.yaml").read_text() == tuned
+
+
+def test_starts_in_processes_are_the_starts_in_order(short_locomotion):
+    """Starts solved by worker processes (each builds the same NLP) give the serial
+    solves bit for bit: the same iterates, the same records, in the order of the starts."""
+    path = short_locomotion(ipopt={"max_iter": 4, "print_level": 0, "sb": "yes"})
+    pf = load_problem(path)
+    spec = parse_tune(pf, str(path))
+    spec = dataclasses.replace(spec, starts=2)
+    su = T._setup(pf, spec)
+    said: list[str] = []
+    serial = T._solve_starts(pf, su, None, None, jobs=1)
+    pooled = T._solve_starts(pf, su, None, said.append, jobs=2)
+    assert len(serial) == len(pooled) == 2
+    for (p_a, sol_a, peaks_a, rec_a), (p_b, sol_b, peaks_b, rec_b) in zip(serial, pooled):
+        assert p_a == p_b and (sol_a.w == sol_b.w).all() and sol_a.history == sol_b.history
+        assert peaks_a == peaks_b and sol_a.iterations == sol_b.iterations == 4  # cheap solves
+        assert [{k: v for k, v in r.items() if k != "ipopt_s"} for r in rec_a] == [
+            {k: v for k, v in r.items() if k != "ipopt_s"} for r in rec_b
+        ]  # (the wall times differ)
+    assert sorted(m.split(":")[0] for m in said) == [
+        "start 1/2", "start 1/2 done", "start 2/2", "start 2/2 done"
+    ]  # fmt: skip

@@ -70,6 +70,9 @@ def test_bad_values_raise_problem_file_errors():
         p.with_values(k_p=-1)
     with pytest.raises(ProblemFileError, match="no such file"):
         ho.load(ROOT / "problems/nope.yaml")
+    for jobs in (0, 1.5, True):  # refused before anything runs
+        with pytest.raises(ProblemFileError, match="whole number of processes"):
+            ho.tune(ROOT / "problems/locomotion.yaml", jobs=jobs)
 
 
 def test_simulation_frame_and_plot(example):

@@ -1,0 +1,58 @@
+"""Local worker processes: the pool of `sweep` and of a multi-start `tune`.
+
+Workers are started fresh (``spawn``: no state of the parent is inherited, whatever
+threads it runs) and ignore Ctrl-C, which is the parent's to handle: on any error or
+interrupt in the parent the pool's own workers are ended by their process objects.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+
+def ignore_sigint() -> None:
+    """Pool workers: Ctrl-C is the parent's to handle (it ends the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _init_worker(initializer: Callable | None, initargs: tuple) -> None:
+    ignore_sigint()
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def process_pool(
+    workers: int, initializer: Callable | None = None, initargs: tuple[Any, ...] = ()
+) -> ProcessPoolExecutor:
+    """A pool of ``workers`` spawned processes that ignore Ctrl-C, each set up once by
+    ``initializer(*initargs)``."""
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(initializer, initargs),
+    )
+
+
+def stop_pool(pool: ProcessPoolExecutor, futures) -> None:
+    """Cancel what has not started and end the pool's workers (after an error or Ctrl-C)."""
+    for f in futures:
+        f.cancel()
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:  # the pool's own workers, by their process objects
+        if p.is_alive():
+            p.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def default_jobs() -> int:
+    """The CPUs this process may run on (at least 1)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
