@@ -60,8 +60,6 @@ import os
 import re
 import sys
 import time
-from concurrent.futures import as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,7 +77,7 @@ from .problem import (
     resolve,
 )
 from .units import UnitError, parse_unit, to_si
-from .workers import default_jobs, process_pool, stop_pool
+from .workers import default_jobs, run_pool
 
 CSV_NAME, JSON_NAME, PNG_NAME = "sweep.csv", "sweep.json", "sweep.png"
 MAX_POINTS = 10_000  # a grid larger than this is almost surely a typo
@@ -1015,20 +1013,10 @@ def _execute(tasks: list[PointTask], jobs: int, client, done) -> None:
         for t in tasks:
             done(t, run_point(t))
         return
-    pool = process_pool(min(jobs, len(tasks)))
-    futures = {}
-    try:
-        futures = {pool.submit(run_point, t): t for t in tasks}
-        for f in as_completed(futures):
-            done(futures[f], f.result())
-    except BrokenProcessPool:
-        stop_pool(pool, futures)
-        raise HopperOptError("a worker process ended unexpectedly; the rows done are in "
-                             "sweep.csv: run the same command again to resume") from None  # fmt: skip
-    except BaseException:
-        stop_pool(pool, futures)
-        raise
-    pool.shutdown()
+    broken = HopperOptError("a worker process ended unexpectedly; the rows done are in "
+                            "sweep.csv: run the same command again to resume")  # fmt: skip
+    run_pool(min(jobs, len(tasks)), [(run_point, t) for t in tasks],
+             lambda i, row: done(tasks[i], row), broken)  # fmt: skip
 
 
 def _connect(address: str):

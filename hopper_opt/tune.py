@@ -1063,31 +1063,21 @@ def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[t
             told(k, p0)
             runs.append(_solve_start(su, k, p0, progress))
         return runs
-    from concurrent.futures import as_completed
-    from concurrent.futures.process import BrokenProcessPool
+    from .workers import run_pool
 
-    from .workers import process_pool, stop_pool
-
-    pool = process_pool(workers, _worker_setup, (problem_file, spec))
-    futures: dict = {}
     runs: list = [None] * len(points)
-    try:
-        for k, p0 in enumerate(points):
-            told(k, p0)
-            futures[pool.submit(_worker_start, k, p0)] = k
-        for f in as_completed(futures):
-            k = futures[f]
-            runs[k] = f.result()
-            if note is not None:
-                note(f"start {k + 1}/{spec.starts} done: {_start_outcome(runs[k])}")
-    except BrokenProcessPool:
-        stop_pool(pool, futures)
-        raise TuningError("a worker process of the starts ended unexpectedly (out of memory?): "
-                          "tune again with --jobs 1") from None  # fmt: skip
-    except BaseException:
-        stop_pool(pool, futures)
-        raise
-    pool.shutdown()
+
+    def done(k: int, run: tuple) -> None:
+        runs[k] = run
+        if note is not None:
+            note(f"start {k + 1}/{spec.starts} done: {_start_outcome(run)}")
+
+    for k, p0 in enumerate(points):
+        told(k, p0)
+    broken = TuningError("a worker process of the starts ended unexpectedly (out of memory?): "
+                         "tune again with --jobs 1")  # fmt: skip
+    run_pool(workers, [(_worker_start, k, p0) for k, p0 in enumerate(points)], done, broken,
+             _worker_setup, (problem_file, spec))  # fmt: skip
     return runs
 
 

@@ -11,7 +11,8 @@ import multiprocessing
 import os
 import signal
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 
@@ -48,6 +49,34 @@ def stop_pool(pool: ProcessPoolExecutor, futures) -> None:
         if p.is_alive():
             p.terminate()
     pool.shutdown(wait=True, cancel_futures=True)
+
+
+def run_pool(
+    workers: int,
+    calls: list[tuple],
+    done: Callable[[int, Any], None],
+    broken: Exception,
+    initializer: Callable | None = None,
+    initargs: tuple[Any, ...] = (),
+) -> None:
+    """Each ``(fn, *args)`` of calls run as fn(*args) by a pool of ``workers`` processes
+    (process_pool), ``done(index, result)`` called in the parent as each ends.  An error
+    of a call is raised here as it was raised there; a worker that dies raises ``broken``;
+    on any error or Ctrl-C the workers are ended (stop_pool)."""
+    pool = process_pool(workers, initializer, initargs)
+    futures: dict = {}
+    try:
+        for i, (fn, *args) in enumerate(calls):
+            futures[pool.submit(fn, *args)] = i
+        for f in as_completed(futures):
+            done(futures[f], f.result())
+    except BrokenProcessPool:
+        stop_pool(pool, futures)
+        raise broken from None
+    except BaseException:
+        stop_pool(pool, futures)
+        raise
+    pool.shutdown()
 
 
 def default_jobs() -> int:
