@@ -377,7 +377,8 @@ def tune(problem: HopperProblem | str | Path, *, case: str | None = None, stride
     ``strides``/``time`` replace the tune section's horizon, ``starts`` its
     ``starts`` (solves from the start values and from points spread over the
     bounds; the best is kept; ``jobs`` processes solve them at once, to the same
-    answer), ``ipopt`` adds IPOPT options, the criterion's
+    answer: from a script, call it under ``if __name__ == "__main__":``, since the
+    worker processes import the script), ``ipopt`` adds IPOPT options, the criterion's
     keys (w_alpha, ..., omega_max, tau_max) set the criterion; other keywords are overrides of the problem (short names or
     key paths, e.g. ``horizon=1`` for the simulation horizon).  IPOPT prints
     nothing unless ``verbose``.  A failed tuning is returned (``ok`` False,

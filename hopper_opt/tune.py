@@ -1074,8 +1074,12 @@ def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[t
 
     for k, p0 in enumerate(points):
         told(k, p0)
-    broken = TuningError("a worker process of the starts ended unexpectedly (out of memory?): "
-                         "tune again with --jobs 1")  # fmt: skip
+    broken = TuningError(
+        "a worker process of the starts ended unexpectedly: out of memory, or a script "
+        'called hopper_opt.api.tune(jobs=...) outside `if __name__ == "__main__":`, '
+        "which worker processes need (they import the script); or solve the starts one "
+        "after the other: --jobs 1 (jobs=1)"
+    )
     run_pool(workers, [(_worker_start, k, p0) for k, p0 in enumerate(points)], done, broken,
              _worker_setup, (problem_file, spec))  # fmt: skip
     return runs
