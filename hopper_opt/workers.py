@@ -2,7 +2,8 @@
 
 Workers are started fresh (``spawn``: no state of the parent is inherited, whatever
 threads it runs) and ignore Ctrl-C, which is the parent's to handle: on any error or
-interrupt in the parent the pool's own workers are ended by their process objects.
+interrupt in the parent the pool's own workers are ended by their process objects, and a
+worker whose parent is gone (killed, crashed) exits by itself.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -21,8 +24,21 @@ def ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _init_worker(initializer: Callable | None, initargs: tuple) -> None:
+def _end_with_parent(parent: int, every_s: float = 0.5) -> None:
+    """Exit this worker as soon as the parent process is gone (killed, crashed): a pool's
+    workers hold both ends of its task queue, so they would wait for tasks forever."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="end-with-parent", daemon=True).start()
+
+
+def _init_worker(parent: int, initializer: Callable | None, initargs: tuple) -> None:
     ignore_sigint()
+    _end_with_parent(parent)
     if initializer is not None:
         initializer(*initargs)
 
@@ -30,13 +46,13 @@ def _init_worker(initializer: Callable | None, initargs: tuple) -> None:
 def process_pool(
     workers: int, initializer: Callable | None = None, initargs: tuple[Any, ...] = ()
 ) -> ProcessPoolExecutor:
-    """A pool of ``workers`` spawned processes that ignore Ctrl-C, each set up once by
-    ``initializer(*initargs)``."""
+    """A pool of ``workers`` spawned processes that ignore Ctrl-C and end with this
+    process, each set up once by ``initializer(*initargs)``."""
     return ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(initializer, initargs),
+        initargs=(os.getpid(), initializer, initargs),
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import pytest
 
@@ -29,3 +30,62 @@ def test_a_worker_that_dies_is_the_given_error():
 
 def test_default_jobs_is_at_least_one():
     assert default_jobs() >= 1
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's /proc")
+def test_workers_end_when_their_parent_is_killed(tmp_path):
+    """A pool's parent killed (SIGKILL: no clean-up of its own) leaves no worker behind."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import time\n"
+        "from hopper_opt.errors import HopperOptError\n"
+        "from hopper_opt.workers import run_pool\n"
+        "if __name__ == '__main__':\n"
+        "    run_pool(2, [(time.sleep, 60), (time.sleep, 60)], lambda i, r: None,"
+        " HopperOptError('x'))\n"
+    )
+    path = tmp_path / "pool.py"
+    path.write_text(script)
+    proc = subprocess.Popen([sys.executable, str(path)])
+    try:
+        t0, kids = time.monotonic(), []
+        while len(kids) < 2 and time.monotonic() - t0 < 60:
+            time.sleep(0.1)
+            kids = [p for p in _children(proc.pid) if _is_worker(p)]
+        assert len(kids) == 2
+        time.sleep(1.0)  # the workers are in their tasks
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        t0 = time.monotonic()
+        while any(_running(p) for p in kids) and time.monotonic() - t0 < 10:
+            time.sleep(0.1)
+        assert not any(_running(p) for p in kids)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+def _is_worker(pid: int) -> bool:
+    try:
+        return b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
