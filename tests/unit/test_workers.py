@@ -50,7 +50,8 @@ def test_workers_end_when_their_parent_is_killed(tmp_path):
     )
     path = tmp_path / "pool.py"
     path.write_text(script)
-    proc = subprocess.Popen([sys.executable, str(path)])
+    # (stderr: its resource tracker's note of the semaphores the kill left)
+    proc = subprocess.Popen([sys.executable, str(path)], stderr=subprocess.DEVNULL)
     try:
         t0, kids = time.monotonic(), []
         while len(kids) < 2 and time.monotonic() - t0 < 60:
