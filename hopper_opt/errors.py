@@ -24,6 +24,10 @@ class ProblemFileError(HopperOptError):
         where = f"{source}: {path}" if path else source
         super().__init__(f"{where}: {expected}")
 
+    def __reduce__(self):
+        # rebuilt from its three parts (a worker process's error reaches the parent pickled)
+        return type(self), (self.source, self.path, self.expected)
+
 
 class SimulationError(HopperOptError):
     """A simulation could not be carried out (integrator failure, bad state)."""

@@ -1036,10 +1036,12 @@ _WORKER: dict[str, _Setup] = {}  # a start worker's own set-up (workers.process_
 
 
 def _worker_setup(problem_file: ProblemFile, spec: TuneSpec) -> None:
+    """A start worker's initializer: its own set-up of the tuning, built once."""
     _WORKER["setup"] = _setup(problem_file, spec)
 
 
 def _worker_start(k: int, p0: dict[str, float]) -> tuple:
+    """Start k from p0 in a worker (_solve_start on the worker's set-up)."""
     return _solve_start(_WORKER["setup"], k, p0)
 
 
@@ -1072,13 +1074,15 @@ def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[t
         if note is not None:
             note(f"start {k + 1}/{spec.starts} done: {_start_outcome(run)}")
 
+    if note is not None:
+        note(f"{len(points)} starts, {workers} at a time in worker processes:")
     for k, p0 in enumerate(points):
         told(k, p0)
     broken = TuningError(
-        "a worker process of the starts ended unexpectedly: out of memory, or a script "
-        'called hopper_opt.api.tune(jobs=...) outside `if __name__ == "__main__":`, '
-        "which worker processes need (they import the script); or solve the starts one "
-        "after the other: --jobs 1 (jobs=1)"
+        "a worker process of the starts ended unexpectedly (out of memory? from a Python "
+        'script: is the tuning called under `if __name__ == "__main__":`, which worker '
+        "processes need?); to solve the starts one after the other: tune --jobs 1 "
+        "(api.tune(jobs=1))"
     )
     run_pool(workers, [(_worker_start, k, p0) for k, p0 in enumerate(points)], done, broken,
              _worker_setup, (problem_file, spec))  # fmt: skip
@@ -1856,7 +1860,11 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
     show = _progress(args)
     quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
 
-    live = show is not None and show.live  # a progress line that the next print must end
+    from .workers import default_jobs
+
+    jobs = min(getattr(args, "jobs", None) or default_jobs(), spec.starts)
+    # a live progress line that the next print must end (none when workers solve the starts)
+    live = show is not None and show.live and jobs <= 1
 
     def note(text: str) -> None:
         if not quiet:
@@ -1864,9 +1872,6 @@ def _tune_and_write(args, pf, spec: TuneSpec, path: Path, outdir: Path, sets: li
         note.said = True
 
     note.said = False
-    from .workers import default_jobs
-
-    jobs = min(getattr(args, "jobs", None) or default_jobs(), spec.starts)
     out = tune(pf, spec, progress=show, note=note, jobs=jobs)
     if live:
         print()

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Any
 
 
@@ -37,6 +38,8 @@ def _end_with_parent(parent: int, every_s: float = 0.5) -> None:
 
 
 def _init_worker(parent: int, initializer: Callable | None, initargs: tuple) -> None:
+    """The set-up of a pool worker: Ctrl-C ignored, an exit with its parent, then the
+    caller's own ``initializer(*initargs)``."""
     ignore_sigint()
     _end_with_parent(parent)
     if initializer is not None:
@@ -67,6 +70,22 @@ def stop_pool(pool: ProcessPoolExecutor, futures) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
+@contextmanager
+def _sigint_ignored():
+    """SIGINT ignored here while the block starts worker processes, which inherit that
+    (Python keeps an ignored SIGINT ignored): a Ctrl-C to the whole process group while a
+    worker is still starting up, before its initializer runs, would end it with a
+    traceback.  (Only in the main thread, where signal handlers can be set.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def run_pool(
     workers: int,
     calls: list[tuple],
@@ -82,8 +101,9 @@ def run_pool(
     pool = process_pool(workers, initializer, initargs)
     futures: dict = {}
     try:
-        for i, (fn, *args) in enumerate(calls):
-            futures[pool.submit(fn, *args)] = i
+        with _sigint_ignored():  # the workers start (at submit) ignoring Ctrl-C
+            for i, (fn, *args) in enumerate(calls):
+                futures[pool.submit(fn, *args)] = i
         for f in as_completed(futures):
             done(futures[f], f.result())
     except BrokenProcessPool:

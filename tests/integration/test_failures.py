@@ -302,15 +302,21 @@ def _alive(pid: int) -> bool:
 
 
 def _run_on_a_pty_and_interrupt(
-    cmd: list[str], ready: bytes, children: list[int] | None = None, wait_for_children: int = 0
+    cmd: list[str],
+    ready: bytes,
+    children: list[int] | None = None,
+    wait_for_children: int = 0,
+    delay: float = 0.0,
 ) -> tuple[int, str]:
-    """Run cmd with stdout on a pseudo-terminal, send SIGINT once ``ready`` is printed
-    (and, with wait_for_children, once it has that many child processes, which are put
-    in ``children``); the exit code and stderr."""
+    """Run cmd with stdout on a pseudo-terminal, send SIGINT once ``ready`` is printed;
+    the exit code and stderr.  With wait_for_children, cmd runs in a process group of its
+    own and SIGINT goes to the whole group, as a terminal's Ctrl-C does, as soon as cmd
+    has that many child processes (which are put in ``children``), and ``delay`` s later."""
     import pty
 
     master, slave = pty.openpty()
-    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, text=True,
+                            start_new_session=wait_for_children > 0)  # fmt: skip
     os.close(slave)
     seen, t0 = b"", time.monotonic()
     try:
@@ -319,9 +325,13 @@ def _run_on_a_pty_and_interrupt(
         assert ready in seen, seen
         while len(_children(proc.pid)) < wait_for_children and time.monotonic() - t0 < 120:
             time.sleep(0.05)
+        time.sleep(delay)
         if children is not None:
             children.extend(_children(proc.pid))
-        proc.send_signal(signal.SIGINT)
+        if wait_for_children:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
         while proc.poll() is None and time.monotonic() - t0 < 180:  # keep the pty drained
             if select.select([master], [], [], 0.1)[0]:
                 try:
@@ -369,15 +379,21 @@ def test_sigint_to_a_tuning(tmp_path, short_locomotion):
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
 def test_sigint_to_a_tuning_with_starts_in_processes(tmp_path, short_locomotion):
-    """SIGINT while worker processes solve the starts: interrupted (130), nothing written,
-    and the workers are ended with the command, none left running."""
+    """Ctrl-C (SIGINT to the process group) as the worker processes of the starts start:
+    interrupted (130), nothing written, no worker's traceback, none left running.
+
+    Regression: a worker that got the SIGINT while still starting up (before it ignores
+    SIGINT) died with "Fatal Python error" and tracebacks on stderr (3 runs in 9, SIGINT
+    up to 0.5 s after the workers appeared; tests/unit/test_workers.py checks the cause,
+    SIGINT ignored from the workers' first instant, deterministically)."""
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "hopper_opt.cli", "tune", str(short_locomotion()),
            "--out", str(out), "--set", "tune.starts=2", "--jobs", "2"]  # fmt: skip
     workers: list[int] = []
-    code, err = _run_on_a_pty_and_interrupt(cmd, b"start 2/2: ", workers, wait_for_children=2)
+    code, err = _run_on_a_pty_and_interrupt(cmd, b"start 2/2: ", workers, 2, 0.2)
     assert code == EXIT_INTERRUPTED, err
-    assert "Traceback" not in err and err.strip().endswith("interrupted")
+    assert "Traceback" not in err and "Fatal" not in err, err
+    assert err.strip().endswith("interrupted")
     assert not (out / "tune.json").exists() and not (out / "tuned.yaml").exists()
     assert len(workers) >= 2
     t0 = time.monotonic()

@@ -186,6 +186,7 @@ def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_
     said = capsys.readouterr().out
     assert "start 1/2: " in said and "start 2/2: " in said
     # solved in two processes: each start's outcome is told as it ends
+    assert "2 starts, 2 at a time in worker processes:" in said
     assert "start 1/2 done: Solve_Succeeded, " in said and "start 2/2 done: " in said
     assert "2 starts: 2 converged within the limits" in said
     rep = json.loads((out / "tune.json").read_text())
@@ -231,6 +232,7 @@ def test_starts_in_processes_are_the_starts_in_order(short_locomotion):
         assert [{k: v for k, v in r.items() if k != "ipopt_s"} for r in rec_a] == [
             {k: v for k, v in r.items() if k != "ipopt_s"} for r in rec_b
         ]  # (the wall times differ)
-    assert sorted(m.split(":")[0] for m in said) == [
+    assert said[0] == "2 starts, 2 at a time in worker processes:"
+    assert sorted(m.split(":")[0] for m in said[1:]) == [
         "start 1/2", "start 1/2 done", "start 2/2", "start 2/2 done"
     ]  # fmt: skip

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hopper_opt.errors import HopperOptError
+from hopper_opt.errors import HopperOptError, ProblemFileError
 from hopper_opt.workers import default_jobs, run_pool
 
 
@@ -21,6 +21,25 @@ def test_results_reach_the_parent_by_their_index():
 def test_an_error_of_a_call_is_raised_in_the_parent_as_it_was():
     with pytest.raises(ValueError, match="math domain error"):
         run_pool(1, [(math.sqrt, -1.0)], lambda i, r: None, HopperOptError("x"))
+
+
+def test_an_error_with_its_own_arguments_reaches_the_parent_whole():
+    # ProblemFileError(source, path, expected) is rebuilt from its parts, not reported as a
+    # dead worker (its unpickling failed and broke the pool)
+    from hopper_opt.problem import load_problem
+
+    with pytest.raises(ProblemFileError, match="no such file") as err:
+        run_pool(1, [(load_problem, Path("no/such/problem.yaml"))], lambda i, r: None,
+                 HopperOptError("a worker died"))  # fmt: skip
+    assert err.value.source.endswith("problem.yaml") and err.value.exit_code == 2
+
+
+def test_problem_file_errors_pickle():
+    import pickle
+
+    e = pickle.loads(pickle.dumps(ProblemFileError("a.yaml", "tune.k_p", "expected a number")))
+    assert (e.source, e.path, e.expected) == ("a.yaml", "tune.k_p", "expected a number")
+    assert str(e) == "a.yaml: tune.k_p: expected a number"
 
 
 def test_a_worker_that_dies_is_the_given_error():
@@ -40,16 +59,8 @@ def test_workers_end_when_their_parent_is_killed(tmp_path):
     import sys
     import time
 
-    script = (
-        "import time\n"
-        "from hopper_opt.errors import HopperOptError\n"
-        "from hopper_opt.workers import run_pool\n"
-        "if __name__ == '__main__':\n"
-        "    run_pool(2, [(time.sleep, 60), (time.sleep, 60)], lambda i, r: None,"
-        " HopperOptError('x'))\n"
-    )
     path = tmp_path / "pool.py"
-    path.write_text(script)
+    path.write_text(_SLEEPING_POOL)
     # (stderr: its resource tracker's note of the semaphores the kill left)
     proc = subprocess.Popen([sys.executable, str(path)], stderr=subprocess.DEVNULL)
     try:
@@ -68,6 +79,45 @@ def test_workers_end_when_their_parent_is_killed(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's /proc")
+def test_workers_ignore_sigint_from_their_first_instant(tmp_path):
+    """A Ctrl-C to the process group must not reach a worker still starting up (before
+    its initializer could ignore SIGINT, it died with a traceback): the workers are born
+    with SIGINT ignored, as /proc shows the moment they appear."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "pool.py"
+    path.write_text(_SLEEPING_POOL)
+    proc = subprocess.Popen([sys.executable, str(path)], stderr=subprocess.DEVNULL)
+    seen: dict[int, bool] = {}
+    try:
+        t0 = time.monotonic()
+        while len(seen) < 2 and time.monotonic() - t0 < 60:
+            for k in _children(proc.pid):
+                if k not in seen and _is_worker(k):
+                    status = Path(f"/proc/{k}/status").read_text()
+                    mask = next(ln for ln in status.splitlines() if ln.startswith("SigIgn:"))
+                    seen[k] = bool(int(mask.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+            time.sleep(0.002)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    assert len(seen) == 2 and all(seen.values()), seen
+
+
+_SLEEPING_POOL = (
+    "import time\n"
+    "from hopper_opt.errors import HopperOptError\n"
+    "from hopper_opt.workers import run_pool\n"
+    "if __name__ == '__main__':\n"
+    "    run_pool(2, [(time.sleep, 60), (time.sleep, 60)], lambda i, r: None,"
+    " HopperOptError('x'))\n"
+)
 
 
 def _children(pid: int) -> list[int]:
