@@ -84,7 +84,7 @@ def test_a_crashed_tune_leaves_no_stale_result(tmp_path, monkeypatch):
     out = tmp_path / "tune"
     _old_tuning(out)
 
-    def crash(pf, spec, progress=None, note=None):
+    def crash(pf, spec, progress=None, note=None, jobs=1):
         Path(spec.ipopt["output_file"]).write_text("this run's log\n")
         raise RuntimeError("solver crashed")
 
@@ -119,7 +119,7 @@ def test_input_refused_mid_tuning_or_ctrl_c_leave_the_folder_as_it_was(
     _old_tuning(out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
-    def refused(pf, spec, progress=None, note=None):
+    def refused(pf, spec, progress=None, note=None, jobs=1):
         Path(spec.ipopt["output_file"]).write_text("this run's log\n")
         (out / "ipopt.start2.log").write_text("another start's log\n")
         raise stop()
@@ -146,7 +146,7 @@ def test_input_refused_mid_tuning_or_ctrl_c_leave_the_folder_as_it_was(
 
 
 def test_a_crashed_tune_into_a_fresh_folder_leaves_no_folder(tmp_path, monkeypatch):
-    def crash(pf, spec, progress=None, note=None):
+    def crash(pf, spec, progress=None, note=None, jobs=1):
         raise RuntimeError("solver crashed")
 
     monkeypatch.setattr(T, "tune", crash)
