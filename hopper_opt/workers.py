@@ -75,7 +75,8 @@ def _sigint_ignored():
     """SIGINT ignored here while the block starts worker processes, which inherit that
     (Python keeps an ignored SIGINT ignored): a Ctrl-C to the whole process group while a
     worker is still starting up, before its initializer runs, would end it with a
-    traceback.  (Only in the main thread, where signal handlers can be set.)"""
+    traceback.  (Only in the main thread, where signal handlers can be set; a Ctrl-C
+    within the few milliseconds of the block is lost.)"""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
