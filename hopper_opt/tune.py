@@ -966,6 +966,7 @@ class _Setup:
 
     spec: TuneSpec
     prob: Problem
+    start: dict[str, float]  # the start values of the variables
     base: CaseResult
     t0: float
     t1: float
@@ -1019,7 +1020,8 @@ def _setup(problem_file: ProblemFile, spec: TuneSpec) -> _Setup:
     # sb: no IPOPT banner on stdout (``tune --json`` prints JSON only); an option can say otherwise
     ip = {f"ipopt.{k}": v for k, v in ({"sb": "yes"} | spec.ipopt).items()}
     durations = [p.duration_guess for p in phases]
-    return _Setup(spec, prob, base, t0, t1, ocp, ip, durations, gait, stab0, orbit, steps, lam)
+    return _Setup(spec, prob, start, base, t0, t1, ocp, ip, durations, gait, stab0, orbit, steps,
+                  lam)  # fmt: skip
 
 
 def _solve_start(su: _Setup, k: int, p0: dict[str, float], progress=None) -> tuple:
@@ -1115,7 +1117,7 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1) 
                           "give other tune.variables.<name>.start values")  # fmt: skip
     empirical = criterion_of_run(base, t0, t1)
     if gait:
-        stab0 = stab0 or _stability(prob, {n: v[2] for n, v in spec.variables.items()})
+        stab0 = stab0 or _stability(prob, su.start)
     # the starts in order of their criterion (converged within the limits first); the answer
     # is the first whose every check holds, else the first one's failure is reported
     order = start_order([r[2]["criterion"] if r[1] is not None and r[1].success
