@@ -980,8 +980,10 @@ class _Setup:
     lam: float
 
 
-def _setup(problem_file: ProblemFile, spec: TuneSpec) -> _Setup:
-    """Steps (1) and (2) of the module docstring, and the NLP of step (3)."""
+def _setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None = None) -> _Setup:
+    """Steps (1) and (2) of the module docstring, and the NLP of step (3).  ``orbit``: the
+    stability bound's orbit if already made (a worker gets its parent's; its set-up then
+    has no analysis of the start gains, ``stab0`` None)."""
     prob = problem_file.cases[spec.case]
     start = {n: v[2] for n, v in spec.variables.items()}
     base = uninterrupted(simulate_problem(prob, overrides=start | criterion_values(spec)))
@@ -1011,8 +1013,12 @@ def _setup(problem_file: ProblemFile, spec: TuneSpec) -> _Setup:
     # the start gains' return map: before the solve only when the OCP needs its orbit (the
     # bound), else after it, with the tuned gains' (a report, not an input of the solve)
     bounded = gait and spec.max_spectral_radius is not None
-    stab0 = _stability(prob, start) if bounded else None
-    orbit = _orbit_bound(prob, spec, stab0) if bounded else None
+    stab0 = None
+    if not bounded:
+        orbit = None
+    elif orbit is None:
+        stab0 = _stability(prob, start)
+        orbit = _orbit_bound(prob, spec, stab0)
     ocp = MultiPhaseOcp(system, OCP_STATES, L, phases, spec.variables, x0,
                         path_limits=lim, periodic=periodic, options=opts, mode_path=mode_path,
                         horizon=(t1 - t0) if spec.time is not None else None,
@@ -1037,9 +1043,10 @@ def _solve_start(su: _Setup, k: int, p0: dict[str, float], progress=None) -> tup
 _WORKER: dict[str, _Setup] = {}  # a start worker's own set-up (workers.process_pool)
 
 
-def _worker_setup(problem_file: ProblemFile, spec: TuneSpec) -> None:
-    """A start worker's initializer: its own set-up of the tuning, built once."""
-    _WORKER["setup"] = _setup(problem_file, spec)
+def _worker_setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None) -> None:
+    """A start worker's initializer: its own set-up of the tuning, built once (with the
+    parent's orbit of a stability bound: its analysis of the start gains takes seconds)."""
+    _WORKER["setup"] = _setup(problem_file, spec, orbit)
 
 
 def _worker_start(k: int, p0: dict[str, float]) -> tuple:
@@ -1087,7 +1094,7 @@ def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[t
         "(api.tune(jobs=1))"
     )
     run_pool(workers, [(_worker_start, k, p0) for k, p0 in enumerate(points)], done, broken,
-             _worker_setup, (problem_file, spec))  # fmt: skip
+             _worker_setup, (problem_file, spec, su.orbit))  # fmt: skip
     return runs
 
 

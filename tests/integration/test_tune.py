@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 from hopper_opt import tune as T
 from hopper_opt.cli import main
@@ -214,14 +215,22 @@ def test_two_starts_keep_the_better_solve_and_every_log(tmp_path, capsys, short_
     assert (out / "previous" / "tuned.yaml").read_text() == tuned
 
 
-def test_starts_in_processes_are_the_starts_in_order(short_locomotion):
+@pytest.mark.parametrize("bound", [None, 0.95])
+def test_starts_in_processes_are_the_starts_in_order(short_locomotion, bound):
     """Starts solved by worker processes (each builds the same NLP) give the serial
-    solves bit for bit: the same iterates, the same records, in the order of the starts."""
+    solves bit for bit: the same iterates, the same records, in the order of the starts;
+    with a stability bound too, whose orbit the workers build from their parent's
+    analysis of the start gains."""
     path = short_locomotion(ipopt={"max_iter": 4, "print_level": 0, "sb": "yes"})
+    if bound is not None:
+        data = yaml.safe_load(path.read_text())
+        data["tune"]["stability"] = {"max_spectral_radius": bound}
+        path.write_text(yaml.safe_dump(data))
     pf = load_problem(path)
     spec = parse_tune(pf, str(path))
     spec = dataclasses.replace(spec, starts=2)
     su = T._setup(pf, spec)
+    assert (su.orbit is not None) == (bound is not None)
     said: list[str] = []
     serial = T._solve_starts(pf, su, None, None, jobs=1)
     pooled = T._solve_starts(pf, su, None, said.append, jobs=2)
