@@ -386,9 +386,9 @@ def tune(problem: HopperProblem | str | Path, *, case: str | None = None, stride
     """
     from .tune import parse_tune
     from .tune import tune as run
+    from .workers import check_jobs
 
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ProblemFileError("jobs", "", f"{jobs!r}: expected a whole number of processes >= 1")
+    check_jobs(jobs, "jobs")
     if isinstance(problem, HopperProblem):
         base = problem
         if case is None and problem.case_given:

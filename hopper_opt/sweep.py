@@ -77,7 +77,7 @@ from .problem import (
     resolve,
 )
 from .units import UnitError, parse_unit, to_si
-from .workers import default_jobs, run_pool
+from .workers import check_jobs, default_jobs, run_pool
 
 CSV_NAME, JSON_NAME, PNG_NAME = "sweep.csv", "sweep.json", "sweep.png"
 MAX_POINTS = 10_000  # a grid larger than this is almost surely a typo
@@ -923,8 +923,8 @@ def plan_sweep(args) -> SweepPlan:
             raise _bad("--omega-max", "must be a positive speed")
         origin = "--omega-max"
     jobs = getattr(args, "jobs", None)
-    if jobs is not None and jobs < 1:
-        raise _bad("--jobs", f"{jobs}: at least one process is needed")
+    if jobs is not None:
+        check_jobs(jobs)
     if getattr(args, "scheduler", None):
         try:
             import distributed  # noqa: F401

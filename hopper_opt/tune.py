@@ -1040,7 +1040,7 @@ def _solve_start(su: _Setup, k: int, p0: dict[str, float], progress=None) -> tup
                                       su.spec, su.t0, su.t1))  # fmt: skip
 
 
-_WORKER: dict[str, _Setup] = {}  # a start worker's own set-up (workers.process_pool)
+_WORKER: dict[str, _Setup] = {}  # a start worker's own set-up (workers.run_pool)
 
 
 def _worker_setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None) -> None:
@@ -1724,8 +1724,10 @@ def run_tune(args) -> int:
     pf = load_problem(path, sets)
     spec = parse_tune_of(pf, str(path), sets, case=getattr(args, "case", None))
     jobs = getattr(args, "jobs", None)
-    if jobs is not None and jobs < 1:
-        raise ProblemFileError("--jobs", "", f"{jobs}: at least one process is needed")
+    if jobs is not None:
+        from .workers import check_jobs
+
+        check_jobs(jobs)
     outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
     _check_tune_out(outdir)
     fresh = not outdir.exists()

@@ -19,6 +19,8 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from typing import Any
 
+from .errors import ProblemFileError
+
 
 def ignore_sigint() -> None:
     """Pool workers: Ctrl-C is the parent's to handle (it ends the workers)."""
@@ -114,6 +116,17 @@ def run_pool(
         stop_pool(pool, futures)
         raise
     pool.shutdown()
+
+
+def check_jobs(jobs: Any, where: str = "--jobs") -> None:
+    """Refuse a number of worker processes that is not a whole number >= 1: a
+    ProblemFileError naming ``where`` (the option or keyword that gave it)."""
+    if isinstance(jobs, bool) or not isinstance(jobs, int):
+        raise ProblemFileError(where, "", f"{jobs!r}: expected a whole number of processes >= 1")
+    if jobs < 1:
+        raise ProblemFileError(
+            where, "", f"{jobs}: at least one process is needed (a whole number of processes >= 1)"
+        )
 
 
 def default_jobs() -> int:
