@@ -30,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+import linux_proc
 import pytest
 
 import hopper_opt.cli as cli
@@ -285,22 +286,6 @@ def _simulate_quietly() -> int:
     return 0 if simulate_problem(prob).ok else 1
 
 
-def _children(pid: int) -> list[int]:
-    """The child processes of pid (Linux /proc; [] elsewhere)."""
-    try:
-        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        return []
-
-
-def _alive(pid: int) -> bool:
-    """pid runs (and is no zombie)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def _run_on_a_pty_and_interrupt(
     cmd: list[str],
     ready: bytes,
@@ -323,11 +308,13 @@ def _run_on_a_pty_and_interrupt(
         while ready not in seen and time.monotonic() - t0 < 120:
             seen += os.read(master, 1024)
         assert ready in seen, seen
-        while len(_children(proc.pid)) < wait_for_children and time.monotonic() - t0 < 120:
+        while (
+            len(linux_proc.children(proc.pid)) < wait_for_children and time.monotonic() - t0 < 120
+        ):
             time.sleep(0.05)
         time.sleep(delay)
         if children is not None:
-            children.extend(_children(proc.pid))
+            children.extend(linux_proc.children(proc.pid))
         if wait_for_children:
             os.killpg(proc.pid, signal.SIGINT)
         else:
@@ -377,7 +364,7 @@ def test_sigint_to_a_tuning(tmp_path, short_locomotion):
     assert time.monotonic() - t0 < 100
 
 
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+@linux_proc.needs_proc
 def test_sigint_to_a_tuning_with_starts_in_processes(tmp_path, short_locomotion):
     """Ctrl-C (SIGINT to the process group) as the worker processes of the starts start:
     interrupted (130), nothing written, no worker's traceback, none left running.
@@ -397,9 +384,9 @@ def test_sigint_to_a_tuning_with_starts_in_processes(tmp_path, short_locomotion)
     assert not (out / "tune.json").exists() and not (out / "tuned.yaml").exists()
     assert len(workers) >= 2
     t0 = time.monotonic()
-    while any(_alive(p) for p in workers) and time.monotonic() - t0 < 10:
+    while any(linux_proc.alive(p) for p in workers) and time.monotonic() - t0 < 10:
         time.sleep(0.1)
-    assert not any(_alive(p) for p in workers)
+    assert not any(linux_proc.alive(p) for p in workers)
 
 
 @pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGINT")

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import pytest
+from linux_proc import alive, children, ignores_sigint, is_spawned_worker, needs_proc
 
 from hopper_opt.errors import HopperOptError, ProblemFileError
 from hopper_opt.workers import default_jobs, run_pool
@@ -51,7 +52,7 @@ def test_default_jobs_is_at_least_one():
     assert default_jobs() >= 1
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's /proc")
+@needs_proc
 def test_workers_end_when_their_parent_is_killed(tmp_path):
     """A pool's parent killed (SIGKILL: no clean-up of its own) leaves no worker behind."""
     import signal
@@ -67,26 +68,25 @@ def test_workers_end_when_their_parent_is_killed(tmp_path):
         t0, kids = time.monotonic(), []
         while len(kids) < 2 and time.monotonic() - t0 < 60:
             time.sleep(0.1)
-            kids = [p for p in _children(proc.pid) if _is_worker(p)]
+            kids = [p for p in children(proc.pid) if is_spawned_worker(p)]
         assert len(kids) == 2
         time.sleep(1.0)  # the workers are in their tasks
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         t0 = time.monotonic()
-        while any(_running(p) for p in kids) and time.monotonic() - t0 < 10:
+        while any(alive(p) for p in kids) and time.monotonic() - t0 < 10:
             time.sleep(0.1)
-        assert not any(_running(p) for p in kids)
+        assert not any(alive(p) for p in kids)
     finally:
         if proc.poll() is None:
             proc.kill()
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs Linux's /proc")
+@needs_proc
 def test_workers_ignore_sigint_from_their_first_instant(tmp_path):
     """A Ctrl-C to the process group must not reach a worker still starting up (before
     its initializer could ignore SIGINT, it died with a traceback): the workers are born
     with SIGINT ignored, as /proc shows the moment they appear."""
-    import signal
     import subprocess
     import sys
     import time
@@ -98,11 +98,9 @@ def test_workers_ignore_sigint_from_their_first_instant(tmp_path):
     try:
         t0 = time.monotonic()
         while len(seen) < 2 and time.monotonic() - t0 < 60:
-            for k in _children(proc.pid):
-                if k not in seen and _is_worker(k):
-                    status = Path(f"/proc/{k}/status").read_text()
-                    mask = next(ln for ln in status.splitlines() if ln.startswith("SigIgn:"))
-                    seen[k] = bool(int(mask.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+            for k in children(proc.pid):
+                if k not in seen and is_spawned_worker(k):
+                    seen[k] = ignores_sigint(k)
             time.sleep(0.002)
     finally:
         proc.kill()
@@ -118,25 +116,3 @@ _SLEEPING_POOL = (
     "    run_pool(2, [(time.sleep, 60), (time.sleep, 60)], lambda i, r: None,"
     " HopperOptError('x'))\n"
 )
-
-
-def _children(pid: int) -> list[int]:
-    try:
-        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    except OSError:
-        return []
-    return [int(c) for c in text.split()]
-
-
-def _is_worker(pid: int) -> bool:
-    try:
-        return b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return False
-
-
-def _running(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
