@@ -1211,25 +1211,24 @@ def _verdict(ocp: MultiPhaseOcp, prob: Problem, spec: TuneSpec, run: tuple, t0: 
         msgs.append("the OCP trajectory does not match its re-simulation: " + resim["why"])
     stability = None
     if stab0 is not None:
+        empirical = {
+            "max_spectral_radius": spec.max_spectral_radius,
+            "spectral_radius_empirical": stab0.data["spectral_radius"],
+            "periodic_empirical": stab0.data["periodic"],
+        }
         try:
             stab1 = _stability(prob, sol.params)
         except SimulationError as e:
             # a failed solve's gains may not even complete a stride: what failed is reported,
             # with the solve's own failures above, instead of ending the tuning on it
             msgs.append(f"the tuned gains' return map could not be computed ({e})")
-            return msgs, resim, tuned_res, {
-                "max_spectral_radius": spec.max_spectral_radius,
-                "spectral_radius_empirical": stab0.data["spectral_radius"],
-                "periodic_empirical": stab0.data["periodic"],
+            return msgs, resim, tuned_res, empirical | {
                 "error_tuned": str(e),
                 "note": "exact return map (hopper-opt stability) at the empirical gains; at the "
                         "tuned gains it could not be computed",
             }  # fmt: skip
-        stability = {
-            "max_spectral_radius": spec.max_spectral_radius,
-            "spectral_radius_empirical": stab0.data["spectral_radius"],
+        stability = empirical | {
             "spectral_radius_tuned": stab1.data["spectral_radius"],
-            "periodic_empirical": stab0.data["periodic"],
             "periodic_tuned": stab1.data["periodic"],
             "gait_spectral_radius": stab1.data["blocks"]["gait_spectral_radius"],
             "attitude_spectral_radius_empirical": stab0.data["blocks"]["attitude_spectral_radius"],
