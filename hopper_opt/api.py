@@ -200,14 +200,17 @@ class Simulation:
 
     @property
     def problem(self) -> Problem:
+        """The resolved problem case that was simulated."""
         return self.result.problem
 
     @property
     def ok(self) -> bool:
+        """Whether the run reached its horizon (no fall, divergence or failure)."""
         return self.result.ok
 
     @property
     def metrics(self) -> dict[str, Any]:
+        """The run's metrics, as metrics.json (SI units, rad)."""
         return self.result.metrics
 
     @property
@@ -290,22 +293,27 @@ class Tuning:
 
     @property
     def spec(self):
+        """The tuning specification read from the problem file's tune section."""
         return self.outcome.spec
 
     @property
     def tuned(self) -> dict[str, float]:
+        """The tuned values by short name (k_p, k_d, k_i, K_drag; SI units), as tuned.yaml."""
         return {n.split(".")[-1]: float(v) for n, v in self.outcome.solution.params.items()}
 
     @property
     def status(self) -> str:
+        """IPOPT's return status of the chosen solve."""
         return self.outcome.solution.status
 
     @property
     def ok(self) -> bool:
+        """Whether the tuning passed every check (IPOPT, limits, re-simulation, stability bound)."""
         return bool(self.outcome.ok)
 
     @property
     def message(self) -> str:
+        """What the checks found: 'ok', or the failed checks in words."""
         return self.outcome.message
 
     @property
@@ -419,6 +427,7 @@ class Comparison:
     simulations: dict[str, Simulation] = field(repr=False, default_factory=dict)
 
     def table(self) -> str:
+        """The comparison as the Markdown table of comparison.md."""
         from .tune import compare_table
 
         return compare_table(self.report, self.spec)

@@ -105,6 +105,10 @@ HOPPER_CONFIGS = (
 
 @dataclass(frozen=True)
 class BenchConfig:
+    """What one benchmark configuration (full, quick, tiny) runs: simulation horizon [s] (None: each
+    case's own), tolerances of both sides, hopper-opt's simulator configurations, and the
+    tuning and scaling settings."""
+
     name: str
     sim_horizon: float | None  # None: each case's own horizon
     hopper_tols: tuple[float, ...]
@@ -200,6 +204,7 @@ def _fmt(v, spec: str = ".3g") -> str:
 
 
 def machine_info() -> dict[str, Any]:
+    """The machine and software a run was measured on: CPU, cores, OS, versions, load average."""
     import casadi
     import scipy
 
@@ -328,6 +333,8 @@ def validate_peer(prob, ref, tol: float) -> dict[str, Any]:
 
 
 def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
+    """Part 1: each case simulated by hopper-opt and by solve_ivp over the tolerances; the rows at
+    matched error (wall times [s], median of the runs), the validation and the profiles."""
     from .problem import load_problem
     from .runner import simulate_problem
 
@@ -1132,6 +1139,8 @@ def bench_scaling(
 
 
 def assess(sim, tun, sca) -> list[dict[str, Any]]:
+    """Each target of the benchmark (speedup, real time, tuning, scaling) met or missed, with its
+    numbers, from the three parts' results."""
     out = []
     best_rows = [r for r in sim["rows"] if r.get("best_config", True)]
     by_case: dict[str, list] = {}
@@ -1204,6 +1213,7 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def report_md(data: dict[str, Any]) -> str:
+    """bench.md: the targets, the tables of the three parts, the machine and where the time goes."""
     from .tune import LIMIT_GAP
 
     m, sim, tun, sca = (
@@ -1651,6 +1661,7 @@ def _tune_reading(tun: dict[str, Any]) -> str:
 
 
 def tuning_figure(tun: dict[str, Any], path: Path) -> None:
+    """bench_tuning.png: best criterion so far against wall time [s], hopper-opt and the black boxes."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -137,6 +137,7 @@ def simulate_file(
 
 
 def cmd_simulate(args) -> int:
+    """``hopper-opt simulate``: the cases of one problem file; returns the exit code."""
     return simulate_file(Path(args.problem), args.out, args.case, args.set, args)
 
 
@@ -188,6 +189,7 @@ cmd_sweep = _lazy("sweep", "run_sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line's parser: every subcommand and its flags."""
     ap = argparse.ArgumentParser(prog="hopper-opt", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
     s = sub.add_parser("simulate", help="simulate the cases of a problem file")
@@ -360,6 +362,8 @@ def _stdout_to_devnull() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command line; returns its exit code (errors.py: 2 input error, 3, 5, 6 a run that
+    stopped, 4 a failed tuning, 130 interrupted)."""
     args = build_parser().parse_args(argv)
     try:
         try:

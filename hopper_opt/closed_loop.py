@@ -59,12 +59,14 @@ class HybridSystem:
     mechanical: tuple[str, ...] = ()
 
     def param_vector(self, overrides: dict[str, float] | None = None) -> np.ndarray:
+        """The numbers of P in the order of param_names (SI units), ``overrides`` replacing values."""
         vals = dict(self.values)
         if overrides:
             vals.update(overrides)
         return np.array([vals[n] for n in self.param_names], dtype=float)
 
     def index(self, name: str) -> int:
+        """The position of state ``name`` in X."""
         return self.state_names.index(name)
 
     def state_vector(self, values: dict[str, float]) -> np.ndarray:
@@ -75,6 +77,7 @@ class HybridSystem:
         return x
 
     def output_function(self, mode: str) -> ca.Function:
+        """(X, P) -> the outputs of ``mode`` stacked in the order of ``outputs`` (SI units)."""
         names = list(self.outputs)
         return ca.Function(
             f"outputs_{mode}",

@@ -57,6 +57,8 @@ class GaitLoop:
         return self._issue(0.0, s)
 
     def on_apex(self, evt: Event, builder: SimulationResultBuilder) -> dict[str, float]:
+        """The apex handler: the planner learns from the stride just ended (its loss estimate)
+        and returns the next stride's commands as parameter overrides."""
         apex = self._apex(builder.system.state_names, evt.x_post)
         if self._last_apex is not None and self.commands:
             self.ctrl.observe(
@@ -68,6 +70,7 @@ class GaitLoop:
         return self._issue(evt.t, apex)
 
     def handlers(self) -> dict:
+        """The event handlers of the simulator: the planner at each apex."""
         return {"apex": self.on_apex}
 
     def _command_at(self, t: float):

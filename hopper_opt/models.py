@@ -65,6 +65,7 @@ class Pendulum(_NamedParameters):
 
     @staticmethod
     def build() -> Pendulum:
+        """The pendulum with fresh symbols: x = (theta, beta, theta', beta'), p, tau."""
         return Pendulum(x=SX.sym("x", 4), p=SX.sym("p", len(PENDULUM_PARAMS)), tau=SX.sym("tau"))
 
     def lumped(self) -> dict[str, SX]:
@@ -156,9 +157,11 @@ class SlipT(_NamedParameters):
 
     @staticmethod
     def build() -> SlipT:
+        """SLIP-T with fresh symbols: x of (3.4), p = SLIPT_PARAMS, hip torque tau."""
         return SlipT(x=SX.sym("x", 8), p=SX.sym("p", len(SLIPT_PARAMS)), tau=SX.sym("tau"))
 
     def kin(self) -> dict[str, SX]:
+        """Leg length rho, angle phi and their rates (toe - body = rho (sin phi, -cos phi))."""
         return leg_kinematics(*[self.x[i] for i in range(8)])
 
     def rhs(self, phase: str) -> SX:
@@ -210,6 +213,7 @@ class SlipTDimensionless(_NamedParameters):
 
     @staticmethod
     def build() -> SlipTDimensionless:
+        """Dimensionless SLIP-T with fresh symbols: x of (3.9), p = (kappa, c, n_t), tau."""
         return SlipTDimensionless(x=SX.sym("x", 8), p=SX.sym("p", 3), tau=SX.sym("tau"))
 
     def rhs(self, phase: str) -> SX:
@@ -277,6 +281,8 @@ class Monopod(_NamedParameters):
 
     @staticmethod
     def build(smooth_eps: float = 0.0) -> Monopod:
+        """The monopod with fresh symbols: x = MONOPOD_STATES, p, hip and wheel torques;
+        ``smooth_eps`` > 0 smooths |.| and sign(.) of the drag torque for the NLP."""
         return Monopod(
             x=SX.sym("x", 12),
             p=SX.sym("p", len(MONOPOD_PARAMS)),

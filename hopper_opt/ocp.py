@@ -82,6 +82,10 @@ IPOPT_DEFAULTS = {"tol": 1e-8, "max_iter": 300, "mu_strategy": "adaptive",
 
 @dataclass(frozen=True)
 class OcpOptions:
+    """Discretisation and solver options of the NLP: shooting intervals per mode, RK4 steps per
+    interval, phase-duration bounds (relative to the guess), the back-off of the hard limits
+    and IPOPT's options."""
+
     intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
     steps: int = 4  # RK4 steps per interval
     duration_bounds: tuple[float, float] = (0.3, 3.0)  # relative to the guess

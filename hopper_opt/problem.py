@@ -504,6 +504,7 @@ class UniqueKeyLoader(yaml.SafeLoader):
     a key given by a merge (``<<: *base``) may be overridden, as YAML allows."""
 
     def construct_document(self, node):
+        """The document, after every mapping in it was checked for a repeated key."""
         self._check_unique_keys(node)
         return super().construct_document(node)
 

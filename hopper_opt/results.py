@@ -125,6 +125,8 @@ def _fmt(v: Any) -> str:
 
 
 def csv_text(columns: tuple[str, ...], rows) -> str:
+    """CSV text of ``rows`` under a header of ``columns``; floats as repr (round-trip exact), nan
+    for a non-finite one."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
@@ -156,6 +158,8 @@ def trajectory_rows(res: CaseResult) -> tuple[tuple[str, ...], list[list]]:
 
 
 def json_text(obj: Any) -> str:
+    """JSON text of ``obj`` with NumPy values as Python numbers and non-finite floats as null."""
+
     def clean(o):
         if isinstance(o, dict):
             return {k: clean(v) for k, v in o.items()}

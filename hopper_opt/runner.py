@@ -27,6 +27,7 @@ class CaseResult:
 
     @property
     def ok(self) -> bool:
+        """Whether the run reached its horizon."""
         return self.run.ok
 
     @property
@@ -87,6 +88,7 @@ def parameter_values(problem: Problem) -> dict[str, float]:
 
 
 def initial_vector(problem: Problem, system: HybridSystem) -> np.ndarray:
+    """The problem's initial state as the system's state vector (SI units; unnamed entries 0)."""
     return system.state_vector(problem.initial_state)
 
 

@@ -72,6 +72,7 @@ class PeerResult:
 
     @property
     def ok(self) -> bool:
+        """Whether the peer run reached its horizon."""
         return self.stop_reason == "horizon"
 
 
@@ -236,6 +237,8 @@ class PeerModel:
         return out
 
     def reset(self, name: str, x: np.ndarray) -> np.ndarray:
+        """The state after event ``name`` from the state x before it: the toe pinned at touchdown
+        (its rates zero, the virtual toe placed at psi_td), dz_b = 0 at the apex."""
         x = x.copy()
         if name == "touchdown":
             x[I["z_t"]] = 0.0
@@ -271,6 +274,7 @@ def _event(fn, direction: float, offset: float = 0.0):
 
 
 def initial_state(problem: Problem) -> np.ndarray:
+    """The problem's initial state in the peer's state order (SI units; unnamed entries 0)."""
     x = np.zeros(N_STATES)
     for k, v in problem.initial_state.items():
         if k in I:

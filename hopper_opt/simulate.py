@@ -72,6 +72,7 @@ class SigintFlag:
         self.raised = True
 
     def restore(self) -> None:
+        """Put back the SIGINT handler that was there before the run."""
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
             self.previous = None
@@ -133,9 +134,11 @@ class SimulationResult:
 
     @property
     def ok(self) -> bool:
+        """Whether the run reached its horizon (no fall, chattering, divergence or failure)."""
         return self.stop_reason == "horizon"
 
     def column(self, name: str) -> np.ndarray:
+        """State ``name`` at every row (SI units)."""
         return self.X[:, self.system.state_names.index(name)]
 
     def outputs(self) -> dict[str, np.ndarray]:
@@ -160,6 +163,7 @@ class SimulationResult:
         return out
 
     def mode_names(self) -> list[str]:
+        """The mode of every row by name."""
         return [self.system.modes[int(m)] for m in self.mode]
 
 

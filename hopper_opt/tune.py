@@ -693,6 +693,9 @@ def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase],
 
 @dataclass
 class TuneOutcome:
+    """A whole tuning: the spec, the case, the chosen solve, the empirical gains' criterion,
+    the tuned gains' re-simulation and stability records, and whether every check held."""
+
     spec: TuneSpec
     problem: Problem
     solution: OcpSolution
@@ -2238,6 +2241,7 @@ def _compare_metrics(prob, res, crit, spec, t0, t1, limits_ok: bool) -> dict[str
 
 
 def compare_table(report: dict, spec: TuneSpec) -> str:
+    """The Markdown table of comparison.md: empirical against tuned gains, criterion and limits."""
     e, t = report["empirical"], report["tuned"]
 
     def f(v, fmt="{:.4g}"):
