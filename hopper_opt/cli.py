@@ -80,8 +80,9 @@ def simulate_file(
 
     check_tune_section(pf, str(path), sets)
     cases = [pf.case(case)] if case is not None else list(pf.cases.values())
-    # tuned gains go beside, not over, the empirical results
-    default = Path("results") / pf.name / ("tuned" if gains else "")
+    # tuned gains go beside their tuned file (the rest of their tuning is there), not over the
+    # empirical results
+    default = Path(gains).parent / "simulate" if gains else Path("results") / pf.name
     root = Path(out) if out else default
     check_out_dir(root, "--out" if out else "output folder")  # all before any simulation
     for prob in cases:
@@ -200,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a value, e.g. controllers.wheel.k_p=50 (repeatable)")  # fmt: skip
     s.add_argument("--gains", type=Path,
                    help="a tuned.yaml fragment to apply to the case it was tuned for, which alone is "
-                   "simulated (default output results/<problem>/tuned/)")  # fmt: skip
+                   "simulated (default output: simulate/<case>/ in the tuned file's folder)")  # fmt: skip
     s.add_argument("--quiet", action="store_true")
     s.add_argument(
         "--json", action="store_true", help="one line of metrics JSON per case on stdout"
@@ -236,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the tuned.yaml (default OUT/tuned.yaml); its case is compared")  # fmt: skip
     c.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
                    help="override a value as for tune (the same overrides compare like with like)")  # fmt: skip
-    c.add_argument("--out", type=Path)
+    c.add_argument("--out", type=Path, help="output folder (default the tuned file's folder; "
+                   "without --tuned, results/<problem>/tune/)")  # fmt: skip
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_compare)
     a = sub.add_parser("animate", help="a GIF of the hopper from a simulated case folder")
@@ -279,7 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--tuned", type=Path, help="a tuned.yaml: analyse the tuned gains")
     st.add_argument("--set", action="append", metavar="KEY.PATH=VALUE")
     st.add_argument("--out", type=Path,
-                    help="output folder (default results/<problem>/<case or tuned>/stability/)")  # fmt: skip
+                    help="output folder (default results/<problem>/<case>/stability/, or with "
+                    "--tuned the tuned file's folder's stability/)")  # fmt: skip
     st.add_argument("--quiet", action="store_true")
     st.set_defaults(func=cmd_stability)
     sw = sub.add_parser("sweep", help="a design study: one case simulated (or tuned) over a grid")

@@ -675,8 +675,13 @@ def run_stability(args) -> int:
                                    f"name the case with --case: one of {', '.join(pf.cases)}")  # fmt: skip
     prob = pf.case(case)
     check_gait_problem(prob)
-    sub = "tuned" if args.tuned is not None else case
-    out = Path(args.out) if args.out else Path("results") / pf.name / sub / "stability"
+    # the tuned gains' analysis beside their tuned file (the rest of their tuning is there)
+    if args.out:
+        out = Path(args.out)
+    elif args.tuned is not None:
+        out = Path(args.tuned).parent / "stability"
+    else:
+        out = Path("results") / pf.name / case / "stability"
     report = analyse(prob)
     d = report.data
     d["gains"] = str(args.tuned) if args.tuned is not None else "case"

@@ -30,6 +30,7 @@ import json
 import math
 import os
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -231,10 +232,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
             raise _err(src, f"tune.criterion.{k}", f"missing value (the motor limit, in {unit})")
         default = {"w_alpha": 1e4, "w_omega": 1.0, "w_tau": 1.0, "w_drag": 0.0}.get(k)
         v = crit.get(k, default)
-        if unit == "1/rad^2" or unit == "1/W":
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
-                v = _number(src, f"tune.criterion.{k}", v, "1")
-        v = _number(src, f"tune.criterion.{k}", v, "1" if unit in ("1/rad^2", "1/W") else unit)
+        v = _number(src, f"tune.criterion.{k}", v, unit)  # (w_drag "0.1 1/W", w_alpha "3 1/deg^2")
         if v < 0 or (k in ("omega_max", "tau_max") and v <= 0):
             raise _err(
                 src,
@@ -1623,6 +1621,8 @@ TUNE_RESULTS = (
     "compare.png",
 )
 PREVIOUS = "previous"  # OUT/previous/: the last good tuning, set aside while a new one runs
+# what simulate --gains and stability --tuned make from OUT/tuned.yaml, by default in OUT/
+DERIVED = ("simulate", "stability")
 INTERRUPTED = "interrupted"  # OUT/interrupted/: the IPOPT logs of a tuning stopped by Ctrl-C
 
 
@@ -1632,10 +1632,25 @@ IPOPT_LOG = re.compile(r"ipopt(\.start\d+)?(\.\d+)?\.log")
 
 
 def _tune_results(outdir: Path) -> list[Path]:
-    """The files of a tuning in ``outdir``: TUNE_RESULTS and the other solves' IPOPT logs."""
+    """The files of a tuning in ``outdir``: TUNE_RESULTS and the other solves' IPOPT logs,
+    then the folders made from its tuned.yaml (DERIVED)."""
     files = [outdir / f for f in TUNE_RESULTS if (outdir / f).is_file()]
     return files + sorted(p for p in outdir.glob("ipopt.*.log")
-                          if IPOPT_LOG.fullmatch(p.name) and p.is_file())  # fmt: skip
+                          if IPOPT_LOG.fullmatch(p.name) and p.is_file()) + _derived_folders(outdir)  # fmt: skip
+
+
+def _derived_folders(outdir: Path) -> list[Path]:
+    """The folders that ``simulate --gains`` and ``stability --tuned`` write beside a
+    tuned.yaml by default: OUT/simulate/ and OUT/stability/ (DERIVED), where they exist."""
+    return [outdir / d for d in DERIVED if (outdir / d).is_dir()]
+
+
+def _remove(p: Path) -> None:
+    """Remove a file of a tuning, or a folder made from it."""
+    if p.is_dir():
+        shutil.rmtree(p)
+    else:
+        p.unlink()
 
 
 def _set_aside(outdir: Path) -> Path | None:
@@ -1648,12 +1663,12 @@ def _set_aside(outdir: Path) -> Path | None:
     if (outdir / "tuned.yaml") in old:
         prev.mkdir(exist_ok=True)
         for p in _tune_results(prev):
-            p.unlink()
+            _remove(p)
         for p in old:
             os.replace(p, prev / p.name)
     else:
         for p in old:
-            p.unlink()
+            _remove(p)
     return prev if (prev / "tuned.yaml").is_file() else None
 
 
@@ -1693,7 +1708,7 @@ def _drop_previous(outdir: Path) -> None:
     prev = outdir / PREVIOUS
     if prev.is_dir():
         for p in _tune_results(prev):
-            p.unlink()
+            _remove(p)
         try:
             prev.rmdir()
         except OSError:
@@ -1752,7 +1767,7 @@ def run_tune(args) -> int:
                 print(f"note: the interrupted tuning's IPOPT logs are in {kept}", file=sys.stderr)
         for p in _tune_results(outdir):
             if as_before or p.suffix != ".log":
-                p.unlink()
+                _remove(p)
         if as_before and moved:
             _put_back(outdir)
             previous = None
@@ -1911,7 +1926,13 @@ def run_compare(args) -> int:
     if getattr(args, "case", None) is not None:
         pf.case(args.case)  # an unknown case is named before any file is looked for
     check_tune_section(pf, str(path), sets)  # and the tune section, naming a --set's value
-    outdir = Path(args.out) if args.out else Path("results") / pf.name / "tune"
+    # by default beside the tuned file, whose tuning's other files are there
+    if args.out:
+        outdir = Path(args.out)
+    elif args.tuned:
+        outdir = Path(args.tuned).parent
+    else:
+        outdir = Path("results") / pf.name / "tune"
     tuned_path = Path(args.tuned) if args.tuned else outdir / "tuned.yaml"
     if not tuned_path.exists():
         prev = tuned_path.parent / PREVIOUS / "tuned.yaml"

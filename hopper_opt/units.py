@@ -1,8 +1,9 @@
 """Tiny unit parser for problem files: '30 deg', '4e-4 N m s^2', '1.5 m/s'.
 
 A unit is a product of factors with optional integer exponents (``^``),
-separated by spaces or ``*``; a single ``/`` divides.  Dimensions are exponents
-of (kg, m, s); rad is dimensionless, deg is pi/180 rad.
+separated by spaces or ``*``; a single ``/`` divides everything after it, which
+may be put in parentheses: ``N m/rad s`` and ``N m/(rad s)`` are one unit.
+Dimensions are exponents of (kg, m, s); rad is dimensionless, deg is pi/180 rad.
 """
 
 from __future__ import annotations
@@ -48,6 +49,11 @@ def parse_unit(text: str) -> tuple[float, tuple[int, int, int]]:
     if text.count("/") > 1:
         raise UnitError(f"unit {text!r} has more than one '/'")
     num, _, den = text.partition("/")
+    den = den.strip()
+    if den.startswith("(") and den.endswith(")"):
+        den = den[1:-1]
+    if "(" in num + den or ")" in num + den:
+        raise UnitError(f"unit {text!r}: parentheses may only enclose the whole denominator")
     scale, dims = 1.0, [0, 0, 0]
     for part, sign in ((num, 1), (den, -1)):
         for tok in re.split(r"[\s*·]+", part.strip()):

@@ -245,3 +245,32 @@ def test_starts_in_processes_are_the_starts_in_order(short_locomotion, bound):
     assert sorted(m.split(":")[0] for m in said[1:]) == [
         "start 1/2", "start 1/2 done", "start 2/2", "start 2/2 done"
     ]  # fmt: skip
+
+
+def test_what_is_made_from_a_tuned_file_goes_beside_it(tmp_path, capsys):
+    """simulate --gains, stability --tuned and compare --tuned write, by default, into the
+    tuned file's folder; a new tuning there sets them aside with it (nothing made from the
+    earlier gains can pass for the new ones'), and drops them with it once it succeeds."""
+    prob = ROOT / "problems" / "locomotion.yaml"
+    a, b = tmp_path / "tune_a", tmp_path / "tune_b"
+    for d in (a, b):
+        d.mkdir()
+        (d / "tuned.yaml").write_text((ROOT / "results/locomotion/tune/tuned.yaml").read_text())
+    short = ["--set", "simulation.horizon=2 s"]
+    assert main(["simulate", str(prob), "--gains", str(a / "tuned.yaml"), *short, "--quiet"]) == 0
+    assert main(["stability", str(prob), "--tuned", str(a / "tuned.yaml"), "--quiet"]) == 0
+    assert main(["compare", str(prob), "--tuned", str(b / "tuned.yaml"), "--quiet"]) == 0
+    assert (a / "simulate" / "drag_pid" / "metrics.json").is_file()
+    assert json.loads((a / "stability" / "stability.json").read_text())["gains"] == str(
+        a / "tuned.yaml"
+    )
+    cmp_ = json.loads((b / "compare.json").read_text())
+    assert cmp_["tuned_file"] == str(b / "tuned.yaml") and not (a / "compare.json").exists()
+    (a / "notes").mkdir()  # a folder of the user's own
+    (a / "notes" / "n.txt").write_text("mine")
+    assert T._set_aside(a) == a / "previous"
+    assert sorted(p.name for p in a.iterdir()) == ["notes", "previous"]
+    assert {p.name for p in (a / "previous").iterdir()} == {"tuned.yaml", "simulate", "stability"}
+    T._drop_previous(a)
+    assert sorted(p.name for p in a.iterdir()) == ["notes"]
+    assert (a / "notes" / "n.txt").read_text() == "mine"

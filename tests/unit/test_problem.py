@@ -142,3 +142,25 @@ def test_an_initial_state_beyond_the_state_limit_is_refused():
     load_problem(ROOT / "problems" / "standing.yaml",
                  ["initial_state.dbeta=2e6", "simulation.state_limit=1e7"])  # fmt: skip
     load_problem(ROOT / "problems" / "standing.yaml", ["initial_state.beta=2e6"])
+
+
+def test_a_parenthesised_denominator_is_the_same_unit():
+    assert to_si("100 N m/(rad s)", "N m/rad s") == 100.0
+    assert to_si("100 N m/rad s", "N m/(rad s)") == 100.0
+    assert to_si("2 1/(W)", "1/W") == 2.0
+    for bad in ("1 N (m)/s", "1 (N m)/s", "1 N m/(rad s"):
+        with pytest.raises(UnitError, match="parentheses"):
+            to_si(bad, "N/s")
+
+
+def test_criterion_weights_take_their_units():
+    from hopper_opt.tune import parse_tune_of
+
+    path = ROOT / "problems" / "locomotion.yaml"
+    sets = ["tune.criterion.w_alpha=3 1/deg^2", "tune.criterion.w_drag=0.1 1/W"]
+    spec = parse_tune_of(load_problem(path, sets), str(path), sets)
+    assert spec.w_alpha == pytest.approx(3 * (180 / math.pi) ** 2, rel=1e-15)
+    assert spec.w_drag == 0.1
+    with pytest.raises(ProblemFileError, match="1/W"):
+        bad = ["tune.criterion.w_drag=0.1 1/J"]
+        parse_tune_of(load_problem(path, bad), str(path), bad)
