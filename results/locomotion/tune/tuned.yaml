@@ -6,8 +6,8 @@ problem: locomotion
 controllers:
   wheel:
     law: pid
-    k_p: 91.71272626278004
-    k_d: 35.66970862886189
-    k_i: 1715.9176028953752
+    k_p: 91.71272626237162
+    k_d: 35.66970862885821
+    k_i: 1715.9176028896964
 parameters:
   K_drag: 0.001
