@@ -21,9 +21,11 @@ each whole, plus ``bench_tuning.png`` (criterion against wall time).
    matches a hopper-opt run when its error is <= max(hopper-opt's error,
    floor).  The targets take, at each tolerance, hopper-opt's configuration
    with the largest speedup, as the peer's side takes its fastest method.
-   Wall times are medians of ``repeats`` runs.  A method's tolerance sweep
-   stops after a configuration slower than ``peer_cap_s`` (tighter ones are
-   slower still); where no measured configuration matches, the peer's time is
+   Wall times are medians of ``repeats`` runs, taken in rounds over all the
+   case's configurations of a side (a slow spell of a shared machine costs one
+   sample of many, not all of one).  A method's tolerance sweep stops after a
+   configuration whose first run is slower than ``peer_cap_s`` (tighter ones
+   are slower still); where no measured configuration matches, the peer's time is
    reported as a lower bound (> the cap).
 2. Tuning.  The tuning criterion (``tune.criterion_of_run`` over the tuning
    horizon, the motor limits as a penalty 100*relative violation) minimised
@@ -366,49 +368,66 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
         )[0]
         validation.append(val)
         floor = val["final_state_agreement"]
-        hop = []
+        # Each configuration is run once in a first pass (its error, events, and for the peer
+        # where its sweep stops), then once more per round until it has its repeats: a slow
+        # spell of the shared machine then costs one sample of many configurations, which
+        # their medians drop, rather than every sample of one.
+        hop, hop_q = [], []
         for label, stiff, window, comp in cfg.hopper_configs:
             for tol in cfg.hopper_tols:
                 q = _with_config(_with_tol(prob, tol), stiff, window, comp)
-                res = [simulate_problem(q) for _ in range(cfg.repeats)]
-                r0 = res[0]
+                r0 = simulate_problem(q)
                 same, dt_max = _events_match(_hopper_events(ref), _hopper_events(r0))
                 rec = {
                     "case": label_case, "impl": "hopper-opt", "method": label, "stiff_modes": list(stiff),
                     "window": q.simulation.window, "compiled": comp, "tolerance": tol,
-                    "wall_s": _median([r.metrics["wall_time_s"] for r in res]),
-                    "wall_all_s": [r.metrics["wall_time_s"] for r in res],
+                    "wall_all_s": [r0.metrics["wall_time_s"]],
                     "err": final_error(_hopper_final(r0), x_ref) if r0.ok else math.inf,
                     "ok": r0.ok, "stop_reason": r0.run.stop_reason, "events": len(r0.run.events),
-                    "events_same": same, "max_event_time_err_s": dt_max, "repeats": len(res),
+                    "events_same": same, "max_event_time_err_s": dt_max,
                 }  # fmt: skip
                 hop.append(rec)
-                runs.append(rec)
-                say(f"  hopper-opt {label} {tol:g}: {rec['wall_s']:.4f} s, error {rec['err']:.2e}")
+                hop_q.append(q)
+        for _ in range(cfg.repeats - 1):
+            for rec, q in zip(hop, hop_q):
+                rec["wall_all_s"].append(simulate_problem(q).metrics["wall_time_s"])
+        for rec in hop:
+            rec["wall_s"] = _median(rec["wall_all_s"])
+            rec["repeats"] = len(rec["wall_all_s"])
+            runs.append(rec)
+            say(f"  hopper-opt {rec['method']} {rec['tolerance']:g}: {rec['wall_s']:.4f} s, "
+                f"error {rec['err']:.2e}")  # fmt: skip
         peers = []
         for meth in cfg.peer_methods:
             for tol in cfg.peer_tols:
                 first, nwarn = _run_peer(prob, meth, tol)
-                n = cfg.repeats if first.wall_time_s < cfg.slow_s else cfg.slow_repeats
-                walls = [first.wall_time_s] + [
-                    _run_peer(prob, meth, tol)[0].wall_time_s for _ in range(n - 1)
-                ]
                 same, dt_max = _events_match(_hopper_events(ref), first.events)
                 rec = {
                     "case": label_case, "impl": "solve_ivp", "method": meth, "tolerance": tol,
-                    "wall_s": _median(walls), "wall_all_s": walls,
+                    "wall_all_s": [first.wall_time_s],
                     "err": final_error(first.x_final, x_ref) if first.ok else math.inf,
                     "ok": first.ok, "stop_reason": first.stop_reason,
                     "events": len(first.events), "events_same": same,
                     "max_event_time_err_s": dt_max, "nfev": first.nfev,
-                    "restarts": first.restarts, "repeats": len(walls), "warnings": nwarn,
+                    "restarts": first.restarts, "warnings": nwarn,
+                    "_n": cfg.repeats if first.wall_time_s < cfg.slow_s else cfg.slow_repeats,
                 }  # fmt: skip
                 peers.append(rec)
-                runs.append(rec)
-                say(f"  solve_ivp {meth} {tol:g}: {rec['wall_s']:.4f} s, error {rec['err']:.2e}"
-                    + ("" if first.ok else f" ({first.stop_reason})"))  # fmt: skip
-                if rec["wall_s"] > cfg.peer_cap_s:
+                if first.wall_time_s > cfg.peer_cap_s:
                     break
+        for k in range(1, max((p["_n"] for p in peers), default=1)):
+            for rec in peers:
+                if k < rec["_n"]:
+                    rec["wall_all_s"].append(
+                        _run_peer(prob, rec["method"], rec["tolerance"])[0].wall_time_s
+                    )
+        for rec in peers:
+            del rec["_n"]
+            rec["wall_s"] = _median(rec["wall_all_s"])
+            rec["repeats"] = len(rec["wall_all_s"])
+            runs.append(rec)
+            say(f"  solve_ivp {rec['method']} {rec['tolerance']:g}: {rec['wall_s']:.4f} s, "
+                f"error {rec['err']:.2e}" + ("" if rec["ok"] else f" ({rec['stop_reason']})"))  # fmt: skip
         case_rows = []
         for h in hop:
             bound = max(h["err"], floor)

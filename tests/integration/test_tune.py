@@ -271,6 +271,10 @@ def test_what_is_made_from_a_tuned_file_goes_beside_it(tmp_path, capsys):
     assert T._set_aside(a) == a / "previous"
     assert sorted(p.name for p in a.iterdir()) == ["notes", "previous"]
     assert {p.name for p in (a / "previous").iterdir()} == {"tuned.yaml", "simulate", "stability"}
+    T._put_back(a)  # (a new tuning refused or interrupted: the earlier one back, whole)
+    assert sorted(p.name for p in a.iterdir()) == ["notes", "simulate", "stability", "tuned.yaml"]
+    assert (a / "simulate" / "drag_pid" / "metrics.json").is_file()
+    T._set_aside(a)
     T._drop_previous(a)
     assert sorted(p.name for p in a.iterdir()) == ["notes"]
     assert (a / "notes" / "n.txt").read_text() == "mine"
