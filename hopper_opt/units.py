@@ -115,4 +115,4 @@ _ANGLES = {"rad", "deg", "rev"}
 
 def _symbols(unit: str) -> set[str]:
     """The unit symbols of a unit string, exponents dropped."""
-    return {tok.partition("^")[0] for tok in re.split(r"[\s*·/]+", unit.strip()) if tok}
+    return {tok.partition("^")[0] for tok in re.split(r"[\s*·/()]+", unit.strip()) if tok}
