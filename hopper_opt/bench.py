@@ -309,6 +309,20 @@ def _run_peer(prob, method: str, tol: float):
     return res, len(w)
 
 
+def _time_in_rounds(recs: list[dict], counts: list[int], timed: list) -> None:
+    """Each record's ``wall_all_s`` (its first run's wall time [s]) taken on to counts[i]
+    samples by ``timed[i]()``, one per round over all the records, then ``wall_s`` (the
+    median) and ``repeats``: a slow spell of a shared machine costs one sample of many
+    records, which their medians drop, rather than every sample of one."""
+    for k in range(1, max(counts, default=1)):
+        for rec, n, run in zip(recs, counts, timed):
+            if k < n:
+                rec["wall_all_s"].append(run())
+    for rec in recs:
+        rec["wall_s"] = _median(rec["wall_all_s"])
+        rec["repeats"] = len(rec["wall_all_s"])
+
+
 def validate_peer(prob, ref, tol: float) -> dict[str, Any]:
     """The peer (DOP853 at tol) against the event simulator's reference run."""
     peer, nwarn = _run_peer(prob, "DOP853", tol)
@@ -368,11 +382,9 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
         )[0]
         validation.append(val)
         floor = val["final_state_agreement"]
-        # Each configuration is run once in a first pass (its error, events, and for the peer
-        # where its sweep stops), then once more per round until it has its repeats: a slow
-        # spell of the shared machine then costs one sample of many configurations, which
-        # their medians drop, rather than every sample of one.
-        hop, hop_q = [], []
+        # each configuration run once (its error, events, and for the peer where its sweep
+        # stops), then timed again in rounds (_time_in_rounds)
+        hop, hop_runs = [], []
         for label, stiff, window, comp in cfg.hopper_configs:
             for tol in cfg.hopper_tols:
                 q = _with_config(_with_tol(prob, tol), stiff, window, comp)
@@ -387,17 +399,13 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
                     "events_same": same, "max_event_time_err_s": dt_max,
                 }  # fmt: skip
                 hop.append(rec)
-                hop_q.append(q)
-        for _ in range(cfg.repeats - 1):
-            for rec, q in zip(hop, hop_q):
-                rec["wall_all_s"].append(simulate_problem(q).metrics["wall_time_s"])
+                hop_runs.append(lambda q=q: simulate_problem(q).metrics["wall_time_s"])
+        _time_in_rounds(hop, [cfg.repeats] * len(hop), hop_runs)
         for rec in hop:
-            rec["wall_s"] = _median(rec["wall_all_s"])
-            rec["repeats"] = len(rec["wall_all_s"])
             runs.append(rec)
             say(f"  hopper-opt {rec['method']} {rec['tolerance']:g}: {rec['wall_s']:.4f} s, "
                 f"error {rec['err']:.2e}")  # fmt: skip
-        peers = []
+        peers, peer_n, peer_runs = [], [], []
         for meth in cfg.peer_methods:
             for tol in cfg.peer_tols:
                 first, nwarn = _run_peer(prob, meth, tol)
@@ -410,21 +418,14 @@ def bench_simulation(cfg: BenchConfig, say) -> dict[str, Any]:
                     "events": len(first.events), "events_same": same,
                     "max_event_time_err_s": dt_max, "nfev": first.nfev,
                     "restarts": first.restarts, "warnings": nwarn,
-                    "_n": cfg.repeats if first.wall_time_s < cfg.slow_s else cfg.slow_repeats,
                 }  # fmt: skip
                 peers.append(rec)
+                peer_n.append(cfg.repeats if first.wall_time_s < cfg.slow_s else cfg.slow_repeats)
+                peer_runs.append(lambda p=prob, m=meth, t=tol: _run_peer(p, m, t)[0].wall_time_s)
                 if first.wall_time_s > cfg.peer_cap_s:
                     break
-        for k in range(1, max((p["_n"] for p in peers), default=1)):
-            for rec in peers:
-                if k < rec["_n"]:
-                    rec["wall_all_s"].append(
-                        _run_peer(prob, rec["method"], rec["tolerance"])[0].wall_time_s
-                    )
+        _time_in_rounds(peers, peer_n, peer_runs)
         for rec in peers:
-            del rec["_n"]
-            rec["wall_s"] = _median(rec["wall_all_s"])
-            rec["repeats"] = len(rec["wall_all_s"])
             runs.append(rec)
             say(f"  solve_ivp {rec['method']} {rec['tolerance']:g}: {rec['wall_s']:.4f} s, "
                 f"error {rec['err']:.2e}" + ("" if rec["ok"] else f" ({rec['stop_reason']})"))  # fmt: skip

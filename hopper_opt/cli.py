@@ -66,7 +66,7 @@ def simulate_file(
 
     gains = getattr(args, "gains", None)
     if gains:  # the tuned gains, on the case they were tuned for (and only that one)
-        from .tune import load_tuned, read_tuned, sets_text, tuned_on_another_case
+        from .tune import derived_folder, load_tuned, read_tuned, sets_text, tuned_on_another_case
 
         tuned = read_tuned(gains)
         _, pf, case = load_tuned(path, tuned, sets, case)
@@ -82,7 +82,7 @@ def simulate_file(
     cases = [pf.case(case)] if case is not None else list(pf.cases.values())
     # tuned gains go beside their tuned file (the rest of their tuning is there), not over the
     # empirical results
-    default = Path(gains).parent / "simulate" if gains else Path("results") / pf.name
+    default = derived_folder(gains, "simulate") if gains else Path("results") / pf.name
     root = Path(out) if out else default
     check_out_dir(root, "--out" if out else "output folder")  # all before any simulation
     for prob in cases:

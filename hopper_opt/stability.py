@@ -679,7 +679,9 @@ def run_stability(args) -> int:
     if args.out:
         out = Path(args.out)
     elif args.tuned is not None:
-        out = Path(args.tuned).parent / "stability"
+        from .tune import derived_folder
+
+        out = derived_folder(args.tuned, "stability")
     else:
         out = Path("results") / pf.name / case / "stability"
     report = analyse(prob)

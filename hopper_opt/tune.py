@@ -1639,6 +1639,15 @@ def _tune_results(outdir: Path) -> list[Path]:
                           if IPOPT_LOG.fullmatch(p.name) and p.is_file()) + _derived_folders(outdir)  # fmt: skip
 
 
+def derived_folder(tuned: Path | str, what: str) -> Path:
+    """The default output folder of ``simulate --gains`` (what = "simulate") or
+    ``stability --tuned`` ("stability") for a tuned file: DERIVED's folder beside it, which a
+    new tuning into that folder sets aside with the earlier one."""
+    if what not in DERIVED:
+        raise ValueError(f"{what!r} is not one of {DERIVED}")
+    return Path(tuned).parent / what
+
+
 def _derived_folders(outdir: Path) -> list[Path]:
     """The folders that ``simulate --gains`` and ``stability --tuned`` write beside a
     tuned.yaml by default: OUT/simulate/ and OUT/stability/ (DERIVED), where they exist."""
