@@ -36,6 +36,9 @@ class Phase:
     params: np.ndarray  # parameter vector in force (decision entries are replaced)
     duration_guess: float
     fixed_duration: float | None = None
+    # the run's state (the OCP's states) at the phase start: where the states the decision
+    # parameters cannot reach (MultiPhaseOcp.exogenous) start the phase
+    x_start: np.ndarray | None = None
     # The simulator arms a guard only once its witness is positive (a witness that
     # starts at or below zero is ignored): after liftoff, the flight hip PD first
     # pushes the toe slightly into the ground.  The mode sign is held from the
@@ -93,6 +96,9 @@ class OcpOptions:
     # relative back-off, so that they also hold in between (checked by the re-simulation)
     limit_margin: float = 0.001
     ipopt: dict = field(default_factory=dict)
+    # carry only the states the decision parameters reach when the events do not depend on
+    # them (MultiPhaseOcp._exogenous); False: every state, with free phase durations
+    cascade: bool = True
 
 
 @dataclass
@@ -119,6 +125,8 @@ class OcpSolution:
     # the orbit bound at the solution: ||.||-power bound and RK4 monodromy's radius
     orbit: dict = field(default_factory=dict)
     limit_factors: dict[str, float] = field(default_factory=dict)  # |limit| <= f * bound held
+    # the states the NLP held as known numbers (MultiPhaseOcp.exogenous; () : none)
+    exogenous: tuple[str, ...] = ()
     w: np.ndarray | None = None  # the primal and dual optimum (for a warm start)
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
@@ -144,6 +152,94 @@ def rk4_interval(f: ca.Function, nx: int, npar: int, steps: int) -> ca.Function:
             inner.append(xk)
     S = ca.horzcat(*inner) if inner else SX(nx, 0)
     return ca.Function("rk4_interval", [x, p, h], [xk, S])
+
+
+def exogenous_states(system: HybridSystem, state_names: tuple[str, ...], decision: list[str],
+                     phases: list[Phase]) -> tuple[str, ...]:  # fmt: skip
+    """The states of ``state_names`` whose motion the ``decision`` parameters cannot reach,
+    if the events that end the ``phases`` do not depend on them either; () otherwise, and
+    if a phase has no x_start to start them from.
+
+    A state is driven by the decision parameters if its right-hand side in some mode, or
+    its row of the reset of a guard that ends a phase, depends on a decision parameter or
+    on a driven state (the fixed point of that rule; the states outside ``state_names``, the
+    energy accounts, enter no right-hand side).  If no ending guard depends on a driven
+    state or a decision parameter, the event times are those of the run the plan was taken
+    from, for every value of the decision parameters, and the other states are known
+    numbers: for the monopod under a hip law of the leg's absolute angle, the body's and the
+    toe's translation and the virtual toe, while the wheel gains and K_drag drive the body's
+    attitude, the wheel and the PID integral.
+    """
+    if not phases or any(ph.x_start is None for ph in phases):
+        return ()
+    X, P = system.X, system.P
+    sel = [system.state_names.index(n) for n in state_names]
+    others = [i for i in range(X.numel()) if i not in sel]
+
+    def restrict(e: SX) -> SX:  # the states outside state_names set to 0
+        return (
+            ca.substitute(e, ca.vertcat(*[X[i] for i in others]), SX.zeros(len(others)))
+            if others
+            else e
+        )
+
+    dec = [P[system.param_names.index(n)] for n in decision]
+    ends = {ph.end_guard for ph in phases if ph.end_guard is not None}
+    guards = {g.name: g for g in system.guards}
+    rows = [
+        [restrict(system.rhs[m][i]) for m in system.modes]
+        + [restrict(guards[n].reset[i]) for n in sorted(ends)]
+        for i in sel
+    ]
+    driven: set[int] = set()
+    while True:
+        syms = ca.vertcat(*dec, *[X[sel[j]] for j in sorted(driven)])
+        new = {
+            j for j, exprs in enumerate(rows)
+            if j not in driven and any(ca.depends_on(e, syms) for e in exprs)
+        }  # fmt: skip
+        if not new:
+            break
+        driven |= new
+    syms = ca.vertcat(*dec, *[X[sel[j]] for j in sorted(driven)])
+    if len(driven) == len(sel) or any(ca.depends_on(restrict(guards[n].expr), syms) for n in ends):
+        return ()
+    return tuple(n for j, n in enumerate(state_names) if j not in driven)
+
+
+def rk4_interval_signals(f: ca.Function, nx: int, ns: int, npar: int, steps: int) -> ca.Function:
+    """x(h) from x(0) by `steps` RK4 steps of x' = f(x, s, p), where s are known signals
+    at the stages; inputs x, S (ns x 4*steps: the stages of step i in columns 4i..4i+3),
+    p, h.  Second output as :func:`rk4_interval`'s."""
+    x, S, p, h = SX.sym("x", nx), SX.sym("S", ns, 4 * steps), SX.sym("p", npar), SX.sym("h")
+    dt = h / steps
+    xk = x
+    inner = []
+    for i in range(steps):
+        k1 = f(xk, S[:, 4 * i], p)
+        k2 = f(xk + dt / 2 * k1, S[:, 4 * i + 1], p)
+        k3 = f(xk + dt / 2 * k2, S[:, 4 * i + 2], p)
+        k4 = f(xk + dt * k3, S[:, 4 * i + 3], p)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if i < steps - 1:
+            inner.append(xk)
+    out = ca.horzcat(*inner) if inner else SX(nx, 0)
+    return ca.Function("rk4_interval_signals", [x, S, p, h], [xk, out])
+
+
+def rk4_stages(f: ca.Function, nx: int, npar: int) -> ca.Function:
+    """One classical RK4 step of x' = f(x, p): (x, p, dt) -> (the states at its four stages,
+    nx x 4; the state after the step)."""
+    x, p, dt = SX.sym("x", nx), SX.sym("p", npar), SX.sym("dt")
+    k1 = f(x, p)
+    x2 = x + dt / 2 * k1
+    k2 = f(x2, p)
+    x3 = x + dt / 2 * k2
+    k3 = f(x3, p)
+    x4 = x + dt * k3
+    k4 = f(x4, p)
+    xe = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("rk4_stages", [x, p, dt], [ca.horzcat(x, x2, x3, x4), xe])
 
 
 class MultiPhaseOcp:
@@ -220,6 +316,9 @@ class MultiPhaseOcp:
             m: ca.Function(f"mode_{m}", [x, P], [restrict(e)]) for m, e in (mode_path or {}).items()
         }
         self.pnames = system.param_names
+        self.exogenous = (
+            exogenous_states(system, state_names, list(decision), phases) if options.cascade else ()
+        )
         self.x0 = np.asarray(x0, float)
         self.periodic = [state_names.index(n) for n in periodic]
         self.horizon = horizon
@@ -243,7 +342,24 @@ class MultiPhaseOcp:
                 n: ca.Function(f"jr_{n}", [x, P], [ca.jacobian(restrict(g.reset)[sel][free], x)[:, free]])
                 for n, g in guards.items()
             }  # fmt: skip
-        self._build()
+        if self.exogenous:
+            self._build_cascade()
+        else:
+            self._build()
+
+    def _decision_block(self, w, lbw, ubw) -> MX:
+        """The decision parameters, scaled to [0, 1] between their bounds, as the first
+        entries of w (K_drag ~ 1e-4 and k_i ~ 1e3 would otherwise differ by seven orders
+        of magnitude); returns them unscaled."""
+        names = list(self.decision)
+        lo = np.array([self.decision[n][0] for n in names])
+        hi = np.array([self.decision[n][1] for n in names])
+        self.p_lo, self.p_span = lo, hi - lo
+        u_dec = MX.sym("u_dec", len(names))
+        w.append(u_dec)
+        lbw += [0.0] * len(names)
+        ubw += [1.0] * len(names)
+        return ca.DM(lo) + ca.DM(hi - lo) * u_dec
 
     def _build(self) -> None:
         opt, phases = self.options, self.phases
@@ -253,16 +369,7 @@ class MultiPhaseOcp:
         self._nlp: ca.Function | None = None  # the NLP (x, p) -> (f, g) they share
         self.idx: dict[str, object] = {}
         names = list(self.decision)
-        # decision parameters scaled to [0, 1] between their bounds (K_drag ~ 1e-4
-        # and k_i ~ 1e3 would otherwise differ by seven orders of magnitude)
-        lo = np.array([self.decision[n][0] for n in names])
-        hi = np.array([self.decision[n][1] for n in names])
-        self.p_lo, self.p_span = lo, hi - lo
-        u_dec = MX.sym("u_dec", len(names))
-        p_dec = ca.DM(lo) + ca.DM(hi - lo) * u_dec
-        w.append(u_dec)
-        lbw += [0.0] * len(names)
-        ubw += [1.0] * len(names)
+        p_dec = self._decision_block(w, lbw, ubw)
         T_vars, node_vars, inner_states = [], [], []
         x_prev_end = None
         total_T = 0
@@ -341,6 +448,14 @@ class MultiPhaseOcp:
             g.append(total_T - self.horizon)  # the last phase ends at the horizon
             lbg.append(0.0)
             ubg.append(0.0)
+        self._finish(names, p_dec, w, lbw, ubw, g, lbg, ubg, total_T, T_vars, node_vars,
+                     inner_states)  # fmt: skip
+
+    def _finish(self, names, p_dec, w, lbw, ubw, g, lbg, ubg, total_T, T_vars, node_vars,
+                inner_states) -> None:  # fmt: skip
+        """The orbit bound, the objective (the criterion's mean over the horizon), the NLP's
+        vectors and the functions that unpack a solution and report its limits."""
+        phases, nx = self.phases, self.nx
         self.orbit_radius = None
         if self.orbit is not None:
             self.orbit_radius = self._orbit_block(names, p_dec, w, lbw, ubw, g, lbg, ubg)
@@ -370,6 +485,135 @@ class MultiPhaseOcp:
             self._limits[name] = ca.Function(
                 f"lim_{name}", [self.w], [ca.mmax(ca.fabs(ca.vertcat(*vals)))]
             )
+
+    def _build_cascade(self) -> None:
+        """The NLP over the driven states only (see :meth:`_exogenous`).
+
+        Each phase lasts as long as in the run, and the exogenous states are rolled out once,
+        by the same RK4 steps, from the phase's ``x_start`` (so the roll-out restarts from
+        the run's own state at every event).  They enter the driven right-hand sides as
+        known numbers at every RK4 stage, through the purely parametric parts of those
+        right-hand sides (CasADi's ``extract_parametric``: the hip torque, the leg geometry,
+        the constants), so that only the driven part is differentiated.  In exact arithmetic
+        this is the same RK4 discretisation as the full NLP's on the same durations.
+        """
+        opt, phases, nx = self.options, self.phases, self.nx
+        n_ocp = nx - 1
+        exo = [self.state_names.index(n) for n in self.exogenous]
+        drv = [j for j in range(n_ocp) if j not in exo] + [n_ocp]  # + the criterion
+        bad = [self.state_names[i] for i in self.periodic if i in exo]
+        if bad:
+            raise ValueError(
+                f"periodic states {', '.join(bad)} do not depend on the decision parameters: "
+                "their periodicity cannot be imposed"
+            )
+        self.exo_idx, self.drv_idx = exo, drv
+        nd, nz = len(drv), len(exo)
+        P = self.system.P
+        dec_idx = [self.pnames.index(n) for n in self.decision]
+        fixed = [P[i] for i in range(P.numel()) if i not in dec_idx]
+        xd, z, pd = SX.sym("xd", nd), SX.sym("z", nz), SX.sym("pd", len(dec_idx))
+        xa = SX.zeros(n_ocp)
+        for j, i in enumerate(drv[:-1]):
+            xa[i] = xd[j]
+        for j, i in enumerate(exo):
+            xa[i] = z[j]
+        par = ca.vertcat(z, *fixed)
+        self.sig_fn, self.step_red, self.zstep = {}, {}, {}
+        for m in self.system.modes:
+            f = self.f[m](xa, P)
+            ret, syms, vals = ca.extract_parametric(f[drv], par, {"extract_trivial": True})
+            ret = ca.substitute(ret, ca.vertcat(*[P[i] for i in dec_idx]), pd)
+            sig = ca.vertcat(*syms) if syms else SX(0, 1)
+            if ca.depends_on(ret, ca.vertcat(z, P)):  # extract_parametric's promise
+                raise RuntimeError(f"the driven right-hand side of {m} still depends on z or P")
+            self.sig_fn[m] = ca.Function(
+                f"sig_{m}", [z, P], [ca.vertcat(*vals) if vals else SX(0, 1)]
+            )
+            fr = ca.Function(f"fr_{m}", [xd, sig, pd], [ret])
+            self.step_red[m] = rk4_interval_signals(fr, nd, sig.numel(), len(dec_idx), opt.steps)
+            self.zstep[m] = rk4_stages(ca.Function(f"fz_{m}", [z, P], [f[exo]]), nz, P.numel())
+        self._exo_plan = [self._exo_rollout(ph) for ph in phases]
+        inv = list(np.argsort(drv + exo))
+
+        def full(Xd, Z) -> MX:  # driven rows (MX) and exogenous rows (numbers), OCP order
+            return ca.vertcat(Xd, MX(ca.DM(Z)))[inv, :]
+
+        self._full = full
+        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+        self._limit_rows = {}
+        self._solvers, self._nlp, self.idx = {}, None, {}
+        names = list(self.decision)
+        p_dec = self._decision_block(w, lbw, ubw)
+        T_vars, node_vars, inner_states = [], [], []
+        total_T = 0.0
+        x_prev_end = None
+        for k, ph in enumerate(phases):
+            N = opt.intervals[ph.mode]
+            plan = self._exo_plan[k]
+            Pk = self._params(ph, names, p_dec)
+            T_vars.append(MX(plan["T"]))
+            total_T += plan["T"]
+            Xk = MX.sym(f"X{k}", nd, N + 1)
+            w.append(ca.vec(Xk))
+            lbw += [-np.inf] * (nd * (N + 1))
+            ubw += [np.inf] * (nd * (N + 1))
+            start = ca.vertcat(ca.DM(self.x0[drv[:-1]]), 0) if k == 0 else x_prev_end
+            g.append(Xk[:, 0] - start)
+            lbg += [0.0] * nd
+            ubg += [0.0] * nd
+            Xn, Sd = self.step_red[ph.mode].map(N)(
+                Xk[:, :N], ca.DM(plan["S"]), ca.repmat(p_dec, 1, N), plan["T"] / N
+            )
+            g.append(ca.vec(Xn - Xk[:, 1:]))
+            lbg += [0.0] * (nd * N)
+            ubg += [0.0] * (nd * N)
+            nodes, inner = full(Xk, plan["nodes"]), full(Sd, plan["inner"])
+            node_vars.append(nodes)
+            inner_states.append((inner, Pk))
+            self._hold_limits(nodes[: nx - 1, :], inner, Pk, g, lbg, ubg)
+            if ph.end_guard is not None:
+                Pn = self._params(phases[k + 1], names, p_dec) if k + 1 < len(phases) else Pk
+                xr = self.reset_fn[ph.end_guard](nodes[: nx - 1, N], Pn)
+                x_prev_end = ca.vertcat(xr[drv[:-1]], Xk[nd - 1, N])
+            else:
+                x_prev_end = Xk[:, N]
+        if self.periodic and len(phases) >= 3:
+            a, b = node_vars[-3][:, 0], node_vars[-1][:, -1]
+            for i in self.periodic:
+                g.append(b[i] - a[i])
+                lbg.append(0.0)
+                ubg.append(0.0)
+        # no horizon constraint: the durations are the run's, which end at the horizon
+        self._finish(names, p_dec, w, lbw, ubw, g, lbg, ubg, total_T, T_vars, node_vars,
+                     inner_states)  # fmt: skip
+
+    def _exo_rollout(self, ph: Phase) -> dict:
+        """The exogenous states of one phase by RK4 from ph.x_start over its duration: at
+        the nodes (nz x N+1), after the inner steps (nz x N*(steps-1)), and the signals of
+        the driven right-hand side at every stage (ns x N*4*steps)."""
+        N, steps = self.options.intervals[ph.mode], self.options.steps
+        T = ph.fixed_duration if ph.fixed_duration is not None else ph.duration_guess
+        dt = T / N / steps
+        z = np.asarray(ph.x_start, float)[self.exo_idx]
+        stages, nodes, inner = [], [z], []
+        for _ in range(N):
+            for i in range(steps):
+                Zs, ze = self.zstep[ph.mode](z, ph.params, dt)
+                stages.append(np.asarray(Zs))
+                z = np.asarray(ze).ravel()
+                if i < steps - 1:
+                    inner.append(z)
+            nodes.append(z)
+        Z = np.hstack(stages)
+        S = np.asarray(self.sig_fn[ph.mode].map(Z.shape[1])(Z, ph.params))
+        nz = len(self.exo_idx)
+        return {
+            "T": float(T),
+            "nodes": np.array(nodes).T,
+            "inner": np.array(inner).T if inner else np.zeros((nz, 0)),
+            "S": S,
+        }
 
     def _params(self, ph: Phase, names: list[str], p_dec) -> MX:
         Pk = MX(ca.DM(ph.params))
@@ -465,6 +709,8 @@ class MultiPhaseOcp:
         names = self.names
         p0 = np.array([self.decision[n][2] if params is None else params[n] for n in names])
         parts = [(p0 - self.p_lo) / self.p_span]
+        if self.exogenous:
+            return np.concatenate(parts + self._cascade_rollout(p0))
         x = np.concatenate([self.x0, [0.0]])
         for k, ph in enumerate(self.phases):
             N = self.options.intervals[ph.mode]
@@ -484,6 +730,33 @@ class MultiPhaseOcp:
                 xr = np.asarray(self.reset_fn[ph.end_guard](x[:-1], Pn)).ravel()
                 x = np.concatenate([xr, [x[-1]]])
         return np.concatenate(parts)
+
+    def _cascade_rollout(self, p0: np.ndarray) -> list[np.ndarray]:
+        """The driven states' nodes (vec of nd x N+1 per phase) by RK4 with the gains p0:
+        the guess of the cascade NLP (its durations are the run's)."""
+        drv, exo = self.drv_idx, self.exo_idx
+        nd, n_ocp = len(drv), self.nx - 1
+        x = np.concatenate([self.x0[drv[:-1]], [0.0]])
+        parts = []
+        for k, ph in enumerate(self.phases):
+            plan = self._exo_plan[k]
+            N = self.options.intervals[ph.mode]
+            per = plan["S"].shape[1] // N
+            cols = [x]
+            for j in range(N):
+                S = plan["S"][:, j * per : (j + 1) * per]
+                x = np.asarray(self.step_red[ph.mode](x, S, p0, plan["T"] / N)[0]).ravel()
+                cols.append(x)
+            parts.append(np.array(cols).T.ravel(order="F"))
+            if ph.end_guard is not None:
+                Pn = (self.phases[k + 1] if k + 1 < len(self.phases) else ph).params.copy()
+                for j, n in enumerate(self.names):
+                    Pn[self.pnames.index(n)] = p0[j]
+                xe = np.zeros(n_ocp)
+                xe[drv[:-1]], xe[exo] = x[: nd - 1], plan["nodes"][:, -1]
+                xr = np.asarray(self.reset_fn[ph.end_guard](xe, Pn)).ravel()
+                x = np.concatenate([xr[drv[:-1]], [x[-1]]])
+        return parts
 
     def solve(self, w0: np.ndarray, ipopt: dict | None = None, callback=None,
               limit_factors: dict[str, float] | None = None,
@@ -577,6 +850,7 @@ class MultiPhaseOcp:
                 k: (limit_factors or {}).get(k, 1 - self.options.limit_margin)
                 for k in self.path_bounds
             },  # fmt: skip
+            exogenous=self.exogenous,
             w=wopt,
             lam_x=np.asarray(res["lam_x"]).ravel(),
             lam_g=np.asarray(res["lam_g"]).ravel(),

@@ -72,6 +72,10 @@ from .runner import (
 
 SHORT = {"k_p": "wheel.k_p", "k_d": "wheel.k_d", "k_i": "wheel.k_i", "K_drag": "K_drag"}
 UNITS = {"k_p": "N m/rad", "k_d": "N m s/rad", "k_i": "N m/rad s", "K_drag": "N m s^2"}
+# cascade: the NLP carries only the states the tuned values reach, with the run's event times,
+# when the events do not depend on them (ocp.MultiPhaseOcp._exogenous); full: every state,
+# with free phase durations and the guards as constraints
+FORMULATIONS = ("cascade", "full")
 OCP_STATES = (
     "y_b", "z_b", "y_t", "z_t", "beta", "alpha", "dy_b", "dz_b", "dy_t", "dz_t",
     "dbeta", "dalpha", "int_alpha", "y_v",
@@ -109,6 +113,7 @@ class TuneSpec:
     limit_check_dt: float = 1e-5  # s: output grid on which the re-simulated limits are checked
     limit_refinements: int = 3  # re-solves that fit the limit back-off to the measured peaks
     starts: int = 1  # IPOPT runs: from the start values, then from Halton points of the box
+    formulation: str = "cascade"  # FORMULATIONS: which states the NLP carries
 
 
 def _given(raw: dict, key: str) -> Any:
@@ -147,6 +152,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         "resimulation",
         "stability",
         "starts",
+        "formulation",
     )
     bad = [k for k in raw if k not in allowed]
     if bad:
@@ -312,6 +318,11 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
     if isinstance(starts, bool) or not isinstance(starts, int) or not 1 <= starts <= MAX_STARTS:
         raise _err(src, "tune.starts", f"expected a whole number from 1 to {MAX_STARTS} (the "
                    "solves from the start values and from points spread over the bounds)")  # fmt: skip
+    formulation = raw.get("formulation", "cascade")
+    if formulation not in FORMULATIONS:
+        raise _err(src, "tune.formulation", f"expected one of {', '.join(FORMULATIONS)}, not "
+                   f"{formulation!r} (cascade: the NLP carries only the states the tuned values "
+                   "reach, when the events do not depend on them; full: every state)")  # fmt: skip
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
         w_tau=cv["w_tau"], w_drag=cv["w_drag"], omega_max=cv["omega_max"], tau_max=cv["tau_max"],
@@ -319,7 +330,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         intervals={"flight": dv["flight"], "stance": dv["stance"]}, steps=dv["steps"],
         ipopt=dict(ipopt), state_tol=state_tol, duration_tol=duration_tol,
         max_spectral_radius=max_rho, stability_power=power, limit_check_dt=check_dt,
-        limit_refinements=refinements, starts=starts,
+        limit_refinements=refinements, starts=starts, formulation=formulation,
     )  # fmt: skip
 
 
@@ -661,6 +672,10 @@ def _armed_after(run, mode: str, ta: float, tb: float) -> float:
 def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase], float]:
     """Phases (mode, ending guard, parameters, duration) of the empirical run."""
     run = res.run
+    sel = [run.system.state_names.index(n) for n in OCP_STATES]
+    at_t0 = [e for e in run.events if abs(e.t - t0) <= 1e-12]
+    # the run's state at each phase start (after the event that starts it)
+    x_start = (at_t0[-1].x_post if at_t0 else run.X[int(np.searchsorted(run.t, t0 - 1e-12))])[sel]
     events = [e for e in run.events if e.t > t0 + 1e-12]
     phases, t_prev = [], t0
     mode = None
@@ -674,8 +689,9 @@ def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase],
         rowp = int(np.searchsorted(run.t, t_prev + 1e-12)) - 1
         params = run.P[max(rowp, 0)].copy()
         phases.append(Phase(mode=mode, end_guard=e.name, params=params, duration_guess=e.t - t_prev,
-                            armed_after=_armed_after(run, mode, t_prev, e.t)))  # fmt: skip
-        t_prev, mode = e.t, e.mode_after
+                            armed_after=_armed_after(run, mode, t_prev, e.t),
+                            x_start=x_start))  # fmt: skip
+        t_prev, mode, x_start = e.t, e.mode_after, e.x_post[sel]
         if e.name == "apex":
             n_apex += 1
             if spec.strides is not None and n_apex == spec.strides:
@@ -685,7 +701,8 @@ def phase_plan(res: CaseResult, spec: TuneSpec, t0: float) -> tuple[list[Phase],
     rowp = int(np.searchsorted(run.t, t_prev + 1e-12)) - 1
     phases.append(Phase(mode=mode, end_guard=None, params=run.P[max(rowp, 0)].copy(),
                         duration_guess=t_end - t_prev,
-                        armed_after=_armed_after(run, mode, t_prev, t_end)))  # fmt: skip
+                        armed_after=_armed_after(run, mode, t_prev, t_end),
+                        x_start=x_start))  # fmt: skip
     return phases, t_end
 
 
@@ -1009,7 +1026,8 @@ def _setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None =
     if spec.periodic and prob.controllers["wheel"]["law"] != "pid":
         periodic = ("alpha", "dalpha", "dbeta")
     steps, lam = rk4_steps(system, spec, base, phases)
-    opts = OcpOptions(intervals=spec.intervals, steps=steps)
+    opts = OcpOptions(intervals=spec.intervals, steps=steps,
+                      cascade=spec.formulation == "cascade")  # fmt: skip
     gait = prob.controllers["hip"]["law"] == "gait" and prob.controllers["wheel"]["law"] != "none"
     # the start gains' return map: before the solve only when the OCP needs its orbit (the
     # bound), else after it, with the tuned gains' (a report, not an input of the solve)
@@ -1871,6 +1889,9 @@ def tune_report(out: TuneOutcome, log_path: Path | None = None) -> dict[str, Any
         "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
         "resimulation": out.resim,
         "nlp": {
+            "formulation": spec.formulation,
+            # the states held as the run's numbers (cascade); empty: every state was a variable
+            "exogenous_states": list(sol.exogenous),
             "variables": sol.n_variables,
             "constraints": sol.n_constraints,
             "jacobian_nonzeros": sol.jac_nnz,
