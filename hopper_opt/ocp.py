@@ -705,7 +705,8 @@ class MultiPhaseOcp:
 
     def guess(self, durations: list[float], params: dict[str, float] | None = None) -> np.ndarray:
         """Initial guess by forward RK4 roll-out of the plan with the start gains (or
-        ``params``, long name -> value, for every decision variable)."""
+        ``params``, long name -> value, for every decision variable); ``durations`` [s] per
+        phase (the cascade NLP's are the run's: it takes those)."""
         names = self.names
         p0 = np.array([self.decision[n][2] if params is None else params[n] for n in names])
         parts = [(p0 - self.p_lo) / self.p_span]

@@ -6,6 +6,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -278,3 +279,60 @@ def test_what_is_made_from_a_tuned_file_goes_beside_it(tmp_path, capsys):
     T._drop_previous(a)
     assert sorted(p.name for p in a.iterdir()) == ["notes"]
     assert (a / "notes" / "n.txt").read_text() == "mine"
+
+
+TRANSLATION = ("y_b", "z_b", "y_t", "z_t", "dy_b", "dz_b", "dy_t", "dz_t", "y_v")
+
+
+def test_the_wheel_gains_reach_the_attitude_alone(short_locomotion):
+    # the hip laws of the leg's absolute angle make the translation independent of the body's
+    # attitude, so the wheel gains and K_drag reach only the attitude, the wheel and the PID
+    # integral; a hip gain reaches the translation, hence the events: no cascade then
+    from hopper_opt.ocp import exogenous_states
+
+    pf = load_problem(short_locomotion())
+    spec = parse_tune(pf, "p.yaml")
+    su = T._setup(pf, spec)
+    assert set(su.ocp.exogenous) == set(TRANSLATION)
+    sys_, ph = su.ocp.system, su.ocp.phases
+    assert exogenous_states(sys_, T.OCP_STATES, [*spec.variables, "hip.k_p"], ph) == ()
+    assert exogenous_states(sys_, T.OCP_STATES, ["hip.k_p"], ph) == ()
+    # no run to start the translation from: every state is a variable
+    bare = [dataclasses.replace(p, x_start=None) for p in ph]
+    assert exogenous_states(sys_, T.OCP_STATES, list(spec.variables), bare) == ()
+
+
+def test_the_cascade_is_the_full_nlp_on_the_runs_durations(short_locomotion):
+    pf = load_problem(short_locomotion())
+    spec = parse_tune(pf, "p.yaml")
+    casc = T._setup(pf, spec).ocp
+    full = T._setup(pf, dataclasses.replace(spec, formulation="full")).ocp
+    assert not full.exogenous
+    assert casc.w.numel() < 0.5 * full.w.numel()
+    p0 = {n: v[2] for n, v in spec.variables.items()}
+    nc = casc._unpack(casc.guess(None, p0))
+    nf = full._unpack(full.guess([p.duration_guess for p in full.phases], p0))
+    # the same RK4 steps over the same durations: in the first phase (no event restarts the
+    # translation yet) the roll-outs are one computation, split in two
+    assert np.allclose(np.asarray(nc[1]).ravel(), np.asarray(nf[1]).ravel(), rtol=0, atol=0)
+    first_c, first_f = np.asarray(nc[2]), np.asarray(nf[2])
+    assert np.max(np.abs(first_c - first_f) / np.maximum(1, np.abs(first_f))) < 1e-14
+    # later, the cascade restarts the translation from the run's state at every event,
+    # the full roll-out carries its own RK4 error on: they differ by that error alone
+    last_c, last_f = np.asarray(nc[-1]), np.asarray(nf[-1])
+    assert np.max(np.abs(last_c - last_f) / np.maximum(1, np.abs(last_f))) < 1e-5
+
+
+def test_cascade_and_full_formulations_reach_one_optimum(short_locomotion):
+    pf = load_problem(short_locomotion())
+    spec = parse_tune(pf, "p.yaml")
+    out = {f: T.tune(pf, dataclasses.replace(spec, formulation=f)) for f in T.FORMULATIONS}
+    for o in out.values():
+        assert o.ok, o.message
+    c, f = out["cascade"], out["full"]
+    assert c.solution.exogenous and not f.solution.exogenous
+    # the full NLP locates the events itself (RK4's guard crossings), the cascade takes the
+    # run's: the optima agree to that discretisation error (6e-10 here)
+    for n in spec.variables:
+        assert c.solution.params[n] == pytest.approx(f.solution.params[n], rel=1e-7)
+    assert c.resim["criterion_sim"] == pytest.approx(f.resim["criterion_sim"], rel=1e-7)
