@@ -11,6 +11,15 @@ phase ends, their signs are held at every node inside (z_t >= 0 in flight,
 F_z^ground >= 0 in stance), each guard crosses in its direction (its rate
 is <= 0 at the phase end), and the decision parameters (gains, K_drag) are
 shared by every interval.  Solved by IPOPT with exact derivatives.
+
+When the decision parameters cannot reach the states that the events depend on
+(:func:`exogenous_states`: for the monopod, the wheel gains and K_drag reach the
+body's attitude, the wheel and the PID integral, never the translation under a
+hip law of the leg's absolute angle), the NLP is the *cascade* one: the phases
+last as long as in the run the plan was taken from, the other states are rolled
+out once by the same RK4 steps from the run's state at each phase start, and
+only the driven states are shooting variables.  In exact arithmetic it is the
+full NLP's discretisation on the run's event times.
 """
 
 from __future__ import annotations
