@@ -782,7 +782,11 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
         list(stamps) if len(stamps) == len(hist["objective"]) else [t_end] * len(hist["objective"])
     )
     setup = stamps[0] if stamps else total
-    solves = solve_times(out.resim.get("limit_refinements", []), iter_t, total)
+    # the answer is known once the solves and their fine-grid checks are done; the report
+    # after them (the re-simulation against the OCP, the return maps, the gradient) is not
+    # needed to reach it, as the black boxes' time is when they found their best
+    answer = out.timing.get("setup_s", 0.0) + out.timing.get("solves_s", total)
+    solves = solve_times(out.resim.get("limit_refinements", []), iter_t, answer)
     try:
         timing = parse_ipopt_timing(log.read_text())
     except OSError:
@@ -794,6 +798,8 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
         "iterations": sol.iterations,
         "ipopt_s": sol.wall_time_s,
         "setup_s": setup,
+        "answer_s": answer,
+        "report_s": out.timing.get("report_s"),
         "total_s": total,
         "after_ipopt_s": total - t_end,
         "objective_ocp": sol.objective,
@@ -814,8 +820,9 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
 def solve_times(records: list[dict], iter_t: list[float], total: float) -> list[dict]:
     """Each solve's record with ``known_at_s``: when its answer was known, i.e. its last
     iterate plus its fine-grid check, taken as the first iterate of the next solve
-    (conservatively), or the end of the tuning for the last.  IPOPT reports iterates
-    0..N, so a solve of N iterations has N + 1 entries in the iterate times."""
+    (conservatively), or ``total`` for the last (the end of the solves and their checks).
+    IPOPT reports iterates 0..N, so a solve of N iterations has N + 1 entries in the
+    iterate times."""
     out, n = [], 0
     for k, r in enumerate(records):
         n += r["iterations"] + 1
@@ -1043,6 +1050,8 @@ def bench_tuning(
         "hopper_ipopt_s": h["ipopt_s"],
         "hopper_setup_s": h["setup_s"],
         "hopper_after_ipopt_s": h["after_ipopt_s"],
+        "hopper_answer_s": h["answer_s"],
+        "hopper_report_s": h["report_s"],
         "hopper_iterations": h["iterations"],
         "hopper_status": h["status"],
         "hopper_ok": h["ok"],
@@ -1442,8 +1451,10 @@ def report_md(data: dict[str, Any]) -> str:
         "",
         f"hopper-opt: {tun['hopper_status']} in {tun['hopper_iterations']} iterations; IPOPT "
         f"{tun['hopper_ipopt_s']:.2f} s, total {tun['hopper_s']:.2f} s (set-up before IPOPT "
-        f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; after "
-        f"IPOPT {tun['hopper_after_ipopt_s']:.2f} s: re-simulation and check); criterion "
+        f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; the "
+        f"answer known at {_fmt(tun.get('hopper_answer_s'), '.2f')} s, at the end of the solves and their "
+        f"fine-grid checks; then the report, {_fmt(tun.get('hopper_report_s'), '.2f')} s: the re-simulation "
+        "against the NLP, the return maps of both gains, the gradient); criterion "
         f"{tun['hopper_criterion']:.6g} re-simulated ({tun['hopper_objective_ocp']:.6g} in the NLP); "
         "gains "
         + ", ".join(f"{k.split('.')[-1]} = {v:.4g}" for k, v in tun["hopper_params"].items())
@@ -1476,7 +1487,9 @@ def report_md(data: dict[str, Any]) -> str:
         "criterion: the best feasible evaluation, then re-simulated at the problem's tolerance.  time_s: "
         "when the method found its best; total: when it stopped.  hopper_time_to_match_s: when hopper-opt "
         f"had a solve within the limits whose criterion is at most the black box's best (+{MATCH_RTOL:g} "
-        "relative, what the 1e-6 resolution of the limit check is worth in criterion).",
+        "relative, what the 1e-6 resolution of the limit check is worth in criterion), its "
+        "fine-grid check done (the report after the solves is not counted: the black boxes' "
+        "time_s is when they found their best, too).",
         "",
     ]
     L += _table(

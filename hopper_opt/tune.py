@@ -726,6 +726,10 @@ class TuneOutcome:
     # d criterion / d value (criterion_gradient), short name -> value
     gradient: dict[str, float | None] = dataclasses.field(default_factory=dict)
     warnings: list[str] = dataclasses.field(default_factory=list)  # of a tuning that is ok
+    # wall time [s]: the set-up (start simulation, phase plan, NLP), the solves (IPOPT and the
+    # fine-grid checks of every start: the answer is known at their end), the report (the
+    # re-simulation against the OCP, the return maps, the gradient) and the whole
+    timing: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
@@ -1134,10 +1138,13 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1) 
     limit re-solves) and the best re-simulated criterion among the solves that converged
     within the limits is the answer; ``note(text)`` is told each start.  ``jobs`` > 1
     solves the starts in that many processes at once (the same answer)."""
+    began = time.perf_counter()
     su = _setup(problem_file, spec)
     prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
     stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
+    set_up = time.perf_counter()
     runs = _solve_starts(problem_file, su, progress, note, jobs)
+    solved = time.perf_counter()
     if all(r[1] is None for r in runs):
         raise TuningError("the roll-out of the start values diverges (non-finite states): "
                           "give other tune.variables.<name>.start values")  # fmt: skip
@@ -1165,9 +1172,16 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1) 
     resim["rk4_steps"] = steps
     resim["lambda_max"] = lam
     gradient = criterion_gradient(prob, spec, sol.params, t0, t1) if tuned_res.ok else {}
+    end = time.perf_counter()
+    timing = {
+        "setup_s": set_up - began,
+        "solves_s": solved - set_up,
+        "report_s": end - solved,
+        "total_s": end - began,
+    }
     return TuneOutcome(spec, prob, sol, empirical, resim, tuned_res, t0, t1, ok,
                        "; ".join(msgs) if msgs else "ok", stability, starts, gradient,
-                       stability_warnings(stability, spec))  # fmt: skip
+                       stability_warnings(stability, spec), timing)  # fmt: skip
 
 
 UNSTABLE_RADIUS = 1 + 1e-6  # a plain wheel's speed is neutral (multiplier 1 to ~1e-9), not unstable
@@ -1865,6 +1879,7 @@ def tune_report(out: TuneOutcome, log_path: Path | None = None) -> dict[str, Any
         "objective": sol.objective,
         "infeasibility": sol.infeasibility,
         "wall_time_s": sol.wall_time_s,
+        "timing": out.timing,
         "tuned": {_key(n): v for n, v in sol.params.items()},
         # where the answer's solve started: the start values, or the chosen start's point
         "start": (
