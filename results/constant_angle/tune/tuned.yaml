@@ -7,7 +7,7 @@ controllers:
   wheel:
     law: pid
     k_p: 400.0
-    k_d: 18.02906530987217
+    k_d: 18.029065321686183
     k_i: 2000.0
 parameters:
   K_drag: 0.001

@@ -6,8 +6,8 @@ problem: locomotion
 controllers:
   wheel:
     law: pid
-    k_p: 91.71272626237162
-    k_d: 35.66970862885821
-    k_i: 1715.9176028896964
+    k_p: 91.71271915864338
+    k_d: 35.66970957842498
+    k_i: 1715.917642243209
 parameters:
   K_drag: 0.001
