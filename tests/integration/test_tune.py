@@ -12,7 +12,7 @@ import yaml
 
 from hopper_opt import tune as T
 from hopper_opt.cli import main
-from hopper_opt.errors import SimulationError
+from hopper_opt.errors import ProblemFileError, SimulationError
 from hopper_opt.problem import load_problem
 from hopper_opt.tune import LIMIT_GAP, ROBUSTNESS, _set_aside, limit_peaks, parse_tune
 
@@ -336,3 +336,12 @@ def test_cascade_and_full_formulations_reach_one_optimum(short_locomotion):
     for n in spec.variables:
         assert c.solution.params[n] == pytest.approx(f.solution.params[n], rel=1e-7)
     assert c.resim["criterion_sim"] == pytest.approx(f.resim["criterion_sim"], rel=1e-7)
+
+
+@pytest.mark.parametrize("value", ["cascaded", "1", "true", "[full]"])
+def test_the_formulation_is_one_of_two(value):
+    path = ROOT / "problems/locomotion.yaml"
+    pf = load_problem(path, [f"tune.formulation={value}"])
+    with pytest.raises(ProblemFileError, match="tune.formulation: expected one of cascade, full"):
+        parse_tune(pf, str(path))
+    assert parse_tune(load_problem(path, ["tune.formulation=full"]), str(path)).formulation == "full"
