@@ -15,7 +15,10 @@ How a tuning runs: (1) the empirical case is simulated by the event simulator;
 (2) its events give the phase plan (mode sequence, guards, stride commands:
 the gait controller's commands are taken from this simulation, which is exact
 because the translational motion does not depend on the wheel) and the initial
-guess; (3) IPOPT solves the multiple-shooting NLP of ocp.py; (4) the tuned
+guess, and with ``tune.formulation: cascade`` the translation and the event
+times, which the wheel gains cannot change (ocp.exogenous_states); (3) IPOPT
+solves the multiple-shooting NLP of ocp.py over the states the gains reach (or
+every state, ``full``); (4) the tuned
 gains are re-simulated by the event simulator with its own event location and
 the OCP trajectory is checked against that simulation (same phase sequence,
 phase durations within ``duration_tol``, states within ``state_tol``).
