@@ -18,8 +18,10 @@ body's attitude, the wheel and the PID integral, never the translation under a
 hip law of the leg's absolute angle), the NLP is the *cascade* one: the phases
 last as long as in the run the plan was taken from, the other states are rolled
 out once by the same RK4 steps from the run's state at each phase start, and
-only the driven states are shooting variables.  In exact arithmetic it is the
-full NLP's discretisation on the run's event times.
+only the driven states are shooting variables.  On the run's event times it is
+the full NLP's RK4 discretisation, but for the exogenous states restarting from
+the run's own state at each phase start (the full NLP carries their RK4 error
+across the events, and locates the events by it).
 """
 
 from __future__ import annotations
@@ -106,7 +108,7 @@ class OcpOptions:
     limit_margin: float = 0.001
     ipopt: dict = field(default_factory=dict)
     # carry only the states the decision parameters reach when the events do not depend on
-    # them (MultiPhaseOcp._exogenous); False: every state, with free phase durations
+    # them (exogenous_states); False: every state, with free phase durations
     cascade: bool = True
 
 
@@ -164,7 +166,7 @@ def rk4_interval(f: ca.Function, nx: int, npar: int, steps: int) -> ca.Function:
 
 
 def exogenous_states(system: HybridSystem, state_names: tuple[str, ...], decision: list[str],
-                     phases: list[Phase]) -> tuple[str, ...]:  # fmt: skip
+                     phases: list[Phase], holds: tuple[SX, ...] = ()) -> tuple[str, ...]:  # fmt: skip
     """The states of ``state_names`` whose motion the ``decision`` parameters cannot reach,
     if the events that end the ``phases`` do not depend on them either; () otherwise, and
     if a phase has no x_start to start them from.
@@ -177,7 +179,10 @@ def exogenous_states(system: HybridSystem, state_names: tuple[str, ...], decisio
     from, for every value of the decision parameters, and the other states are known
     numbers: for the monopod under a hip law of the leg's absolute angle, the body's and the
     toe's translation and the virtual toe, while the wheel gains and K_drag drive the body's
-    attitude, the wheel and the PID integral.
+    attitude, the wheel and the PID integral.  ``holds``: expressions of (X, P) that must not
+    depend on a driven state or a decision parameter either (the mode signs that the full NLP
+    holds at its nodes, z_t in flight and F_z^ground in stance: the cascade drops them, which
+    is right only if the gains cannot change them).
     """
     if not phases or any(ph.x_start is None for ph in phases):
         return ()
@@ -211,7 +216,8 @@ def exogenous_states(system: HybridSystem, state_names: tuple[str, ...], decisio
             break
         driven |= new
     syms = ca.vertcat(*dec, *[X[sel[j]] for j in sorted(driven)])
-    if len(driven) == len(sel) or any(ca.depends_on(restrict(guards[n].expr), syms) for n in ends):
+    fixed = [restrict(guards[n].expr) for n in ends] + [restrict(e) for e in holds]
+    if len(driven) == len(sel) or any(ca.depends_on(e, syms) for e in fixed):
         return ()
     return tuple(n for j, n in enumerate(state_names) if j not in driven)
 
@@ -325,8 +331,11 @@ class MultiPhaseOcp:
             m: ca.Function(f"mode_{m}", [x, P], [restrict(e)]) for m, e in (mode_path or {}).items()
         }
         self.pnames = system.param_names
+        holds = tuple(e for m, e in (mode_path or {}).items() if m in {ph.mode for ph in phases})
         self.exogenous = (
-            exogenous_states(system, state_names, list(decision), phases) if options.cascade else ()
+            exogenous_states(system, state_names, list(decision), phases, holds)
+            if options.cascade
+            else ()
         )
         self.x0 = np.asarray(x0, float)
         self.periodic = [state_names.index(n) for n in periodic]
@@ -496,15 +505,15 @@ class MultiPhaseOcp:
             )
 
     def _build_cascade(self) -> None:
-        """The NLP over the driven states only (see :meth:`_exogenous`).
+        """The NLP over the driven states only (see :func:`exogenous_states`).
 
         Each phase lasts as long as in the run, and the exogenous states are rolled out once,
         by the same RK4 steps, from the phase's ``x_start`` (so the roll-out restarts from
         the run's own state at every event).  They enter the driven right-hand sides as
         known numbers at every RK4 stage, through the purely parametric parts of those
         right-hand sides (CasADi's ``extract_parametric``: the hip torque, the leg geometry,
-        the constants), so that only the driven part is differentiated.  In exact arithmetic
-        this is the same RK4 discretisation as the full NLP's on the same durations.
+        the constants), so that only the driven part is differentiated.  Within a phase this
+        is the full NLP's RK4 discretisation on the same duration, computed in two parts.
         """
         opt, phases, nx = self.options, self.phases, self.nx
         n_ocp = nx - 1
@@ -517,6 +526,15 @@ class MultiPhaseOcp:
                 "their periodicity cannot be imposed"
             )
         self.exo_idx, self.drv_idx = exo, drv
+        x_start0 = np.asarray(phases[0].x_start, float)
+        if np.max(np.abs(x_start0 - self.x0) / np.maximum(1, np.abs(self.x0))) > 1e-12:
+            raise ValueError("x0 is not the first phase's x_start: the cascade NLP starts the "
+                             "exogenous states from x_start, the driven ones from x0")  # fmt: skip
+        T_all = sum(ph.fixed_duration if ph.fixed_duration is not None else ph.duration_guess
+                    for ph in phases)  # fmt: skip
+        if self.horizon is not None and abs(T_all - self.horizon) > 1e-9 * max(1.0, self.horizon):
+            raise ValueError(f"the phases last {T_all:.12g} s, not the horizon {self.horizon:.12g} "
+                             "s: the cascade NLP takes their durations as they are")  # fmt: skip
         nd, nz = len(drv), len(exo)
         P = self.system.P
         dec_idx = [self.pnames.index(n) for n in self.decision]

@@ -176,6 +176,8 @@ def _rows(prob, spec) -> list[tuple[str, Any, str]]:
         else:
             rows.append(("tune.horizon.time", spec.time, "s"))
         rows.append(("tune.periodic", spec.periodic, "-"))
+        rows.append(("tune.formulation", spec.formulation, "-"))
+        rows.append(("tune.starts", spec.starts, "-"))
         for k in ("flight", "stance"):
             rows.append((f"tune.discretisation.{k}", spec.intervals[k], "-"))
         rows.append(("tune.discretisation.steps", spec.steps, "-"))

@@ -76,7 +76,7 @@ from .runner import (
 SHORT = {"k_p": "wheel.k_p", "k_d": "wheel.k_d", "k_i": "wheel.k_i", "K_drag": "K_drag"}
 UNITS = {"k_p": "N m/rad", "k_d": "N m s/rad", "k_i": "N m/rad s", "K_drag": "N m s^2"}
 # cascade: the NLP carries only the states the tuned values reach, with the run's event times,
-# when the events do not depend on them (ocp.MultiPhaseOcp._exogenous); full: every state,
+# when the events do not depend on them (ocp.exogenous_states); full: every state,
 # with free phase durations and the guards as constraints
 FORMULATIONS = ("cascade", "full")
 OCP_STATES = (

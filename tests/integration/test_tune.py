@@ -297,6 +297,9 @@ def test_the_wheel_gains_reach_the_attitude_alone(short_locomotion):
     sys_, ph = su.ocp.system, su.ocp.phases
     assert exogenous_states(sys_, T.OCP_STATES, [*spec.variables, "hip.k_p"], ph) == ()
     assert exogenous_states(sys_, T.OCP_STATES, ["hip.k_p"], ph) == ()
+    # a mode sign the gains could change (here: one of the body angle) cannot be dropped
+    alpha = sys_.X[sys_.index("alpha")]
+    assert exogenous_states(sys_, T.OCP_STATES, list(spec.variables), ph, (alpha,)) == ()
     # no run to start the translation from: every state is a variable
     bare = [dataclasses.replace(p, x_start=None) for p in ph]
     assert exogenous_states(sys_, T.OCP_STATES, list(spec.variables), bare) == ()
@@ -344,4 +347,6 @@ def test_the_formulation_is_one_of_two(value):
     pf = load_problem(path, [f"tune.formulation={value}"])
     with pytest.raises(ProblemFileError, match="tune.formulation: expected one of cascade, full"):
         parse_tune(pf, str(path))
-    assert parse_tune(load_problem(path, ["tune.formulation=full"]), str(path)).formulation == "full"
+    assert (
+        parse_tune(load_problem(path, ["tune.formulation=full"]), str(path)).formulation == "full"
+    )
