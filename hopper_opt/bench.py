@@ -1717,11 +1717,11 @@ def tuning_figure(tun: dict[str, Any], path: Path) -> None:
             label="hopper-opt tune (feasible IPOPT iterates)",
         )
     ax.plot(
-        [tun["hopper_s"]],
+        [tun.get("hopper_answer_s") or tun["hopper_s"]],
         [tun["hopper_criterion"]],
         "k*",
         ms=10,
-        label="hopper-opt, re-simulated optimum",
+        label="hopper-opt, re-simulated optimum (when known)",
     )
     for r in tun["blackbox"]:
         tr = r["trace"]
