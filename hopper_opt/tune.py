@@ -1832,7 +1832,8 @@ def run_tune(args) -> int:
         gains = ", ".join(f"{k} = {v:.6g}" for k, v in report["tuned"].items())
         print(
             f"{pf.name}/{spec.case}: {sol.status} in {sol.iterations} iterations, IPOPT "
-            f"{sol.wall_time_s:.2f} s of {time.perf_counter() - began:.1f} s; {gains}"
+            f"{sol.wall_time_s:.2f} s of {time.perf_counter() - began:.1f} s "
+            f"({'cascade' if sol.exogenous else 'full'} NLP, {sol.n_variables} variables); {gains}"
         )
         if out.ok:
             print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
