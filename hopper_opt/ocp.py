@@ -455,13 +455,7 @@ class MultiPhaseOcp:
                 x_prev_end = ca.vertcat(x_next, Xk[nx - 1, N])
             else:
                 x_prev_end = Xk[:, N]
-        if self.periodic and len(phases) >= 3:
-            # the last stride (3 phases) repeats in the chosen states
-            a, b = node_vars[-3][:, 0], node_vars[-1][:, -1]
-            for i in self.periodic:
-                g.append(b[i] - a[i])
-                lbg.append(0.0)
-                ubg.append(0.0)
+        self._periodic(node_vars, g, lbg, ubg)
         if self.horizon is not None:
             g.append(total_T - self.horizon)  # the last phase ends at the horizon
             lbg.append(0.0)
@@ -605,12 +599,7 @@ class MultiPhaseOcp:
                 x_prev_end = ca.vertcat(xr[drv[:-1]], Xk[nd - 1, N])
             else:
                 x_prev_end = Xk[:, N]
-        if self.periodic and len(phases) >= 3:
-            a, b = node_vars[-3][:, 0], node_vars[-1][:, -1]
-            for i in self.periodic:
-                g.append(b[i] - a[i])
-                lbg.append(0.0)
-                ubg.append(0.0)
+        self._periodic(node_vars, g, lbg, ubg)
         # no horizon constraint: the durations are the run's, which end at the horizon
         self._finish(names, p_dec, w, lbw, ubw, g, lbg, ubg, total_T, T_vars, node_vars,
                      inner_states)  # fmt: skip
@@ -641,6 +630,15 @@ class MultiPhaseOcp:
             "inner": np.array(inner).T if inner else np.zeros((nz, 0)),
             "S": S,
         }
+
+    def _periodic(self, node_vars, g, lbg, ubg) -> None:
+        """The last stride (3 phases) repeats in the chosen states: its end equals its start."""
+        if self.periodic and len(self.phases) >= 3:
+            a, b = node_vars[-3][:, 0], node_vars[-1][:, -1]
+            for i in self.periodic:
+                g.append(b[i] - a[i])
+                lbg.append(0.0)
+                ubg.append(0.0)
 
     def _params(self, ph: Phase, names: list[str], p_dec) -> MX:
         Pk = MX(ca.DM(ph.params))
