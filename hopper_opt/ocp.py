@@ -87,9 +87,10 @@ class OrbitBound:
 
 
 # IPOPT's options unless the caller gives others.  The exact Hessian keeps the iteration
-# count flat in the horizon (31-36 from 1 to 16 strides); "limited-memory" (L-BFGS) is
-# faster on short horizons (2.8x on the constant-angle tuning) but its iterations grow with
-# the horizon (48 -> 284 from 1 to 16 strides, 3x slower at 16): a problem file's choice.
+# count flat in the horizon and converges where L-BFGS does not: "limited-memory" is 1.4-2.9x
+# faster on the cascade NLP (2.0x on the constant-angle tuning) but did not converge in 300
+# iterations on the one-stride locomotion problem (the full NLP: its iterations grew with
+# the horizon, 48 -> 284 from 1 to 16 strides): a problem file's choice.
 IPOPT_DEFAULTS = {"tol": 1e-8, "max_iter": 300, "mu_strategy": "adaptive",
                   "hessian_approximation": "exact"}  # fmt: skip
 

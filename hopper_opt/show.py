@@ -178,6 +178,8 @@ def _rows(prob, spec) -> list[tuple[str, Any, str]]:
         rows.append(("tune.periodic", spec.periodic, "-"))
         rows.append(("tune.formulation", spec.formulation, "-"))
         rows.append(("tune.starts", spec.starts, "-"))
+        rows.append(("tune.stability.max_spectral_radius", spec.max_spectral_radius, "-"))
+        rows.append(("tune.stability.power", spec.stability_power, "-"))
         for k in ("flight", "stance"):
             rows.append((f"tune.discretisation.{k}", spec.intervals[k], "-"))
         rows.append(("tune.discretisation.steps", spec.steps, "-"))
@@ -268,7 +270,9 @@ def resolve_origins(
 
 
 def _fmt_value(v: Any) -> str:
-    if isinstance(v, bool) or v is None or isinstance(v, str):
+    if v is None:
+        return "none"
+    if isinstance(v, bool) or isinstance(v, str):
         return str(v).lower() if isinstance(v, bool) else str(v)
     if isinstance(v, int):
         return str(v)

@@ -1908,7 +1908,10 @@ def tune_report(out: TuneOutcome, log_path: Path | None = None) -> dict[str, Any
         "horizon": {"t0": out.t0, "t1": out.t1, "strides": spec.strides, "time": spec.time},
         "resimulation": out.resim,
         "nlp": {
-            "formulation": spec.formulation,
+            # what was built: cascade is asked for by default, and falls back to full when
+            # the tuned values reach the events (tune.formulation_requested)
+            "formulation": "cascade" if sol.exogenous else "full",
+            "formulation_requested": spec.formulation,
             # the states held as the run's numbers (cascade); empty: every state was a variable
             "exogenous_states": list(sol.exogenous),
             "variables": sol.n_variables,

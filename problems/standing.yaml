@@ -58,4 +58,4 @@ tune:
     tau_max: 30 N m          # reconstructed (not in the thesis)
   horizon: {time: 2 s}
   discretisation: {flight: 16, stance: 100, steps: 20}
-  ipopt: {max_iter: 300, tol: 1.0e-8, hessian_approximation: limited-memory}   # 2.9x faster here (short horizon)
+  ipopt: {max_iter: 300, tol: 1.0e-8, hessian_approximation: limited-memory}   # 1.4x faster here (IPOPT 8.4 s against 12.1 s)
