@@ -323,8 +323,10 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
                    "solves from the start values and from points spread over the bounds)")  # fmt: skip
     formulation = raw.get("formulation", "cascade")
     if formulation not in FORMULATIONS:
+        given = ("an empty value" if formulation is None else str(formulation).lower()
+                 if isinstance(formulation, bool) else repr(formulation))  # fmt: skip
         raise _err(src, "tune.formulation", f"expected one of {', '.join(FORMULATIONS)}, not "
-                   f"{formulation!r} (cascade: the NLP carries only the states the tuned values "
+                   f"{given} (cascade: the NLP carries only the states the tuned values "
                    "reach, when the events do not depend on them; full: every state)")  # fmt: skip
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
