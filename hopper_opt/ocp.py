@@ -561,7 +561,6 @@ class MultiPhaseOcp:
         def full(Xd, Z) -> MX:  # driven rows (MX) and exogenous rows (numbers), OCP order
             return ca.vertcat(Xd, MX(ca.DM(Z)))[inv, :]
 
-        self._full = full
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self._limit_rows = {}
         self._solvers, self._nlp, self.idx = {}, None, {}
