@@ -350,3 +350,27 @@ def test_the_formulation_is_one_of_two(value):
     assert (
         parse_tune(load_problem(path, ["tune.formulation=full"]), str(path)).formulation == "full"
     )
+
+
+def test_the_cascade_over_a_time_horizon(tmp_path):
+    # standing: the horizon is a time from t = 0, the last phase ends there (no guard)
+    data = yaml.safe_load((ROOT / "problems/standing.yaml").read_text())
+    data["simulation"]["horizon"] = "1 s"
+    data["tune"]["horizon"] = {"time": "0.6 s"}
+    data["tune"]["discretisation"] = {"flight": 8, "stance": 30, "steps": 4}
+    path = tmp_path / "standing_short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    pf = load_problem(path)
+    spec = parse_tune(pf, str(path))
+    casc = T._setup(pf, spec).ocp
+    full = T._setup(pf, dataclasses.replace(spec, formulation="full")).ocp
+    assert set(casc.exogenous) == set(TRANSLATION) and not full.exogenous
+    assert casc.phases[-1].end_guard is None
+    p0 = {n: v[2] for n, v in spec.variables.items()}
+    nc = casc._unpack(casc.guess(None, p0))
+    nf = full._unpack(full.guess([p.duration_guess for p in full.phases], p0))
+    assert float(np.sum(np.asarray(nc[1]))) == pytest.approx(0.6, rel=1e-12)
+    first_c, first_f = np.asarray(nc[2]), np.asarray(nf[2])
+    assert np.max(np.abs(first_c - first_f) / np.maximum(1, np.abs(first_f))) < 1e-14
+    last_c, last_f = np.asarray(nc[-1]), np.asarray(nf[-1])
+    assert np.max(np.abs(last_c - last_f) / np.maximum(1, np.abs(last_f))) < 1e-5
