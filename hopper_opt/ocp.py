@@ -646,6 +646,14 @@ class MultiPhaseOcp:
             Pk[self.pnames.index(n)] = p_dec[j]
         return Pk
 
+    def _params_at(self, ph: Phase, p0: np.ndarray) -> np.ndarray:
+        """The phase's parameter vector with the decision entries (in the order of
+        ``decision``) set to the numbers p0: the numeric twin of :meth:`_params`."""
+        Pk = ph.params.copy()
+        for j, n in enumerate(self.decision):
+            Pk[self.pnames.index(n)] = p0[j]
+        return Pk
+
     def _hold_limits(self, xs, Sn, Pk, g, lbg, ubg) -> None:
         """|limit| <= bound*(1 - margin) at the nodes xs and after every inner RK4 step Sn."""
         N1, n_in = xs.shape[1], Sn.shape[1]
@@ -673,9 +681,7 @@ class MultiPhaseOcp:
         nodes = []
         for ph in ob.phases:
             N = self.orbit_intervals[ph.mode]
-            Pk = ph.params.copy()
-            for j, n in enumerate(names):
-                Pk[self.pnames.index(n)] = p0[j]
+            Pk = self._params_at(ph, p0)
             cols = [x]
             for _ in range(N):
                 x = np.asarray(self.orbit_step[ph.mode](x, Pk, ph.fixed_duration / N)[0]).ravel()
@@ -741,18 +747,14 @@ class MultiPhaseOcp:
         for k, ph in enumerate(self.phases):
             N = self.options.intervals[ph.mode]
             T = ph.fixed_duration if ph.fixed_duration is not None else durations[k]
-            Pk = ph.params.copy()
-            for j, n in enumerate(names):
-                Pk[self.pnames.index(n)] = p0[j]
+            Pk = self._params_at(ph, p0)
             cols = [x]
             for _ in range(N):
                 x = np.asarray(self.step[ph.mode](x, Pk, T / N)[0]).ravel()
                 cols.append(x)
             parts += [np.array([T]), np.array(cols).T.ravel(order="F")]
             if ph.end_guard is not None:
-                Pn = self.phases[k + 1].params.copy() if k + 1 < len(self.phases) else Pk
-                for j, n in enumerate(names):
-                    Pn[self.pnames.index(n)] = p0[j]
+                Pn = self._params_at(self.phases[k + 1], p0) if k + 1 < len(self.phases) else Pk
                 xr = np.asarray(self.reset_fn[ph.end_guard](x[:-1], Pn)).ravel()
                 x = np.concatenate([xr, [x[-1]]])
         return np.concatenate(parts)
@@ -775,9 +777,7 @@ class MultiPhaseOcp:
                 cols.append(x)
             parts.append(np.array(cols).T.ravel(order="F"))
             if ph.end_guard is not None:
-                Pn = (self.phases[k + 1] if k + 1 < len(self.phases) else ph).params.copy()
-                for j, n in enumerate(self.names):
-                    Pn[self.pnames.index(n)] = p0[j]
+                Pn = self._params_at(self.phases[k + 1] if k + 1 < len(self.phases) else ph, p0)
                 xe = np.zeros(n_ocp)
                 xe[drv[:-1]], xe[exo] = x[: nd - 1], plan["nodes"][:, -1]
                 xr = np.asarray(self.reset_fn[ph.end_guard](xe, Pn)).ravel()
