@@ -569,6 +569,10 @@ class MultiPhaseOcp:
         T_vars, node_vars, inner_states = [], [], []
         total_T = 0.0
         x_prev_end = None
+        # per phase: (its first entry in w, the positions in g of its shooting rows and of
+        # its inner steps' limit rows), for the Lagrangian's Hessian by intervals
+        self._interval_parts = []
+        w_off = len(names)
         for k, ph in enumerate(phases):
             N = opt.intervals[ph.mode]
             plan = self._exo_plan[k]
@@ -586,13 +590,16 @@ class MultiPhaseOcp:
             Xn, Sd = self.step_red[ph.mode].map(N)(
                 Xk[:, :N], ca.DM(plan["S"]), ca.repmat(p_dec, 1, N), plan["T"] / N
             )
+            shooting = len(g)
             g.append(ca.vec(Xn - Xk[:, 1:]))
             lbg += [0.0] * (nd * N)
             ubg += [0.0] * (nd * N)
             nodes, inner = full(Xk, plan["nodes"]), full(Sd, plan["inner"])
             node_vars.append(nodes)
             inner_states.append((inner, Pk))
-            self._hold_limits(nodes[: nx - 1, :], inner, Pk, g, lbg, ubg)
+            inner_limits = self._hold_limits(nodes[: nx - 1, :], inner, Pk, g, lbg, ubg)
+            self._interval_parts.append((w_off, shooting, inner_limits))
+            w_off += nd * (N + 1)
             if ph.end_guard is not None:
                 Pn = self._params(phases[k + 1], names, p_dec) if k + 1 < len(phases) else Pk
                 xr = self.reset_fn[ph.end_guard](nodes[: nx - 1, N], Pn)
@@ -603,6 +610,128 @@ class MultiPhaseOcp:
         # no horizon constraint: the durations are the run's, which end at the horizon
         self._finish(names, p_dec, w, lbw, ubw, g, lbg, ubg, total_T, T_vars, node_vars,
                      inner_states)  # fmt: skip
+        self._g_parts = g  # the constraint blocks, as appended (orbit bound included)
+
+    def _interval_derivatives(self, mode: str) -> dict[str, tuple]:
+        """One shooting interval's constraints c(v) = (X_N; the limits after the inner RK4
+        steps, limit by limit, step by step) over v = (x, u), the driven states at the
+        interval's start and the scaled decision parameters (the exogenous states after
+        the inner steps given, Zin), differentiated as one SX expression each:
+        ``jac``: dc/dv, ``hess``: d^2 (lam' c)/dv^2.  Inputs x, S, u, h, Zin, P (the
+        phase's parameters), and lam for ``hess``; each maps to (a Function giving the
+        structural nonzeros, their rows, their columns)."""
+        F, nd, nz = self.step_red[mode], len(self.drv_idx), len(self.exo_idx)
+        ni, n_dec = self.options.steps - 1, len(self.decision)
+        xd, u, h = SX.sym("x", nd), SX.sym("u", n_dec), SX.sym("h")
+        S, Zin = SX.sym("S", F.sparsity_in(1)), SX.sym("Zin", nz, ni)
+        P = SX.sym("P", self.system.P.numel())
+        pd = ca.DM(self.p_lo) + ca.DM(self.p_span) * u
+        Pd = SX(P)
+        for j, n in enumerate(self.decision):
+            Pd[self.pnames.index(n)] = pd[j]
+        Xn, Sd = F(xd, S, pd, h)
+        inv = list(np.argsort(self.drv_idx + self.exo_idx))
+        c = [Xn]
+        for fn in self.path.values():
+            for i in range(ni):
+                c.append(fn(ca.vertcat(Sd[:, i], Zin[:, i])[inv][: self.nx - 1], Pd))
+        c, v = ca.vertcat(*c), ca.vertcat(xd, u)
+        lam = SX.sym("lam", c.numel())
+        out = {}
+        for kind, M, extra in (("jac", ca.jacobian(c, v), []),
+                               ("hess", ca.hessian(ca.dot(lam, c), v)[0], [lam])):  # fmt: skip
+            r, cc = M.sparsity().get_triplet()
+            fn = ca.Function(f"{kind}_interval_{mode}", [xd, S, u, h, Zin, P, *extra],
+                             [ca.vertcat(*M.nonzeros())])  # fmt: skip
+            out[kind] = (fn, np.array(r, int), np.array(cc, int))
+        return out
+
+    def _by_intervals(self, kind: str, lam_g: MX | None = None):
+        """The nonzeros of every shooting interval's ``kind`` (:meth:`_interval_derivatives`)
+        with their rows in g (jac) or w (hess) and their columns in w: (values, rows, cols)."""
+        parts, nd, n_dec = self._g_parts, len(self.drv_idx), len(self.decision)
+        ni = self.options.steps - 1
+        starts = np.cumsum([0] + [gp.numel() for gp in parts])
+        if not hasattr(self, "_interval_fns"):
+            self._interval_fns = {m: self._interval_derivatives(m) for m in self.system.modes}
+        values, rows, cols = [], [], []
+        for k, (ph, (w_off, shooting, inner)) in enumerate(zip(self.phases, self._interval_parts)):
+            N, plan = self.options.intervals[ph.mode], self._exo_plan[k]
+            fn, r, c = self._interval_fns[ph.mode][kind]
+            # the rows of g of each interval's constraints c (interval j in column j)
+            g_rows = np.vstack([starts[shooting] + np.arange(N)[None, :] * nd
+                                + np.arange(nd)[:, None]]
+                               + [starts[i] + np.arange(N)[None, :] * ni + np.arange(ni)[:, None]
+                                  for i in inner])  # fmt: skip
+            Xk = ca.reshape(self.w[w_off : w_off + nd * (N + 1)], nd, N + 1)
+            args = [Xk[:, :N], ca.DM(plan["S"]), ca.repmat(self.w[:n_dec], 1, N), plan["T"] / N,
+                    ca.DM(plan["inner"]), ca.repmat(ca.DM(ph.params), 1, N)]  # fmt: skip
+            if kind == "hess":
+                lam = lam_g[g_rows.ravel(order="F").tolist()]
+                args.append(ca.reshape(lam, g_rows.shape[0], N))
+            values.append(ca.vec(fn.map(N)(*args)))
+            for j in range(N):  # the nonzeros of interval j, at its variables in w
+                v = np.r_[w_off + j * nd + np.arange(nd), np.arange(n_dec)]
+                rows.append(g_rows[r, j] if kind == "jac" else v[r])
+                cols.append(v[c])
+        return values, rows, cols, starts
+
+    def _rest_parts(self) -> list[int]:
+        """The positions in g of the constraint blocks outside the shooting intervals (the
+        phase starts with their resets, the limits at the nodes, periodicity, the orbit)."""
+        interval = {i for _, s, inner in self._interval_parts for i in (s, *inner)}
+        return [i for i in range(len(self._g_parts)) if i not in interval]
+
+    def lagrangian_hessian(self) -> ca.Function:
+        """The cascade NLP's Lagrangian Hessian for IPOPT (upper triangle; inputs x, p, lam_f,
+        lam_g, as CasADi's ``hess_lag``), summed from its parts: the shooting intervals'
+        (with the limits at their inner RK4 steps), each one symbolic expression over its
+        own driven states and the decision parameters (:meth:`_interval_derivatives`), and
+        the rest (:meth:`_rest_parts`, and the objective) by CasADi's automatic
+        differentiation.  The same matrix as differentiating the whole Lagrangian, in a
+        third of the time: the intervals' blocks need no colouring of a Hessian whose
+        decision-parameter rows are dense."""
+        if getattr(self, "_hess_lag", None) is None:
+            nw, ng = self.w.numel(), self.g.numel()
+            lam_f, lam_g = MX.sym("lam_f"), MX.sym("lam_g", ng)
+            values, rows, cols, starts = self._by_intervals("hess", lam_g)
+            r, c = np.concatenate(rows), np.concatenate(cols)
+            keep = np.flatnonzero(r <= c)  # the upper triangle (each block is symmetric)
+            H = _scatter(nw, nw, r[keep], c[keep], ca.vertcat(*values)[keep.tolist()])
+            L_rest = lam_f * self.J
+            for i in self._rest_parts():
+                L_rest += ca.dot(lam_g[starts[i] : starts[i + 1]], self._g_parts[i])
+            H = ca.triu(ca.hessian(L_rest, self.w)[0]) + H
+            self._hess_lag = ca.Function("nlp_hess_l", [self.w, MX(0, 1), lam_f, lam_g], [H],
+                                         ["x", "p", "lam_f", "lam_g"], ["hess"])  # fmt: skip
+        return self._hess_lag
+
+    def constraint_jacobian(self) -> ca.Function:
+        """The cascade NLP's constraints and their Jacobian for IPOPT (inputs x, p; outputs
+        g, dg/dx, as CasADi's ``jac_g``): the shooting intervals' rows from one symbolic
+        expression each (:meth:`_interval_derivatives`, and -I at the next node), the
+        rest's (:meth:`_rest_parts`) by CasADi's automatic differentiation."""
+        if getattr(self, "_jac_g", None) is None:
+            nw, ng = self.w.numel(), self.g.numel()
+            values, rows, cols, starts = self._by_intervals("jac")
+            nd = len(self.drv_idx)
+            for ph, (w_off, shooting, _) in zip(self.phases, self._interval_parts):
+                n = nd * self.options.intervals[ph.mode]  # X_N - X_{j+1}: -1 at the next node
+                rows.append(starts[shooting] + np.arange(n))
+                cols.append(w_off + nd + np.arange(n))
+                values.append(MX(ca.DM.ones(n) * -1.0))
+            rest = self._rest_parts()
+            g_rest = ca.vertcat(*[self._g_parts[i] for i in rest])
+            J_rest = ca.jacobian(g_rest, self.w)
+            rr, rc = J_rest.sparsity().get_triplet()
+            g_row = np.concatenate([np.arange(starts[i], starts[i + 1]) for i in rest])
+            rows.append(g_row[np.array(rr, int)])
+            cols.append(np.array(rc, int))
+            values.append(J_rest.nz[:])  # its nonzeros, column-major
+            J = _scatter(ng, nw, np.concatenate(rows), np.concatenate(cols), ca.vertcat(*values))
+            self._jac_g = ca.Function("nlp_jac_g", [self.w, MX(0, 1)], [self.g, J],
+                                      ["x", "p"], ["g", "jac_g_x"])  # fmt: skip
+        return self._jac_g
 
     def _exo_rollout(self, ph: Phase) -> dict:
         """The exogenous states of one phase by RK4 from ph.x_start over its duration: at
@@ -654,9 +783,12 @@ class MultiPhaseOcp:
             Pk[self.pnames.index(n)] = p0[j]
         return Pk
 
-    def _hold_limits(self, xs, Sn, Pk, g, lbg, ubg) -> None:
-        """|limit| <= bound*(1 - margin) at the nodes xs and after every inner RK4 step Sn."""
+    def _hold_limits(self, xs, Sn, Pk, g, lbg, ubg) -> list[int]:
+        """|limit| <= bound*(1 - margin) at the nodes xs and after every inner RK4 step Sn;
+        returns the positions in g of the inner steps' entries, one per limit (in the
+        order of ``path``)."""
         N1, n_in = xs.shape[1], Sn.shape[1]
+        inner_parts = []
         for name, fn in self.path.items():
             b = self.path_bounds[name] * (1 - self.options.limit_margin)
             rows = self._limit_rows.setdefault(name, [])
@@ -665,9 +797,11 @@ class MultiPhaseOcp:
             lbg += [-b] * N1
             ubg += [b] * N1
             if n_in:
+                inner_parts.append(len(g))
                 g.append(ca.vec(fn.map(n_in)(Sn[: self.nx - 1, :], ca.repmat(Pk, 1, n_in))))
                 lbg += [-b] * n_in
                 ubg += [b] * n_in
+        return inner_parts
 
     def _orbit_rollout(self) -> list[np.ndarray]:
         """RK4 nodes (nx x N+1 per phase) of the orbit stride at the start values.
@@ -809,10 +943,12 @@ class MultiPhaseOcp:
             if self._nlp is None:  # one oracle: a second solver reuses its derivatives' analysis
                 self._nlp = ca.Function("nlp", [self.w, MX(0, 1)], [self.J, self.g],
                                         ["x", "p"], ["f", "g"])  # fmt: skip
-            self._solvers[key] = (
-                ca.nlpsol("tune", "ipopt", self._nlp, opts | {"iteration_callback": cb}),
-                cb,
-            )
+            extra = {"iteration_callback": cb}
+            if self.exogenous:
+                extra["jac_g"] = self.constraint_jacobian()
+                if opts["ipopt.hessian_approximation"] == "exact":
+                    extra["hess_lag"] = self.lagrangian_hessian()
+            self._solvers[key] = (ca.nlpsol("tune", "ipopt", self._nlp, opts | extra), cb)
         solver, cb = self._solvers[key]
         lbg, ubg = self.limit_bounds(limit_factors)
         cb.history, cb.user, cb.lbg, cb.ubg = history, callback, lbg, ubg
@@ -897,6 +1033,15 @@ class MultiPhaseOcp:
             rows = np.asarray(self._limit_rows[name], int)
             lbg[rows], ubg[rows] = -f * self.path_bounds[name], f * self.path_bounds[name]
         return lbg, ubg
+
+
+def _scatter(nrow: int, ncol: int, rows: np.ndarray, cols: np.ndarray, values: MX) -> MX:
+    """The nrow x ncol sparse MX whose entry (rows[i], cols[i]) is values[i], entries at the
+    same place summed."""
+    key, slot = np.unique(cols * nrow + rows, return_inverse=True)  # column-major order
+    sp = ca.Sparsity.triplet(nrow, ncol, (key % nrow).tolist(), (key // nrow).tolist())
+    A = ca.DM(ca.Sparsity.triplet(len(key), len(rows), slot.tolist(), list(range(len(rows)))), 1.0)
+    return MX(sp, ca.mtimes(A, values))
 
 
 def _has(solver, name: str) -> bool:

@@ -374,3 +374,41 @@ def test_the_cascade_over_a_time_horizon(tmp_path):
     assert np.max(np.abs(first_c - first_f) / np.maximum(1, np.abs(first_f))) < 1e-14
     last_c, last_f = np.asarray(nc[-1]), np.asarray(nf[-1])
     assert np.max(np.abs(last_c - last_f) / np.maximum(1, np.abs(last_f))) < 1e-5
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        [],
+        ["tune.stability.max_spectral_radius=0.6"],
+        ["tune.horizon.strides=2", "tune.periodic=true"],
+    ],
+    ids=["one stride", "orbit bound", "periodic"],
+)
+def test_the_cascades_derivatives_by_intervals_are_the_whole_nlps(short_locomotion, sets):
+    # IPOPT gets the cascade's Jacobian and Lagrangian Hessian assembled interval by interval;
+    # CasADi's differentiation of the whole NLP at once must give the same matrices
+    import casadi as ca
+
+    path = short_locomotion()
+    pf = load_problem(path, sets)
+    su = T._setup(pf, parse_tune(pf, str(path)))
+    ocp = su.ocp
+    assert ocp.exogenous
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ocp.g.numel())
+    L = lam_f * ocp.J + ca.dot(lam_g, ocp.g)
+    H_ref = ca.Function("H", [ocp.w, lam_f, lam_g], [ca.triu(ca.hessian(L, ocp.w)[0])])
+    J_ref = ca.Function("J", [ocp.w], [ocp.g, ca.jacobian(ocp.g, ocp.w)])
+    rng = np.random.default_rng(1)
+    w0 = ocp.guess(None, su.start)
+    w1 = w0 + 1e-2 * rng.standard_normal(w0.shape) * np.maximum(1, np.abs(w0))
+    w1[: len(su.start)] = rng.random(len(su.start))  # other gains, inside their bounds
+    for w in (w0, w1):
+        lg = rng.standard_normal(ocp.g.numel())
+        H, Hr = ocp.lagrangian_hessian()(w, [], 0.7, lg), H_ref(w, 0.7, lg)
+        assert H.sparsity() == Hr.sparsity()
+        assert float(ca.mmax(ca.fabs(H - Hr))) <= 1e-13 * float(ca.mmax(ca.fabs(Hr)))
+        (g, J), (gr, Jr) = ocp.constraint_jacobian()(w, []), J_ref(w)
+        assert J.sparsity() == Jr.sparsity()
+        assert float(ca.mmax(ca.fabs(J - Jr))) <= 1e-13 * float(ca.mmax(ca.fabs(Jr)))
+        assert np.array_equal(np.asarray(g), np.asarray(gr))
