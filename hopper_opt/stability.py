@@ -256,12 +256,20 @@ class ReturnMap:
     # -- exact Jacobian ------------------------------------------------------------------
 
     def _flow(self, mode: str) -> ca.Function:
-        """x(T) of mode ``mode`` from x(0) (CVODES, time scaled to [0, 1]); p = (P, T)."""
+        """x(T) of mode ``mode`` from x(0) (CVODES, time scaled to [0, 1]); p = (P, T).
+
+        Adams' method with functional iteration: at these tolerances the steps are set by
+        accuracy, far below the stance's stability limit, so BDF's Newton iterations (the
+        linear solves of the state and of every sensitivity direction) buy nothing; the
+        Jacobian of a locomotion stride takes 0.14 s against 0.69 s with BDF, the two
+        agreeing to 2e-11 relative."""
         if mode not in self._flows:
             sysm = self.system
             T = ca.SX.sym("T")
             dae = {"x": sysm.X, "p": ca.vertcat(sysm.P, T), "ode": T * sysm.rhs[mode]}
-            opts = {"abstol": self.abstol, "reltol": self.reltol, "max_num_steps": 200000}
+            opts = {"abstol": self.abstol, "reltol": self.reltol, "max_num_steps": 200000,
+                    "linear_multistep_method": "adams",
+                    "nonlinear_solver_iteration": "functional"}  # fmt: skip
             self._flows[mode] = ca.integrator(f"flow_{mode}", "cvodes", dae, 0.0, 1.0, opts)
         return self._flows[mode]
 
@@ -448,6 +456,12 @@ def initial_apex(rmap: ReturnMap) -> tuple[np.ndarray, int, float]:
     return rmap.coordinates(apexes[-1].x_post, loop.ctrl.loss_bias), len(apexes), apexes[-1].t
 
 
+# a scaled Newton matrix dP/ds - I this ill-conditioned is singular up to the rounding of its
+# sensitivities (a multiplier 1 to ~1e-12: e.g. a saturated wheel that leaves the attitude
+# free); a periodic orbit's is ~1e2-1e3 on the locomotion cases
+NEWTON_COND_MAX = 1e12
+
+
 def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
             fd_step: float = 1e-4, overrides: dict[str, float] | None = None,
             fd_check: bool = True) -> StabilityReport:  # fmt: skip
@@ -485,6 +499,8 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
                 break
             A = (J[np.ix_(free, free)] - np.eye(len(free))) * scale[None, free] / scale[free, None]
             try:
+                if not np.linalg.cond(A) < NEWTON_COND_MAX:  # singular to rounding
+                    raise np.linalg.LinAlgError
                 step = np.linalg.solve(A, -r) * scale[free]
             except np.linalg.LinAlgError:
                 raise SimulationError(

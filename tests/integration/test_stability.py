@@ -178,12 +178,33 @@ def test_cli_rejects_a_case_without_a_gait(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_an_orbit_search_whose_trial_strides_all_fail_says_so(tmp_path, capsys):
-    # a 2 N m motor cannot hold the body: every stride of Newton's first line search fails
-    # (before, an unbound variable raised a traceback)
+def test_a_saturated_wheel_has_no_isolated_orbit(tmp_path, capsys):
+    # a 2 N m motor saturates through the stride: the attitude is left free, the apex map has
+    # multipliers 1 beyond the cyclic states and its Newton matrix is singular (condition
+    # ~5e16; a periodic orbit's is ~3e2), whatever the rounding of the sensitivities
     code = main(["stability", PROBLEM, "--case", "drag_pid", "--set",
                  "controllers.wheel.tau_sat=2", "--out", str(tmp_path / "s")])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 3 and "Traceback" not in err
-    assert "the orbit search failed at Newton iteration" in err and "1/128" in err
+    assert "Newton matrix dP/ds - I is singular at iteration 0" in err
+    assert not (tmp_path / "s" / "stability.json").exists()
+
+
+def test_an_orbit_search_whose_trial_strides_all_fail_says_so(tmp_path, capsys, monkeypatch):
+    # every stride of Newton's first line search fails (before, an unbound variable raised a
+    # traceback): the strides after the start's are made to fail
+    stride, calls = S.ReturnMap.stride, []
+
+    def failing(self, s, keep_rows=False):
+        calls.append(1)
+        if len(calls) > 1:
+            raise S.SimulationError("the stride did not reach the next apex (made to fail)")
+        return stride(self, s, keep_rows)
+
+    monkeypatch.setattr(S.ReturnMap, "stride", failing)
+    code = main(["stability", PROBLEM, "--case", "drag_pid", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert code == 3 and "Traceback" not in err
+    assert "the orbit search failed at Newton iteration 0" in err and "1/128" in err
+    assert "made to fail" in err and len(calls) == 1 + 8
     assert not (tmp_path / "s" / "stability.json").exists()
