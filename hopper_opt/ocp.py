@@ -103,6 +103,8 @@ class OcpOptions:
 
     intervals: dict[str, int] = field(default_factory=lambda: {"flight": 12, "stance": 16})
     steps: int = 4  # RK4 steps per interval
+    # threads evaluating the cascade NLP's interval derivatives (IPOPT itself runs on one)
+    threads: int = 1
     duration_bounds: tuple[float, float] = (0.3, 3.0)  # relative to the guess
     # hard limits are held at the nodes and after every inner RK4 step, with this
     # relative back-off, so that they also hold in between (checked by the re-simulation)
@@ -647,33 +649,47 @@ class MultiPhaseOcp:
         return out
 
     def _by_intervals(self, kind: str, lam_g: MX | None = None):
-        """The nonzeros of every shooting interval's ``kind`` (:meth:`_interval_derivatives`)
-        with their rows in g (jac) or w (hess) and their columns in w: (values, rows, cols)."""
+        """The nonzeros of every shooting interval's ``kind`` (:meth:`_interval_derivatives`),
+        one mapped call per mode over all its intervals (``OcpOptions.threads`` threads),
+        with their rows in g (jac) or w (hess) and their columns in w:
+        (values, rows, cols, the first row in g of each constraint block)."""
         parts, nd, n_dec = self._g_parts, len(self.drv_idx), len(self.decision)
         ni = self.options.steps - 1
         starts = np.cumsum([0] + [gp.numel() for gp in parts])
         if not hasattr(self, "_interval_fns"):
             self._interval_fns = {m: self._interval_derivatives(m) for m in self.system.modes}
-        values, rows, cols = [], [], []
+        by_mode: dict[str, dict[str, list]] = {}
         for k, (ph, (w_off, shooting, inner)) in enumerate(zip(self.phases, self._interval_parts)):
             N, plan = self.options.intervals[ph.mode], self._exo_plan[k]
-            fn, r, c = self._interval_fns[ph.mode][kind]
+            a = by_mode.setdefault(ph.mode, {key: [] for key in "XSHZPGV"})
             # the rows of g of each interval's constraints c (interval j in column j)
-            g_rows = np.vstack([starts[shooting] + np.arange(N)[None, :] * nd
-                                + np.arange(nd)[:, None]]
-                               + [starts[i] + np.arange(N)[None, :] * ni + np.arange(ni)[:, None]
-                                  for i in inner])  # fmt: skip
-            Xk = ca.reshape(self.w[w_off : w_off + nd * (N + 1)], nd, N + 1)
-            args = [Xk[:, :N], ca.DM(plan["S"]), ca.repmat(self.w[:n_dec], 1, N), plan["T"] / N,
-                    ca.DM(plan["inner"]), ca.repmat(ca.DM(ph.params), 1, N)]  # fmt: skip
+            a["G"].append(np.vstack([starts[shooting] + np.arange(N)[None, :] * nd
+                                     + np.arange(nd)[:, None]]
+                                    + [starts[i] + np.arange(N)[None, :] * ni
+                                       + np.arange(ni)[:, None] for i in inner]))  # fmt: skip
+            a["X"].append(ca.reshape(self.w[w_off : w_off + nd * N], nd, N))
+            a["S"].append(plan["S"])
+            a["H"].append(np.full(N, plan["T"] / N))
+            a["Z"].append(plan["inner"])
+            a["P"].append(np.repeat(ph.params[:, None], N, axis=1))
+            # the variables of each interval in w: its start node, then the decision block
+            a["V"].append(np.vstack([w_off + np.arange(N)[None, :] * nd + np.arange(nd)[:, None],
+                                     np.repeat(np.arange(n_dec)[:, None], N, axis=1)]))  # fmt: skip
+        values, rows, cols = [], [], []
+        for mode, a in by_mode.items():
+            fn, r, c = self._interval_fns[mode][kind]
+            G, V = np.hstack(a["G"]), np.hstack(a["V"])
+            n = G.shape[1]
+            args = [ca.horzcat(*a["X"]), ca.DM(np.hstack(a["S"])), ca.repmat(self.w[:n_dec], 1, n),
+                    ca.DM(np.concatenate(a["H"])).T, ca.DM(np.hstack(a["Z"])),
+                    ca.DM(np.hstack(a["P"]))]  # fmt: skip
             if kind == "hess":
-                lam = lam_g[g_rows.ravel(order="F").tolist()]
-                args.append(ca.reshape(lam, g_rows.shape[0], N))
-            values.append(ca.vec(fn.map(N)(*args)))
-            for j in range(N):  # the nonzeros of interval j, at its variables in w
-                v = np.r_[w_off + j * nd + np.arange(nd), np.arange(n_dec)]
-                rows.append(g_rows[r, j] if kind == "jac" else v[r])
-                cols.append(v[c])
+                args.append(ca.reshape(lam_g[G.ravel(order="F").tolist()], G.shape[0], n))
+            threads = max(1, min(self.options.threads, n))
+            fmap = fn.map(n, "thread", threads) if threads > 1 else fn.map(n)
+            values.append(ca.vec(fmap(*args)))  # interval by interval, its nonzeros
+            rows.append(((G if kind == "jac" else V)[r, :]).ravel(order="F"))
+            cols.append(V[c, :].ravel(order="F"))
         return values, rows, cols, starts
 
     def _rest_parts(self) -> list[int]:

@@ -96,8 +96,11 @@ def simulate_problem(
     problem: Problem,
     overrides: dict[str, float] | None = None,
     progress: Callable[[float, int], None] | None = None,
+    metrics: bool = True,
 ) -> CaseResult:
-    """Simulate one case; ``overrides`` replace parameter values by name."""
+    """Simulate one case; ``overrides`` replace parameter values by name.  ``metrics``
+    False: the run alone (no metrics, no stride rows; e.g. a fine-grid check that reads
+    two columns of ~1e5 rows)."""
     laws = laws_of(problem)
     system = _system(problem.model, laws)
     values = parameter_values(problem)
@@ -117,11 +120,13 @@ def simulate_problem(
         handlers, on_start = gait.handlers(), gait.on_start
     run = sim.run(x0, problem.initial_phase, values, handlers=handlers, on_start=on_start,
                   progress=progress)  # fmt: skip
-    metrics = compute_metrics(problem, run)
+    if not metrics:
+        return CaseResult(problem=problem, run=run, metrics={}, strides=[])
+    measured = compute_metrics(problem, run)
     strides = gait.stride_rows(run) if gait is not None else []
     if gait is not None:
-        metrics.update(gait.stride_metrics(strides))
-    return CaseResult(problem=problem, run=run, metrics=metrics, strides=strides)
+        measured.update(gait.stride_metrics(strides))
+    return CaseResult(problem=problem, run=run, metrics=measured, strides=strides)
 
 
 def _slope(t: np.ndarray, y: np.ndarray) -> float:

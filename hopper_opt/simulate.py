@@ -152,6 +152,23 @@ class SimulationResult:
             self._outputs = {n: out[:, j] for j, n in enumerate(self.system.outputs)}
         return dict(self._outputs)
 
+    def output(self, name: str, rows: np.ndarray | None = None) -> np.ndarray:
+        """One derived output at ``rows`` (indices or a boolean mask; default: every row),
+        evaluated alone (the fine grids of a limit check hold ~1e5 rows), unless
+        :meth:`outputs` already were."""
+        idx = np.arange(len(self.t)) if rows is None else np.arange(len(self.t))[rows]
+        if self._outputs is not None:
+            return self._outputs[name][idx]
+        if name not in self.system.outputs:
+            raise KeyError(f"no output {name!r}; the outputs are {', '.join(self.system.outputs)}")
+        out = np.zeros(len(idx))
+        for k, mode in enumerate(self.system.modes):
+            at = np.flatnonzero(self.mode[idx] == k)
+            if at.size:
+                fm = _output_function(self.system, mode, name)
+                out[at] = _eval_rows(fm, self.X[idx[at]], self.P[idx[at]])[:, 0]
+        return out
+
     def evaluate_outputs(self) -> np.ndarray:
         """The outputs of every row (columns in the order of system.outputs), evaluated anew."""
         out = np.zeros((len(self.t), len(self.system.outputs)))
@@ -170,14 +187,18 @@ class SimulationResult:
 OUTPUT_CHUNK = 1024  # rows per evaluation of the mapped output function
 # mapped output functions by id(system.outputs); the dict itself is kept (and compared) so
 # that an id cannot be reused by another system's outputs while its entry exists
-_OUTPUT_FUNCTIONS: dict[tuple[int, str], tuple[dict, ca.Function]] = {}
+_OUTPUT_FUNCTIONS: dict[tuple[int, str, str | None], tuple[dict, ca.Function]] = {}
 
 
-def _output_function(system: HybridSystem, mode: str) -> ca.Function:
-    key = (id(system.outputs), mode)
+def _output_function(system: HybridSystem, mode: str, name: str | None = None) -> ca.Function:
+    """The outputs of ``mode`` (or the one named), mapped over OUTPUT_CHUNK rows."""
+    key = (id(system.outputs), mode, name)
     hit = _OUTPUT_FUNCTIONS.get(key)
     if hit is None or hit[0] is not system.outputs:
-        hit = (system.outputs, system.output_function(mode).map(OUTPUT_CHUNK))
+        f = (system.output_function(mode) if name is None else
+             ca.Function(f"output_{name}_{mode}", [system.X, system.P],
+                         [system.outputs[name][mode]]))  # fmt: skip
+        hit = (system.outputs, f.map(OUTPUT_CHUNK))
         _OUTPUT_FUNCTIONS[key] = hit
     return hit[1]
 

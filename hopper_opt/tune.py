@@ -633,11 +633,10 @@ def criterion_of_run(res: CaseResult, t0: float, t1: float) -> dict[str, float]:
     J = run.column("J")
     sel = (run.t >= t0 - 1e-12) & (run.t <= t1 + 1e-12)
     val = float((np.interp(t1, run.t, J) - np.interp(t0, run.t, J)) / (t1 - t0))
-    out = run.outputs()
     return {
         "criterion": val,
         "dbeta_peak": float(np.max(np.abs(run.column("dbeta")[sel]))),
-        "tau_rw_peak": float(np.max(np.abs(out["tau_rw"][sel]))),
+        "tau_rw_peak": float(np.max(np.abs(run.output("tau_rw", sel)))),
     }
 
 
@@ -737,16 +736,18 @@ class TuneOutcome:
     timing: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
-def _resimulate(prob: Problem, gains: dict[str, float], t1: float) -> CaseResult:
+def _resimulate(prob: Problem, gains: dict[str, float], t1: float,
+                metrics: bool = True) -> CaseResult:  # fmt: skip
     """The case re-simulated from its own initial state with the given gains, up
     to just past t1 (the same run as the empirical one, so the gait controller's
-    stride commands and its loss-estimate history are the same)."""
+    stride commands and its loss-estimate history are the same); ``metrics``: as
+    :func:`simulate_problem`'s."""
     dt = prob.simulation.dt
     horizon = min(prob.simulation.horizon, math.ceil(t1 / dt + 2) * dt)
     prob = dataclasses.replace(
         prob, simulation=dataclasses.replace(prob.simulation, horizon=horizon)
     )
-    return uninterrupted(simulate_problem(prob, overrides=gains))
+    return uninterrupted(simulate_problem(prob, overrides=gains, metrics=metrics))
 
 
 GRADIENT_STEP = 1e-4  # of a variable's bound range: the central-difference step of `gradient`
@@ -786,7 +787,7 @@ def limit_peaks(prob: Problem, spec: TuneSpec, gains: dict[str, float], t0: floa
     ``spec.limit_check_dt``; at 1e-5 s the sampled peaks are within ~1e-7 of the
     continuous ones on the locomotion case, while the 1 ms output grid misses ~1.5e-4)."""
     dt = spec.limit_check_dt if dt is None else dt
-    res = _resimulate(with_output_dt(prob, dt), gains | criterion_values(spec), t1)
+    res = _resimulate(with_output_dt(prob, dt), gains | criterion_values(spec), t1, metrics=False)
     if not res.ok:
         return {"ok": False, "dt": dt, "stop_reason": res.run.stop_reason}
     c = criterion_of_run(res, t0, t1)
@@ -1007,10 +1008,12 @@ class _Setup:
     lam: float
 
 
-def _setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None = None) -> _Setup:
+def _setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None = None,
+           threads: int = 1) -> _Setup:  # fmt: skip
     """Steps (1) and (2) of the module docstring, and the NLP of step (3).  ``orbit``: the
     stability bound's orbit if already made (a worker gets its parent's; its set-up then
-    has no analysis of the start gains, ``stab0`` None)."""
+    has no analysis of the start gains, ``stab0`` None).  ``threads``: of the NLP's
+    derivatives (OcpOptions.threads)."""
     prob = problem_file.cases[spec.case]
     start = {n: v[2] for n, v in spec.variables.items()}
     base = uninterrupted(simulate_problem(prob, overrides=start | criterion_values(spec)))
@@ -1035,7 +1038,7 @@ def _setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None =
     if spec.periodic and prob.controllers["wheel"]["law"] != "pid":
         periodic = ("alpha", "dalpha", "dbeta")
     steps, lam = rk4_steps(system, spec, base, phases)
-    opts = OcpOptions(intervals=spec.intervals, steps=steps,
+    opts = OcpOptions(intervals=spec.intervals, steps=steps, threads=threads,
                       cascade=spec.formulation == "cascade")  # fmt: skip
     gait = prob.controllers["hip"]["law"] == "gait" and prob.controllers["wheel"]["law"] != "none"
     # the start gains' return map: before the solve only when the OCP needs its orbit (the
@@ -1144,7 +1147,10 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1) 
     within the limits is the answer; ``note(text)`` is told each start.  ``jobs`` > 1
     solves the starts in that many processes at once (the same answer)."""
     began = time.perf_counter()
-    su = _setup(problem_file, spec)
+    from .workers import default_jobs
+
+    # the starts solved here: the NLP's derivatives on every CPU; in workers: one each
+    su = _setup(problem_file, spec, threads=default_jobs() if jobs <= 1 else 1)
     prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
     stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
     set_up = time.perf_counter()

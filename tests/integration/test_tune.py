@@ -412,3 +412,16 @@ def test_the_cascades_derivatives_by_intervals_are_the_whole_nlps(short_locomoti
         assert J.sparsity() == Jr.sparsity()
         assert float(ca.mmax(ca.fabs(J - Jr))) <= 1e-13 * float(ca.mmax(ca.fabs(Jr)))
         assert np.array_equal(np.asarray(g), np.asarray(gr))
+
+
+def test_threads_compute_the_same_derivatives(short_locomotion):
+    pf = load_problem(short_locomotion())
+    spec = parse_tune(pf, "p.yaml")
+    one, two = T._setup(pf, spec).ocp, T._setup(pf, spec, threads=2).ocp
+    assert (one.options.threads, two.options.threads) == (1, 2)
+    rng = np.random.default_rng(2)
+    w, lg = one.guess(None, None), rng.standard_normal(one.g.numel())
+    for a, b in ((one.lagrangian_hessian()(w, [], 1.0, lg), two.lagrangian_hessian()(w, [], 1.0, lg)),
+                 (one.constraint_jacobian()(w, [])[1], two.constraint_jacobian()(w, [])[1])):  # fmt: skip
+        assert a.sparsity() == b.sparsity()
+        assert np.array_equal(np.asarray(a.nonzeros()), np.asarray(b.nonzeros()))

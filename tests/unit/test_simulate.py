@@ -111,6 +111,21 @@ def test_outputs_are_evaluated_once_and_read_only():
     assert "energy" in run.outputs()
 
 
+def test_one_output_alone_is_that_column_of_all_outputs():
+    sys = monopod()
+    x0 = dropped_vertical(sys, dalpha=1.0, dbeta=20.0)
+    run = Simulator(sys, SimulationOptions(horizon=0.5)).run(x0, "flight", {})
+    assert len(set(run.mode.tolist())) == 2  # rows of both modes
+    sel = (run.t > 0.1) & (run.t < 0.4)
+    alone = {n: run.output(n, sel) for n in sys.outputs}  # evaluated before outputs() is
+    every = run.evaluate_outputs()
+    for j, name in enumerate(sys.outputs):
+        np.testing.assert_array_equal(alone[name], every[sel, j])
+    np.testing.assert_array_equal(run.output("tau_rw"), every[:, list(sys.outputs).index("tau_rw")])
+    with pytest.raises(KeyError, match="no output 'torque'"):
+        run.output("torque")
+
+
 @pytest.mark.parametrize(
     ("problem", "name", "k_drag"),
     [("standing", "reaction_wheel", 4e-4), ("constant_angle", "drag_wheel", None)],
