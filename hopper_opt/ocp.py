@@ -557,6 +557,7 @@ class MultiPhaseOcp:
             fr = ca.Function(f"fr_{m}", [xd, sig, pd], [ret])
             self.step_red[m] = rk4_interval_signals(fr, nd, sig.numel(), len(dec_idx), opt.steps)
             self.zstep[m] = rk4_stages(ca.Function(f"fz_{m}", [z, P], [f[exo]]), nz, P.numel())
+        self._zroll: dict[tuple[str, int], ca.Function] = {}
         self._exo_plan = [self._exo_rollout(ph) for ph in phases]
         inv = list(np.argsort(drv + exo))
 
@@ -756,23 +757,20 @@ class MultiPhaseOcp:
         N, steps = self.options.intervals[ph.mode], self.options.steps
         T = ph.fixed_duration if ph.fixed_duration is not None else ph.duration_guess
         dt = T / N / steps
-        z = np.asarray(ph.x_start, float)[self.exo_idx]
-        stages, nodes, inner = [], [z], []
-        for _ in range(N):
-            for i in range(steps):
-                Zs, ze = self.zstep[ph.mode](z, ph.params, dt)
-                stages.append(np.asarray(Zs))
-                z = np.asarray(ze).ravel()
-                if i < steps - 1:
-                    inner.append(z)
-            nodes.append(z)
-        Z = np.hstack(stages)
+        z0, nz, n = np.asarray(ph.x_start, float)[self.exo_idx], len(self.exo_idx), N * steps
+        if (ph.mode, n) not in self._zroll:  # the N*steps RK4 steps in one call
+            zs, P, h = SX.sym("z", nz), SX.sym("P", self.system.P.numel()), SX.sym("h")
+            stages, ze = self.zstep[ph.mode](zs, P, h)
+            step = ca.Function("zstep", [zs, P, h], [ze, ca.vec(stages)])
+            self._zroll[ph.mode, n] = step.mapaccum(n)
+        after, stages = self._zroll[ph.mode, n](z0, np.repeat(ph.params[:, None], n, axis=1), dt)
+        after, Z = np.asarray(after), np.reshape(np.asarray(stages), (nz, 4 * n), order="F")
+        last = np.arange(n) % steps == steps - 1  # the steps that end an interval
         S = np.asarray(self.sig_fn[ph.mode].map(Z.shape[1])(Z, ph.params))
-        nz = len(self.exo_idx)
         return {
             "T": float(T),
-            "nodes": np.array(nodes).T,
-            "inner": np.array(inner).T if inner else np.zeros((nz, 0)),
+            "nodes": np.hstack([z0[:, None], after[:, last]]),
+            "inner": after[:, ~last],
             "S": S,
         }
 
