@@ -573,7 +573,7 @@ class MultiPhaseOcp:
         total_T = 0.0
         x_prev_end = None
         # per phase: (its first entry in w, the positions in g of its shooting rows and of
-        # its inner steps' limit rows), for the Lagrangian's Hessian by intervals
+        # its inner steps' limit rows), for the derivatives by intervals
         self._interval_parts = []
         w_off = len(names)
         for k, ph in enumerate(phases):

@@ -53,4 +53,4 @@ tune:
     tau_max: 150 N m         # reconstructed: the hip's first kick asks ~141 N m of the wheel
   horizon: {time: 2 s}
   discretisation: {stance: 100, steps: 20}
-  ipopt: {max_iter: 300, tol: 1.0e-8, hessian_approximation: limited-memory}   # 2.0x faster here (IPOPT 31.2 s against 62.4 s)
+  ipopt: {max_iter: 300, tol: 1.0e-8, hessian_approximation: limited-memory}   # as fast as the exact Hessian here (IPOPT 14.5 s in 25 iterations against 14.9 s in 29)
