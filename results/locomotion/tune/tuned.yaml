@@ -6,8 +6,8 @@ problem: locomotion
 controllers:
   wheel:
     law: pid
-    k_p: 91.71271915864338
-    k_d: 35.66970957842498
-    k_i: 1715.917642243209
+    k_p: 91.7127191586122
+    k_d: 35.669709578425525
+    k_i: 1715.9176422430867
 parameters:
   K_drag: 0.001
