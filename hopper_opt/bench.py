@@ -771,7 +771,8 @@ def run_hopper_tune(pf, spec, log: Path) -> dict[str, Any]:
     def progress(it, f, inf, p):
         stamps.append(time.perf_counter() - t_start)
 
-    out = tune(pf, spec, progress=progress)
+    # on one thread, as the black boxes search (tune's default: every CPU for its derivatives)
+    out = tune(pf, spec, progress=progress, threads=1)
     total = time.perf_counter() - t_start
     sol = out.solution
     hist = sol.history
@@ -875,7 +876,7 @@ class _BlackBox:
     def evaluate_full(self, u, prob=None) -> tuple[float, float, bool, dict]:
         from .tune import _resimulate, criterion_of_run
 
-        res = _resimulate(prob or self.prob, self.gains(u) | self.crit, self.t1)
+        res = _resimulate(prob or self.prob, self.gains(u) | self.crit, self.t1, metrics=False)
         if not res.ok:
             return FAILED, math.nan, False, {}
         c = criterion_of_run(res, self.t0, self.t1)
@@ -1449,7 +1450,9 @@ def report_md(data: dict[str, Any]) -> str:
         + f"; limits |dbeta| <= {lim['omega_max']:g} rad/s, |tau_rw| <= {lim['tau_max']:g} N m.  "
         f"Criterion at the start values: {tun['criterion_start']:.5g}.",
         "",
-        f"hopper-opt: {tun['hopper_status']} in {tun['hopper_iterations']} iterations; IPOPT "
+        "hopper-opt, on one thread (as the black boxes, one evaluation at a time; `tune` "
+        "itself evaluates its NLP's derivatives on every CPU): "
+        f"{tun['hopper_status']} in {tun['hopper_iterations']} iterations; IPOPT "
         f"{tun['hopper_ipopt_s']:.2f} s, total {tun['hopper_s']:.2f} s (set-up before IPOPT "
         f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; the "
         f"answer known at {_fmt(tun.get('hopper_answer_s'), '.2f')} s, at the end of the solves and their "

@@ -86,11 +86,12 @@ class OrbitBound:
     intervals: dict[str, int] | None = None
 
 
-# IPOPT's options unless the caller gives others.  The exact Hessian keeps the iteration
-# count flat in the horizon and converges where L-BFGS does not: "limited-memory" is 1.4-2.9x
-# faster on the cascade NLP (2.0x on the constant-angle tuning) but did not converge in 300
-# iterations on the one-stride locomotion problem (the full NLP: its iterations grew with
-# the horizon, 48 -> 284 from 1 to 16 strides): a problem file's choice.
+# IPOPT's options unless the caller gives others.  The exact Hessian converges where L-BFGS
+# does not: "limited-memory" did not converge in 300 iterations on the one-stride locomotion
+# problem (the full NLP: its iterations grew with the horizon, 48 -> 284 from 1 to 16
+# strides).  With the cascade NLP's derivatives by intervals the exact Hessian is as fast or
+# faster (standing 5.0 s against 6.3 s, constant angle 14.9 s against 14.5 s): a problem
+# file's choice.
 IPOPT_DEFAULTS = {"tol": 1e-8, "max_iter": 300, "mu_strategy": "adaptive",
                   "hessian_approximation": "exact"}  # fmt: skip
 

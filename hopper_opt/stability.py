@@ -262,7 +262,7 @@ class ReturnMap:
         accuracy, far below the stance's stability limit, so BDF's Newton iterations (the
         linear solves of the state and of every sensitivity direction) buy nothing; the
         Jacobian of a locomotion stride takes 0.14 s against 0.69 s with BDF, the two
-        agreeing to 2e-11 relative."""
+        agreeing to 7e-12 to 1.2e-10 relative (rw_pd, drag_pid)."""
         if mode not in self._flows:
             sysm = self.system
             T = ca.SX.sym("T")

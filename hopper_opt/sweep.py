@@ -419,7 +419,7 @@ def _tune_point(pf: ProblemFile, task: PointTask) -> dict[str, Any]:
                              else prob.controllers["wheel"][n])  # fmt: skip
     t0 = time.perf_counter()
     try:
-        out = tune(pf, spec)
+        out = tune(pf, spec, threads=1)  # the points themselves run on the CPUs
     except HopperOptError as e:
         row.update({"ok": False, "stop_reason": f"tuning failed: {e}", "tune_status": "failed",
                     "tune_ok": False, "tune_message": str(e),

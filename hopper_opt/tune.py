@@ -1139,18 +1139,23 @@ def _start_outcome(run: tuple) -> str:
     return f"{sol.status}, {sol.iterations} iterations in {sol.wall_time_s:.1f} s{value}"
 
 
-def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1) -> TuneOutcome:
+def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1,
+         threads: int | None = None) -> TuneOutcome:  # fmt: skip
     """Run the whole tuning (see the module docstring).
 
     With ``spec.starts`` > 1 the NLP is solved from each of start_points (each with its
     limit re-solves) and the best re-simulated criterion among the solves that converged
     within the limits is the answer; ``note(text)`` is told each start.  ``jobs`` > 1
-    solves the starts in that many processes at once (the same answer)."""
+    solves the starts in that many processes at once (the same answer).  ``threads``:
+    of the NLP's derivatives when the starts are solved in this process (default: one
+    per CPU; a worker solving starts always has one)."""
     began = time.perf_counter()
-    from .workers import default_jobs
+    if threads is None:
+        from .workers import default_jobs
 
-    # the starts solved here: the NLP's derivatives on every CPU; in workers: one each
-    su = _setup(problem_file, spec, threads=default_jobs() if jobs <= 1 else 1)
+        threads = default_jobs()
+    in_process = min(jobs, spec.starts) <= 1  # as _solve_starts decides
+    su = _setup(problem_file, spec, threads=threads if in_process else 1)
     prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
     stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
     set_up = time.perf_counter()

@@ -425,3 +425,23 @@ def test_threads_compute_the_same_derivatives(short_locomotion):
                  (one.constraint_jacobian()(w, [])[1], two.constraint_jacobian()(w, [])[1])):  # fmt: skip
         assert a.sparsity() == b.sparsity()
         assert np.array_equal(np.asarray(a.nonzeros()), np.asarray(b.nonzeros()))
+
+
+def test_the_nlps_threads_follow_where_the_starts_are_solved(short_locomotion, monkeypatch):
+    # every CPU for the derivatives when this process solves the starts; one when workers
+    # do (each has its own NLP), or when the caller says so (a sweep's points)
+    from hopper_opt.workers import default_jobs
+
+    pf = load_problem(short_locomotion())
+    spec = parse_tune(pf, "p.yaml")
+    seen = []
+
+    def spy(problem_file, spec, orbit=None, threads=1):
+        seen.append(threads)
+        raise RuntimeError("set-up reached")
+
+    monkeypatch.setattr(T, "_setup", spy)
+    for starts, jobs, threads in ((1, 2, None), (2, 1, None), (2, 2, None), (1, 1, 1)):
+        with pytest.raises(RuntimeError, match="set-up reached"):
+            T.tune(pf, dataclasses.replace(spec, starts=starts), jobs=jobs, threads=threads)
+    assert seen == [default_jobs(), default_jobs(), 1, 1]
