@@ -76,11 +76,12 @@ class HybridSystem:
             x[self.index(k)] = v
         return x
 
-    def output_function(self, mode: str) -> ca.Function:
-        """(X, P) -> the outputs of ``mode`` stacked in the order of ``outputs`` (SI units)."""
-        names = list(self.outputs)
+    def output_function(self, mode: str, name: str | None = None) -> ca.Function:
+        """(X, P) -> the outputs of ``mode`` stacked in the order of ``outputs``, or the one
+        named (SI units)."""
+        names = list(self.outputs) if name is None else [name]
         return ca.Function(
-            f"outputs_{mode}",
+            f"outputs_{mode}" if name is None else f"output_{name}_{mode}",
             [self.X, self.P],
             [ca.vertcat(*[self.outputs[n][mode] for n in names])],
         )

@@ -156,11 +156,11 @@ class SimulationResult:
         """One derived output at ``rows`` (indices or a boolean mask; default: every row),
         evaluated alone (the fine grids of a limit check hold ~1e5 rows), unless
         :meth:`outputs` already were."""
+        if name not in self.system.outputs:
+            raise KeyError(f"no output {name!r}; the outputs are {', '.join(self.system.outputs)}")
         idx = np.arange(len(self.t)) if rows is None else np.arange(len(self.t))[rows]
         if self._outputs is not None:
             return self._outputs[name][idx]
-        if name not in self.system.outputs:
-            raise KeyError(f"no output {name!r}; the outputs are {', '.join(self.system.outputs)}")
         out = np.zeros(len(idx))
         for k, mode in enumerate(self.system.modes):
             at = np.flatnonzero(self.mode[idx] == k)
@@ -195,10 +195,7 @@ def _output_function(system: HybridSystem, mode: str, name: str | None = None) -
     key = (id(system.outputs), mode, name)
     hit = _OUTPUT_FUNCTIONS.get(key)
     if hit is None or hit[0] is not system.outputs:
-        f = (system.output_function(mode) if name is None else
-             ca.Function(f"output_{name}_{mode}", [system.X, system.P],
-                         [system.outputs[name][mode]]))  # fmt: skip
-        hit = (system.outputs, f.map(OUTPUT_CHUNK))
+        hit = (system.outputs, system.output_function(mode, name).map(OUTPUT_CHUNK))
         _OUTPUT_FUNCTIONS[key] = hit
     return hit[1]
 

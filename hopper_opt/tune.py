@@ -1085,6 +1085,11 @@ def _worker_start(k: int, p0: dict[str, float]) -> tuple:
     return _solve_start(_WORKER["setup"], k, p0)
 
 
+def _start_workers(spec: TuneSpec, jobs: int) -> int:
+    """The worker processes that solve the starts (1 or less: this process solves them)."""
+    return min(jobs, spec.starts)
+
+
 def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[tuple]:
     """Every start's _solve_start, in order: here, or with jobs > 1 (and more than one
     start) over that many worker processes, each of which builds the same set-up once
@@ -1098,7 +1103,7 @@ def _solve_starts(problem_file, su: _Setup, progress, note, jobs: int) -> list[t
             note(f"start {k + 1}/{spec.starts}: " + ", ".join(f"{_key(n)} = {v:.4g}"
                                                              for n, v in p0.items()))  # fmt: skip
 
-    workers = min(jobs, len(points))
+    workers = _start_workers(spec, jobs)
     if workers <= 1:
         runs = []
         for k, p0 in enumerate(points):
@@ -1154,8 +1159,7 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1,
         from .workers import default_jobs
 
         threads = default_jobs()
-    in_process = min(jobs, spec.starts) <= 1  # as _solve_starts decides
-    su = _setup(problem_file, spec, threads=threads if in_process else 1)
+    su = _setup(problem_file, spec, threads=threads if _start_workers(spec, jobs) <= 1 else 1)
     prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
     stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
     set_up = time.perf_counter()
