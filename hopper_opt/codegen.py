@@ -28,11 +28,16 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+import warnings
+
 import casadi as ca
 
 from .errors import SimulationError
 
 FLAGS = ("-O2", "-fPIC", "-shared")
+# for large straight-line derivative code (the tuner's interval derivatives, 11k-24k
+# instructions): -O2 takes 2-4x as long to compile for the same speed within 10-25 %
+FLAGS_LARGE = ("-O1", "-fPIC", "-shared")
 
 
 class CompileError(SimulationError):
@@ -72,11 +77,11 @@ def compiled(f: ca.Function) -> ca.Function:
     return compiled_all([f])[0]
 
 
-def compiled_all(fs: Sequence[ca.Function]) -> list[ca.Function]:
-    """Each function of fs compiled to C and loaded from the cache, as :func:`compiled`;
-    the libraries not in the cache yet are compiled at the same time (one compiler
-    process per library, at most one per core).  CompileError if one cannot be: the
-    libraries that could are kept, nothing half-written is."""
+def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> list[ca.Function]:
+    """Each function of fs compiled to C (compiler options ``flags``) and loaded from the
+    cache, as :func:`compiled`; the libraries not in the cache yet are compiled at the
+    same time (one compiler process per library, at most one per core).  CompileError if
+    one cannot be: the libraries that could are kept, nothing half-written is."""
     cc = c_compiler()
     if cc is None:
         raise CompileError("no C compiler found (set CC, or install cc/gcc/clang)")
@@ -88,7 +93,7 @@ def compiled_all(fs: Sequence[ca.Function]) -> list[ca.Function]:
     for f in fs:
         code = c_code(f)
         key = hashlib.sha256(
-            "\0".join([code, " ".join(cc), " ".join(FLAGS), ca.__version__]).encode()
+            "\0".join([code, " ".join(cc), " ".join(flags), ca.__version__]).encode()
         ).hexdigest()[:24]
         lib = folder / f"{f.name()}_{key}.so"
         libs.append((f.name(), lib))
@@ -99,13 +104,14 @@ def compiled_all(fs: Sequence[ca.Function]) -> list[ca.Function]:
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
                 _build_all(cc, [(name, code, lib) for lib, (name, code) in missing.items()],
-                           Path(tmp))  # fmt: skip
+                           Path(tmp), tuple(flags))  # fmt: skip
         except OSError as err:  # a cache directory that cannot be written (permissions, space)
             raise CompileError(f"cannot write the compiled library to {folder}: {err}") from None
     return [ca.external(name, str(lib)) for name, lib in libs]
 
 
-def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path) -> None:
+def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path,
+               flags: tuple[str, ...] = FLAGS) -> None:
     """Compile each (name, code, lib) in its own folder under ``tmp``, at most one compiler
     per core at a time, and rename each library that compiled to its ``lib``."""
     width = max(1, os.cpu_count() or 1)
@@ -131,7 +137,7 @@ def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path) -> 
             src, out = folder / f"{name}.c", folder / "lib.so"
             src.write_text(code)
             try:
-                proc = subprocess.Popen([*cc, *FLAGS, str(src), "-o", str(out), "-lm"],
+                proc = subprocess.Popen([*cc, *flags, str(src), "-o", str(out), "-lm"],
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
             except OSError as err:
                 raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
@@ -145,3 +151,21 @@ def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path) -> 
             proc.wait()
     if failures:
         raise CompileError(failures[0])
+
+
+_WARNED: set[str] = set()
+
+
+def compiled_or_interpreted(fs: Sequence[ca.Function], setting: str, what: str,
+                            flags: Sequence[str] = FLAGS) -> list[ca.Function]:  # fmt: skip
+    """fs compiled to C (:func:`compiled_all`), or fs themselves where they cannot be, with
+    a RuntimeWarning once per reason naming the problem-file ``setting`` that turns the
+    compilation off and ``what`` then runs interpreted."""
+    try:
+        return compiled_all(fs, flags)
+    except CompileError as err:
+        if str(err) not in _WARNED:
+            _WARNED.add(str(err))
+            warnings.warn(f"{setting}: {err}; {what} run interpreted (slower; {setting}: false "
+                          "says so without this warning)", RuntimeWarning, stacklevel=3)  # fmt: skip
+        return list(fs)

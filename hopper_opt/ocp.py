@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .codegen import FLAGS_LARGE, compiled_or_interpreted
 from .closed_loop import HybridSystem
 from .simulate import SigintFlag
 
@@ -114,6 +115,9 @@ class OcpOptions:
     # carry only the states the decision parameters reach when the events do not depend on
     # them (exogenous_states); False: every state, with free phase durations
     cascade: bool = True
+    # the cascade NLP's interval derivatives compiled to C (codegen, cached; interpreted with
+    # a warning where no compiler is): the same numbers, 3-4.5x sooner
+    compile: bool = True
 
 
 @dataclass
@@ -142,6 +146,8 @@ class OcpSolution:
     limit_factors: dict[str, float] = field(default_factory=dict)  # |limit| <= f * bound held
     # the states the NLP held as known numbers (MultiPhaseOcp.exogenous; () : none)
     exogenous: tuple[str, ...] = ()
+    # how IPOPT's derivatives were evaluated (MultiPhaseOcp.derivatives)
+    derivatives: str = ""
     w: np.ndarray | None = None  # the primal and dual optimum (for a warm start)
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
@@ -650,6 +656,34 @@ class MultiPhaseOcp:
             out[kind] = (fn, np.array(r, int), np.array(cc, int))
         return out
 
+    def interval_functions(self, kind: str) -> dict[str, tuple]:
+        """Each mode's ``kind`` ("jac" or "hess") of one shooting interval
+        (:meth:`_interval_derivatives`), made once and, with ``OcpOptions.compile``,
+        compiled to C (codegen.FLAGS_LARGE; every mode's library at the same time, kept in
+        the cache; interpreted with a warning where they cannot be)."""
+        if not hasattr(self, "_interval_fns"):
+            self._interval_sym = {m: self._interval_derivatives(m) for m in self.system.modes}
+            self._interval_fns: dict[str, dict[str, tuple]] = {}
+        if kind not in self._interval_fns:
+            made = {m: d[kind] for m, d in self._interval_sym.items()}
+            fns = [f for f, _, _ in made.values()]
+            if self.options.compile:
+                fns = compiled_or_interpreted(fns, "tune.compile", "the interval derivatives",
+                                              FLAGS_LARGE)  # fmt: skip
+            self._interval_fns[kind] = {m: (f, r, c) for (m, (_, r, c)), f in
+                                        zip(made.items(), fns)}  # fmt: skip
+        return self._interval_fns[kind]
+
+    def derivatives(self) -> str:
+        """How IPOPT's derivatives are evaluated: "interval, compiled" or "interval,
+        interpreted" (the cascade's, :meth:`interval_functions`, as far as they are made),
+        else "casadi" (CasADi's differentiation of the whole NLP)."""
+        made = getattr(self, "_interval_fns", {})
+        if not self.exogenous or not made:
+            return "casadi"
+        native = all(f.class_name() == "External" for d in made.values() for f, _, _ in d.values())
+        return "interval, compiled" if native else "interval, interpreted"
+
     def _by_intervals(self, kind: str, lam_g: MX | None = None):
         """The nonzeros of every shooting interval's ``kind`` (:meth:`_interval_derivatives`),
         one mapped call per mode over all its intervals (``OcpOptions.threads`` threads),
@@ -658,8 +692,6 @@ class MultiPhaseOcp:
         parts, nd, n_dec = self._g_parts, len(self.drv_idx), len(self.decision)
         ni = self.options.steps - 1
         starts = np.cumsum([0] + [gp.numel() for gp in parts])
-        if not hasattr(self, "_interval_fns"):
-            self._interval_fns = {m: self._interval_derivatives(m) for m in self.system.modes}
         by_mode: dict[str, dict[str, list]] = {}
         for k, (ph, (w_off, shooting, inner)) in enumerate(zip(self.phases, self._interval_parts)):
             N, plan = self.options.intervals[ph.mode], self._exo_plan[k]
@@ -679,7 +711,7 @@ class MultiPhaseOcp:
                                      np.repeat(np.arange(n_dec)[:, None], N, axis=1)]))  # fmt: skip
         values, rows, cols = [], [], []
         for mode, a in by_mode.items():
-            fn, r, c = self._interval_fns[mode][kind]
+            fn, r, c = self.interval_functions(kind)[mode]
             G, V = np.hstack(a["G"]), np.hstack(a["V"])
             n = G.shape[1]
             args = [ca.horzcat(*a["X"]), ca.DM(np.hstack(a["S"])), ca.repmat(self.w[:n_dec], 1, n),
@@ -1028,6 +1060,7 @@ class MultiPhaseOcp:
                 for k in self.path_bounds
             },  # fmt: skip
             exogenous=self.exogenous,
+            derivatives=self.derivatives(),
             w=wopt,
             lam_x=np.asarray(res["lam_x"]).ravel(),
             lam_g=np.asarray(res["lam_g"]).ravel(),

@@ -177,6 +177,7 @@ def _rows(prob, spec) -> list[tuple[str, Any, str]]:
             rows.append(("tune.horizon.time", spec.time, "s"))
         rows.append(("tune.periodic", spec.periodic, "-"))
         rows.append(("tune.formulation", spec.formulation, "-"))
+        rows.append(("tune.compile", spec.compile, "-"))
         rows.append(("tune.starts", spec.starts, "-"))
         rows.append(("tune.stability.max_spectral_radius", spec.max_spectral_radius, "-"))
         rows.append(("tune.stability.power", spec.stability_power, "-"))

@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from .closed_loop import HybridSystem
-from .codegen import CompileError, compiled_all
+from .codegen import compiled_or_interpreted
 from .errors import SimulationError
 
 SX = ca.SX
@@ -475,7 +475,8 @@ class Simulator:
             built.append((k, native, [sys.guards[i] for i in ids], dyn, held))
         natives = [b[1] for b in built]
         # every mode's library compiled at the same time (one compiler per core)
-        Fs = _compiled(natives) if opt.compile else natives
+        Fs = (compiled_or_interpreted(natives, "simulation.compile", "the integrators")
+              if opt.compile else natives)  # fmt: skip
         for (k, native, guards, dyn, held), F in zip(built, Fs):
             self.F[k] = F
             mi = self._modes[k] = _ModeIntegrator(F, X, P, guards, dyn, held, opt.window, native)
@@ -692,23 +693,6 @@ def _without_event_notice():
         rest = [ln for ln in buf.getvalue().splitlines(keepends=True) if EVENT_NOTICE not in ln]
         if rest:
             sys.stderr.write("".join(rest))
-
-
-_COMPILE_WARNED: set[str] = set()
-
-
-def _compiled(Fs: list[ca.Function]) -> list[ca.Function]:
-    """Fs compiled to C (codegen.compiled_all), or Fs themselves, with a warning once per
-    reason, where they cannot be compiled."""
-    try:
-        return compiled_all(Fs)
-    except CompileError as err:
-        if str(err) not in _COMPILE_WARNED:
-            _COMPILE_WARNED.add(str(err))
-            warnings.warn(f"simulation.compile: {err}; the integrators run interpreted "
-                          "(slower; simulation.compile: false says so without this warning)",
-                          RuntimeWarning, stacklevel=3)  # fmt: skip
-        return list(Fs)
 
 
 def grid_steps(horizon: float, dt: float) -> int:

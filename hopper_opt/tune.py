@@ -117,6 +117,7 @@ class TuneSpec:
     limit_refinements: int = 3  # re-solves that fit the limit back-off to the measured peaks
     starts: int = 1  # IPOPT runs: from the start values, then from Halton points of the box
     formulation: str = "cascade"  # FORMULATIONS: which states the NLP carries
+    compile: bool = True  # the cascade NLP's interval derivatives compiled to C (OcpOptions)
 
 
 def _given(raw: dict, key: str) -> Any:
@@ -156,6 +157,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         "stability",
         "starts",
         "formulation",
+        "compile",
     )
     bad = [k for k in raw if k not in allowed]
     if bad:
@@ -328,6 +330,11 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         raise _err(src, "tune.formulation", f"expected one of {', '.join(FORMULATIONS)}, not "
                    f"{given} (cascade: the NLP carries only the states the tuned values "
                    "reach, when the events do not depend on them; full: every state)")  # fmt: skip
+    compile_ = raw.get("compile", True)
+    if not isinstance(compile_, bool):
+        raise _err(src, "tune.compile", f"expected true or false, not {compile_!r} (true: the "
+                   "NLP's interval derivatives compiled to C, as simulation.compile does for "
+                   "the integrators)")  # fmt: skip
     return TuneSpec(
         case=case, variables=variables, w_alpha=cv["w_alpha"], w_omega=cv["w_omega"],
         w_tau=cv["w_tau"], w_drag=cv["w_drag"], omega_max=cv["omega_max"], tau_max=cv["tau_max"],
@@ -336,6 +343,7 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         ipopt=dict(ipopt), state_tol=state_tol, duration_tol=duration_tol,
         max_spectral_radius=max_rho, stability_power=power, limit_check_dt=check_dt,
         limit_refinements=refinements, starts=starts, formulation=formulation,
+        compile=compile_,
     )  # fmt: skip
 
 
@@ -1039,7 +1047,7 @@ def _setup(problem_file: ProblemFile, spec: TuneSpec, orbit: OrbitBound | None =
         periodic = ("alpha", "dalpha", "dbeta")
     steps, lam = rk4_steps(system, spec, base, phases)
     opts = OcpOptions(intervals=spec.intervals, steps=steps, threads=threads,
-                      cascade=spec.formulation == "cascade")  # fmt: skip
+                      cascade=spec.formulation == "cascade", compile=spec.compile)  # fmt: skip
     gait = prob.controllers["hip"]["law"] == "gait" and prob.controllers["wheel"]["law"] != "none"
     # the start gains' return map: before the solve only when the OCP needs its orbit (the
     # bound), else after it, with the tuned gains' (a report, not an input of the solve)
@@ -1162,6 +1170,11 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1,
     su = _setup(problem_file, spec, threads=threads if _start_workers(spec, jobs) <= 1 else 1)
     prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
     stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
+    if _start_workers(spec, jobs) > 1 and ocp.exogenous and spec.compile:
+        # the workers' derivatives compiled here, once, for all of them to load
+        ocp.interval_functions("jac")
+        if spec.ipopt.get("hessian_approximation", "exact") == "exact":
+            ocp.interval_functions("hess")
     set_up = time.perf_counter()
     runs = _solve_starts(problem_file, su, progress, note, jobs)
     solved = time.perf_counter()
@@ -1929,6 +1942,9 @@ def tune_report(out: TuneOutcome, log_path: Path | None = None) -> dict[str, Any
             # the tuned values reach the events (tune.formulation_requested)
             "formulation": "cascade" if sol.exogenous else "full",
             "formulation_requested": spec.formulation,
+            # the cascade's interval derivatives compiled to C or interpreted (tune.compile),
+            # or CasADi's of the whole NLP (full)
+            "derivatives": sol.derivatives,
             # the states held as the run's numbers (cascade); empty: every state was a variable
             "exogenous_states": list(sol.exogenous),
             "variables": sol.n_variables,

@@ -427,6 +427,50 @@ def test_threads_compute_the_same_derivatives(short_locomotion):
         assert np.array_equal(np.asarray(a.nonzeros()), np.asarray(b.nonzeros()))
 
 
+def test_compiled_derivatives_are_the_interpreted_ones(short_locomotion):
+    # the interval derivatives compiled to C (tune.compile, the default) compute what CasADi's
+    # virtual machine does, the same operations in the same order: bit for bit
+    pf = load_problem(short_locomotion())
+    spec = parse_tune(pf, "p.yaml")
+    assert spec.compile
+    native = T._setup(pf, spec).ocp
+    vm = T._setup(pf, dataclasses.replace(spec, compile=False)).ocp
+    assert native.derivatives() == vm.derivatives() == "casadi"  # none made yet
+    rng = np.random.default_rng(3)
+    w, lg = native.guess(None, None), rng.standard_normal(native.g.numel())
+    for a, b in ((native.lagrangian_hessian()(w, [], 1.0, lg), vm.lagrangian_hessian()(w, [], 1.0, lg)),
+                 (native.constraint_jacobian()(w, [])[1], vm.constraint_jacobian()(w, [])[1])):  # fmt: skip
+        assert a.sparsity() == b.sparsity()
+        assert np.array_equal(np.asarray(a.nonzeros()), np.asarray(b.nonzeros()))
+    assert native.derivatives() == "interval, compiled"
+    assert vm.derivatives() == "interval, interpreted"
+    assert all(f.class_name() == "External" for d in native._interval_fns.values()
+               for f, _, _ in d.values())  # fmt: skip
+
+
+def test_without_a_compiler_the_derivatives_run_interpreted(short_locomotion, tmp_path, monkeypatch):
+    from hopper_opt import codegen
+
+    pf = load_problem(short_locomotion())
+    ocp = T._setup(pf, parse_tune(pf, "p.yaml")).ocp  # its integrators compiled before
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(cache))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(codegen, "_WARNED", set())
+    with pytest.warns(RuntimeWarning, match="tune.compile: .*interval derivatives run interpreted"):
+        ocp.constraint_jacobian()
+    assert ocp.derivatives() == "interval, interpreted"
+    assert not cache.exists() or not any(cache.iterdir())
+
+
+@pytest.mark.parametrize("value", ["compiled", "1", "[true]"])
+def test_tune_compile_is_true_or_false(value):
+    path = ROOT / "problems/locomotion.yaml"
+    with pytest.raises(ProblemFileError, match="tune.compile: expected true or false"):
+        parse_tune(load_problem(path, [f"tune.compile={value}"]), str(path))
+    assert not parse_tune(load_problem(path, ["tune.compile=false"]), str(path)).compile
+
+
 def test_the_nlps_threads_follow_where_the_starts_are_solved(short_locomotion, monkeypatch):
     # every CPU for the derivatives when this process solves the starts; one when workers
     # do (each has its own NLP), or when the caller says so (a sweep's points)

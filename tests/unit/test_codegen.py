@@ -155,7 +155,7 @@ def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkey
 def test_no_compiler_falls_back_to_the_interpreted_integrators(tmp_path, monkeypatch):
     monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
-    monkeypatch.setattr(simulate, "_COMPILE_WARNED", set())
+    monkeypatch.setattr(codegen, "_WARNED", set())
     prob = _case("locomotion.yaml", "drag_pid", horizon=0.5, compile=True, window=37)
     with pytest.warns(RuntimeWarning, match="integrators run interpreted"):
         sim = simulate.Simulator(_system(prob.model, laws_of(prob)), prob.simulation)
