@@ -25,10 +25,9 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
-
-import warnings
 
 import casadi as ca
 
@@ -110,8 +109,9 @@ def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> lis
     return [ca.external(name, str(lib)) for name, lib in libs]
 
 
-def _build_all(cc: list[str], items: list[tuple[str, str, Path]], tmp: Path,
-               flags: tuple[str, ...] = FLAGS) -> None:
+def _build_all(
+    cc: list[str], items: list[tuple[str, str, Path]], tmp: Path, flags: tuple[str, ...] = FLAGS
+) -> None:
     """Compile each (name, code, lib) in its own folder under ``tmp``, at most one compiler
     per core at a time, and rename each library that compiled to its ``lib``."""
     width = max(1, os.cpu_count() or 1)

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .codegen import FLAGS_LARGE, compiled_or_interpreted
 from .closed_loop import HybridSystem
+from .codegen import FLAGS_LARGE, compiled_or_interpreted
 from .simulate import SigintFlag
 
 SX, MX = ca.SX, ca.MX

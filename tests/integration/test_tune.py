@@ -448,7 +448,9 @@ def test_compiled_derivatives_are_the_interpreted_ones(short_locomotion):
                for f, _, _ in d.values())  # fmt: skip
 
 
-def test_without_a_compiler_the_derivatives_run_interpreted(short_locomotion, tmp_path, monkeypatch):
+def test_without_a_compiler_the_derivatives_run_interpreted(
+    short_locomotion, tmp_path, monkeypatch
+):
     from hopper_opt import codegen
 
     pf = load_problem(short_locomotion())
