@@ -976,7 +976,12 @@ def bench_tuning(
     from .tune import _start_state, criterion_of_run, criterion_values, phase_plan
 
     pf, spec = _tune_setup(cfg, tmp)
-    say(f"tuning: hopper-opt tune ({spec.strides} strides)")
+    say(f"tuning: hopper-opt tune ({spec.strides} strides), a first run, untimed")
+    # as the black boxes' integrators are built by the probe before their search: what the
+    # cache lacks (the integrators of the fine-grid check, the NLP's compiled derivatives)
+    # is built by a first run, whose time is recorded apart
+    first = run_hopper_tune(pf, spec, tmp / "ipopt_tune_first.log")
+    say(f"  {first['total_s']:.2f} s; now timed")
     h = run_hopper_tune(pf, spec, tmp / "ipopt_tune.log")
     if runs is not None:
         runs[spec.strides] = h
@@ -1048,6 +1053,9 @@ def bench_tuning(
         "nlp_limit_margin": margin,  # the initial back-off, before the fit to the peaks
         "criterion_start": empirical,
         "hopper_s": h["total_s"],
+        # the first run, before the timed one: it built what the cache lacked
+        "hopper_first_run_s": first["total_s"],
+        "hopper_derivatives": h["outcome"].solution.derivatives,
         "hopper_ipopt_s": h["ipopt_s"],
         "hopper_setup_s": h["setup_s"],
         "hopper_after_ipopt_s": h["after_ipopt_s"],
@@ -1451,7 +1459,9 @@ def report_md(data: dict[str, Any]) -> str:
         f"Criterion at the start values: {tun['criterion_start']:.5g}.",
         "",
         "hopper-opt, on one thread (as the black boxes, one evaluation at a time; `tune` "
-        "itself evaluates its NLP's derivatives on every CPU): "
+        "itself evaluates its NLP's derivatives on every CPU), its second run (the first, "
+        f"{_fmt(tun.get('hopper_first_run_s'), '.2f')} s, built what the cache lacked; the NLP's "
+        f"derivatives: {tun.get('hopper_derivatives') or '-'}): "
         f"{tun['hopper_status']} in {tun['hopper_iterations']} iterations; IPOPT "
         f"{tun['hopper_ipopt_s']:.2f} s, total {tun['hopper_s']:.2f} s (set-up before IPOPT "
         f"{tun['hopper_setup_s']:.2f} s: initial simulation, phase plan, RK4 step count, NLP; the "

@@ -8,10 +8,11 @@ last bit in the tests (the same operations in the same order), at a fraction
 of the cost: CasADi's virtual machine and the integrator's per-step
 bookkeeping are what a simulation spends most of its time on.
 
-A library is named by the SHA-256 of its C code, the compiler command and
-CasADi's version, so a model, tolerance or window that changes the code
-compiles once, and every later run (and every worker of a sweep) loads it.
-The cache is ``$HOPPER_OPT_CACHE``, else ``$XDG_CACHE_HOME/hopper-opt``, else
+A library is named by the SHA-256 of the function's serialization (which
+fixes its C code), the compiler command and CasADi's version, so a model,
+tolerance or window that changes the function compiles once, and every later
+run (and every worker of a sweep) loads it.  The cache is
+``$HOPPER_OPT_CACHE``, else ``$XDG_CACHE_HOME/hopper-opt``, else
 ``~/.cache/hopper-opt``.  A library is written under a temporary name and
 renamed when complete, so a cache entry is never half-written, whatever runs
 at the same time.
@@ -90,14 +91,15 @@ def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> lis
         raise CompileError(f"no cache directory (set HOPPER_OPT_CACHE): {err}") from None
     libs, missing = [], {}
     for f in fs:
-        code = c_code(f)
+        # named by the function's serialization, which says all its C code does (and is
+        # made 3x sooner than the code, which only a library to compile needs)
         key = hashlib.sha256(
-            "\0".join([code, " ".join(cc), " ".join(flags), ca.__version__]).encode()
+            "\0".join([f.serialize(), " ".join(cc), " ".join(flags), ca.__version__]).encode()
         ).hexdigest()[:24]
         lib = folder / f"{f.name()}_{key}.so"
         libs.append((f.name(), lib))
-        if not lib.exists():
-            missing[lib] = (f.name(), code)
+        if not lib.exists() and lib not in missing:
+            missing[lib] = (f.name(), c_code(f))
     if missing:
         try:
             folder.mkdir(parents=True, exist_ok=True)
