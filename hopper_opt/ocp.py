@@ -118,6 +118,8 @@ class OcpOptions:
     # the cascade NLP's interval derivatives compiled to C (codegen, cached; interpreted with
     # a warning where no compiler is): the same numbers, 3-4.5x sooner
     compile: bool = True
+    # ... those of at most this many SX instructions (larger ones take the compiler minutes)
+    compile_max_instructions: int = 40_000
 
 
 @dataclass
@@ -565,6 +567,9 @@ class MultiPhaseOcp:
             self.step_red[m] = rk4_interval_signals(fr, nd, sig.numel(), len(dec_idx), opt.steps)
             self.zstep[m] = rk4_stages(ca.Function(f"fz_{m}", [z, P], [f[exo]]), nz, P.numel())
         self._zroll: dict[tuple[str, int], ca.Function] = {}
+        # the interval constraints per mode, and their derivatives per kind, as first asked for
+        self._interval_c: dict[str, tuple] = {}
+        self._interval_fns: dict[str, dict[str, tuple]] = {}
         self._exo_plan = [self._exo_rollout(ph) for ph in phases]
         inv = list(np.argsort(drv + exo))
 
@@ -622,14 +627,12 @@ class MultiPhaseOcp:
                      inner_states)  # fmt: skip
         self._g_parts = g  # the constraint blocks, as appended (orbit bound included)
 
-    def _interval_derivatives(self, mode: str) -> dict[str, tuple]:
+    def _interval_constraints(self, mode: str) -> tuple:
         """One shooting interval's constraints c(v) = (X_N; the limits after the inner RK4
         steps, limit by limit, step by step) over v = (x, u), the driven states at the
         interval's start and the scaled decision parameters (the exogenous states after
-        the inner steps given, Zin), differentiated as one SX expression each:
-        ``jac``: dc/dv, ``hess``: d^2 (lam' c)/dv^2.  Inputs x, S, u, h, Zin, P (the
-        phase's parameters), and lam for ``hess``; each maps to (a Function giving the
-        structural nonzeros, their rows, their columns)."""
+        the inner steps given, Zin), as SX: (c, v, the inputs x, S, u, h, Zin, P, where P
+        are the phase's parameters)."""
         F, nd, nz = self.step_red[mode], len(self.drv_idx), len(self.exo_idx)
         ni, n_dec = self.options.steps - 1, len(self.decision)
         xd, u, h = SX.sym("x", nd), SX.sym("u", n_dec), SX.sym("h")
@@ -645,47 +648,61 @@ class MultiPhaseOcp:
         for fn in self.path.values():
             for i in range(ni):
                 c.append(fn(ca.vertcat(Sd[:, i], Zin[:, i])[inv][: self.nx - 1], Pd))
-        c, v = ca.vertcat(*c), ca.vertcat(xd, u)
-        lam = SX.sym("lam", c.numel())
-        out = {}
-        for kind, M, extra in (("jac", ca.jacobian(c, v), []),
-                               ("hess", ca.hessian(ca.dot(lam, c), v)[0], [lam])):  # fmt: skip
-            r, cc = M.sparsity().get_triplet()
-            fn = ca.Function(f"{kind}_interval_{mode}", [xd, S, u, h, Zin, P, *extra],
-                             [ca.vertcat(*M.nonzeros())])  # fmt: skip
-            out[kind] = (fn, np.array(r, int), np.array(cc, int))
-        return out
+        return ca.vertcat(*c), ca.vertcat(xd, u), [xd, S, u, h, Zin, P]
+
+    def _interval_derivative(self, mode: str, kind: str) -> tuple:
+        """``kind`` of one shooting interval's constraints (:meth:`_interval_constraints`),
+        differentiated as one SX expression: ``jac``: dc/dv, ``hess``: d^2 (lam' c)/dv^2
+        (the input lam after the others): (a Function giving its structural nonzeros,
+        their rows, their columns)."""
+        if mode not in self._interval_c:
+            self._interval_c[mode] = self._interval_constraints(mode)
+        c, v, inputs = self._interval_c[mode]
+        if kind == "jac":
+            M, extra = ca.jacobian(c, v), []
+        else:
+            lam = SX.sym("lam", c.numel())
+            M, extra = ca.hessian(ca.dot(lam, c), v)[0], [lam]
+        r, cc = M.sparsity().get_triplet()
+        fn = ca.Function(f"{kind}_interval_{mode}", [*inputs, *extra], [ca.vertcat(*M.nonzeros())])
+        return fn, np.array(r, int), np.array(cc, int)
 
     def interval_functions(self, kind: str) -> dict[str, tuple]:
         """Each mode's ``kind`` ("jac" or "hess") of one shooting interval
-        (:meth:`_interval_derivatives`), made once and, with ``OcpOptions.compile``,
-        compiled to C (codegen.FLAGS_LARGE; every mode's library at the same time, kept in
-        the cache; interpreted with a warning where they cannot be)."""
-        if not hasattr(self, "_interval_fns"):
-            self._interval_sym = {m: self._interval_derivatives(m) for m in self.system.modes}
-            self._interval_fns: dict[str, dict[str, tuple]] = {}
+        (:meth:`_interval_derivative`), made once, when first asked for, and, with
+        ``OcpOptions.compile``, compiled to C if it has at most
+        ``OcpOptions.compile_max_instructions`` SX instructions (codegen.FLAGS_LARGE; every
+        mode's library at the same time, kept in the cache; interpreted with a warning where
+        they cannot be).  Larger ones are interpreted: the compiler's time and memory grow
+        faster than the code (gcc -O1: ~2 s for the locomotion problem's 24k instructions,
+        about a minute and 2 GB for the 68k of the standing problem's 56 RK4 steps)."""
         if kind not in self._interval_fns:
-            made = {m: d[kind] for m, d in self._interval_sym.items()}
-            fns = [f for f, _, _ in made.values()]
-            if self.options.compile:
-                fns = compiled_or_interpreted(fns, "tune.compile", "the interval derivatives",
-                                              FLAGS_LARGE)  # fmt: skip
-            self._interval_fns[kind] = {m: (f, r, c) for (m, (_, r, c)), f in
-                                        zip(made.items(), fns)}  # fmt: skip
+            made = {m: self._interval_derivative(m, kind) for m in self.system.modes}
+            fns = {m: f for m, (f, _, _) in made.items()}
+            small = [m for m, f in fns.items()
+                     if f.n_instructions() <= self.options.compile_max_instructions]  # fmt: skip
+            if self.options.compile and small:
+                native = compiled_or_interpreted([fns[m] for m in small], "tune.compile",
+                                                 "the interval derivatives", FLAGS_LARGE)  # fmt: skip
+                fns |= dict(zip(small, native))
+            self._interval_fns[kind] = {m: (fns[m], r, c) for m, (_, r, c) in made.items()}
         return self._interval_fns[kind]
 
     def derivatives(self) -> str:
-        """How IPOPT's derivatives are evaluated: "interval, compiled" or "interval,
-        interpreted" (the cascade's, :meth:`interval_functions`, as far as they are made),
-        else "casadi" (CasADi's differentiation of the whole NLP)."""
+        """How IPOPT's derivatives are evaluated: "interval, compiled", "interval,
+        interpreted" or "interval, partly compiled" (the cascade's,
+        :meth:`interval_functions`, as far as they are made), else "casadi" (CasADi's
+        differentiation of the whole NLP)."""
         made = getattr(self, "_interval_fns", {})
         if not self.exogenous or not made:
             return "casadi"
-        native = all(f.class_name() == "External" for d in made.values() for f, _, _ in d.values())
-        return "interval, compiled" if native else "interval, interpreted"
+        native = [f.class_name() == "External" for d in made.values() for f, _, _ in d.values()]
+        if all(native):
+            return "interval, compiled"
+        return "interval, partly compiled" if any(native) else "interval, interpreted"
 
     def _by_intervals(self, kind: str, lam_g: MX | None = None):
-        """The nonzeros of every shooting interval's ``kind`` (:meth:`_interval_derivatives`),
+        """The nonzeros of every shooting interval's ``kind`` (:meth:`_interval_derivative`),
         one mapped call per mode over all its intervals (``OcpOptions.threads`` threads),
         with their rows in g (jac) or w (hess) and their columns in w:
         (values, rows, cols, the first row in g of each constraint block)."""
@@ -736,7 +753,7 @@ class MultiPhaseOcp:
         """The cascade NLP's Lagrangian Hessian for IPOPT (upper triangle; inputs x, p, lam_f,
         lam_g, as CasADi's ``hess_lag``), summed from its parts: the shooting intervals'
         (with the limits at their inner RK4 steps), each one symbolic expression over its
-        own driven states and the decision parameters (:meth:`_interval_derivatives`), and
+        own driven states and the decision parameters (:meth:`_interval_derivative`), and
         the rest (:meth:`_rest_parts`, and the objective) by CasADi's automatic
         differentiation.  The same matrix as differentiating the whole Lagrangian, in a
         third of the time: the intervals' blocks need no colouring of a Hessian whose
@@ -759,7 +776,7 @@ class MultiPhaseOcp:
     def constraint_jacobian(self) -> ca.Function:
         """The cascade NLP's constraints and their Jacobian for IPOPT (inputs x, p; outputs
         g, dg/dx, as CasADi's ``jac_g``): the shooting intervals' rows from one symbolic
-        expression each (:meth:`_interval_derivatives`, and -I at the next node), the
+        expression each (:meth:`_interval_derivative`, and -I at the next node), the
         rest's (:meth:`_rest_parts`) by CasADi's automatic differentiation."""
         if getattr(self, "_jac_g", None) is None:
             nw, ng = self.w.numel(), self.g.numel()

@@ -465,6 +465,38 @@ def test_without_a_compiler_the_derivatives_run_interpreted(
     assert not cache.exists() or not any(cache.iterdir())
 
 
+def test_only_small_interval_derivatives_are_compiled(short_locomotion, tmp_path, monkeypatch):
+    # a derivative of more than OcpOptions.compile_max_instructions SX instructions runs
+    # interpreted, with no compiler started and no warning: its compilation would take longer
+    # than it saves (minutes at the standing problem's 56 RK4 steps)
+    pf = load_problem(short_locomotion())
+    ocp = T._setup(pf, parse_tune(pf, "p.yaml")).ocp  # its integrators compiled before
+    jac = {m: ocp._interval_derivative(m, "jac")[0].n_instructions() for m in ocp.system.modes}
+    hess = {m: ocp._interval_derivative(m, "hess")[0].n_instructions() for m in ocp.system.modes}
+    assert max(jac.values()) < min(hess.values())
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(cache))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))  # a compile would warn
+    ocp.options = dataclasses.replace(ocp.options, compile_max_instructions=0)
+    ocp.constraint_jacobian()
+    assert ocp.derivatives() == "interval, interpreted"
+    assert not cache.exists()
+    monkeypatch.delenv("CC")
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(cache))
+    ocp.options = dataclasses.replace(ocp.options, compile_max_instructions=max(jac.values()))
+    ocp.lagrangian_hessian()  # the Hessians above the limit: interpreted
+    assert ocp.derivatives() == "interval, interpreted"
+    assert not cache.exists()
+    fresh = T._setup(pf, parse_tune(pf, "p.yaml")).ocp
+    fresh.options = dataclasses.replace(fresh.options, compile_max_instructions=max(jac.values()))
+    fresh.constraint_jacobian()
+    fresh.lagrangian_hessian()
+    assert fresh.derivatives() == "interval, partly compiled"
+    assert all(f.class_name() == "External" for f, _, _ in fresh._interval_fns["jac"].values())
+    assert all(f.class_name() != "External" for f, _, _ in fresh._interval_fns["hess"].values())
+    assert len(list(cache.glob("jac_interval_*.so"))) == len(jac)
+
+
 @pytest.mark.parametrize("value", ["compiled", "1", "[true]"])
 def test_tune_compile_is_true_or_false(value):
     path = ROOT / "problems/locomotion.yaml"
