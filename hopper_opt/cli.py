@@ -12,9 +12,10 @@ Exit codes (hopper_opt.errors):
   earlier tuning in the folder is kept whole in its ``previous/``);
 * 5 a simulation stopped by the chattering detector;
 * 6 a simulation stopped by an integrator failure;
-* 130 interrupted (Ctrl-C).
+* 130 interrupted (Ctrl-C);
+* 143 terminated (SIGTERM, handled as Ctrl-C).
 
-A simulation that stopped (3, 5, 6, 130) keeps what it computed: the case's
+A simulation that stopped (3, 5, 6, 130, 143) keeps what it computed: the case's
 ``trajectory.csv`` and ``events.csv`` up to the stop and ``metrics.json`` with
 ``"ok": false`` and the ``stop_reason``; one line on stderr names the case and
 the reason.  The thesis figures of the problem are not drawn from a stopped
@@ -29,10 +30,17 @@ import argparse
 import json
 import os
 import select
+import signal
 import sys
 from pathlib import Path
 
-from .errors import EXIT_INTERRUPTED, HopperOptError, ProblemFileError, exit_code_for_stop
+from .errors import (
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    HopperOptError,
+    ProblemFileError,
+    exit_code_for_stop,
+)
 
 PROBLEMS_DIR = Path("problems")
 SHIPPED = ("pendulum", "standing", "constant_angle", "locomotion")
@@ -364,27 +372,60 @@ def _stdout_to_devnull() -> None:
         os.close(devnull)
 
 
+class _Sigterm:
+    """SIGTERM (a batch system's time limit, ``kill``) taken as Ctrl-C: the SIGINT handler
+    of the moment is called (a simulation's or a solve's flag, else KeyboardInterrupt), so
+    that a command stops as it does on Ctrl-C (the interrupted case written, an earlier
+    tuning put back, no C compiler left running, no temporary files left), and ends with
+    exit 143.  A second SIGTERM ends the process at once."""
+
+    def __init__(self) -> None:
+        self.received = False
+        self.previous = None
+
+    def __enter__(self) -> _Sigterm:
+        try:
+            self.previous = signal.signal(signal.SIGTERM, self._handler)
+        except ValueError:  # not the main thread: SIGTERM as it was
+            self.previous = None
+        return self
+
+    def _handler(self, signum, frame) -> None:
+        self.received = True
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        on_sigint = signal.getsignal(signal.SIGINT)
+        if callable(on_sigint):
+            on_sigint(signal.SIGINT, frame)
+        else:  # SIGINT ignored or left to the system: Ctrl-C's default
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command line; returns its exit code (errors.py: 2 input error, 3, 5, 6 a run that
-    stopped, 4 a failed tuning, 130 interrupted)."""
+    stopped, 4 a failed tuning, 130 interrupted, 143 terminated)."""
     args = build_parser().parse_args(argv)
-    try:
+    with _Sigterm() as term:
         try:
-            check_outputs(args)
-            code = int(args.func(args) or 0)
-        except HopperOptError as e:
-            print(f"error: {e}", file=sys.stderr)
-            code = e.exit_code
-        except KeyboardInterrupt:
-            print("\ninterrupted", file=sys.stderr)
-            code = EXIT_INTERRUPTED
-        sys.stdout.flush()  # here rather than at exit, so that a closed pipe is caught below
-        return code
-    except BrokenPipeError:
-        if not _stdout_closed():  # another pipe (a worker's, a cluster's): not for us to hide
-            raise
-        _stdout_to_devnull()  # the reader of stdout has gone: stop quietly
-        return EXIT_BROKEN_PIPE
+            try:
+                check_outputs(args)
+                code = int(args.func(args) or 0)
+            except HopperOptError as e:
+                print(f"error: {e}", file=sys.stderr)
+                code = e.exit_code
+            except KeyboardInterrupt:
+                print("\nterminated" if term.received else "\ninterrupted", file=sys.stderr)
+                code = EXIT_TERMINATED if term.received else EXIT_INTERRUPTED
+            sys.stdout.flush()  # here rather than at exit, so that a closed pipe is caught below
+            return code
+        except BrokenPipeError:
+            if not _stdout_closed():  # another pipe (a worker's, a cluster's): not for us to hide
+                raise
+            _stdout_to_devnull()  # the reader of stdout has gone: stop quietly
+            return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -49,6 +49,7 @@ EXIT_TUNING = 4  # a tuning that failed
 EXIT_CHATTERING = 5  # a run stopped by the chattering detector
 EXIT_INTEGRATOR = 6  # a run stopped by an integrator failure
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + 15), handled as Ctrl-C is
 
 # stop_reason prefix (simulate.Simulator.run) -> exit code
 STOP_EXIT_CODES = (

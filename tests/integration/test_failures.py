@@ -9,6 +9,7 @@ kept, and no result file that could pass for a good one.
 | divergence | pendulum, a positive wheel-speed feedback k_w: the state grows beyond simulation.state_limit, or to Inf within one integrator call | 3 |
 | tuning not converged | IPOPT's max_iter 2 on the one-stride locomotion tuning | 4 |
 | Ctrl-C | KeyboardInterrupt inside the simulation (in-process), SIGINT (child process) | 130 |
+| SIGTERM | as Ctrl-C (child process: a tuning, a simulation) | 143 |
 
 A stopped simulation keeps trajectory.csv and events.csv up to the stop, writes
 metrics.json with "ok": false and the stop_reason, prints one line on stderr naming
@@ -40,6 +41,7 @@ from hopper_opt.errors import (
     EXIT_INTEGRATOR,
     EXIT_INTERRUPTED,
     EXIT_STOPPED,
+    EXIT_TERMINATED,
     EXIT_TUNING,
 )
 from hopper_opt.figures import THESIS_FIGURES
@@ -292,9 +294,10 @@ def _run_on_a_pty_and_interrupt(
     children: list[int] | None = None,
     wait_for_children: int = 0,
     delay: float = 0.0,
+    sig: int = signal.SIGINT,
 ) -> tuple[int, str]:
-    """Run cmd with stdout on a pseudo-terminal, send SIGINT once ``ready`` is printed;
-    the exit code and stderr.  With wait_for_children, cmd runs in a process group of its
+    """Run cmd with stdout on a pseudo-terminal, send SIGINT (or ``sig``) once ``ready`` is
+    printed; the exit code and stderr.  With wait_for_children, cmd runs in a process group of its
     own and SIGINT goes to the whole group, as a terminal's Ctrl-C does, as soon as cmd
     has that many child processes (which are put in ``children``), and ``delay`` s later."""
     import pty
@@ -316,9 +319,9 @@ def _run_on_a_pty_and_interrupt(
         if children is not None:
             children.extend(linux_proc.children(proc.pid))
         if wait_for_children:
-            os.killpg(proc.pid, signal.SIGINT)
+            os.killpg(proc.pid, sig)
         else:
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(sig)
         while proc.poll() is None and time.monotonic() - t0 < 180:  # keep the pty drained
             if select.select([master], [], [], 0.1)[0]:
                 try:
@@ -364,6 +367,27 @@ def test_sigint_to_a_tuning(tmp_path, short_locomotion):
     assert time.monotonic() - t0 < 100
 
 
+@pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGTERM")
+def test_sigterm_to_a_tuning_is_an_interrupt(tmp_path, short_locomotion):
+    """SIGTERM (a batch system's time limit) while IPOPT iterates ends ``hopper-opt tune`` as
+    Ctrl-C does, with exit 143: the earlier tuning in the folder put back as it was, the
+    interrupted run's IPOPT log kept apart.  (Python's default would end the process where
+    it stands, the earlier tuning left set aside in previous/.)"""
+    out = tmp_path / "out"
+    out.mkdir()
+    earlier = {name: f"the earlier tuning's {name}\n" for name in ("tuned.yaml", "tune.json")}
+    for name, text in earlier.items():
+        (out / name).write_text(text)
+    cmd = [sys.executable, "-m", "hopper_opt.cli", "tune", str(short_locomotion()),
+           "--out", str(out)]  # fmt: skip
+    code, err = _run_on_a_pty_and_interrupt(cmd, b"iter ", sig=signal.SIGTERM)
+    assert code == EXIT_TERMINATED == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err and err.strip().endswith("terminated")
+    assert {n: (out / n).read_text() for n in earlier} == earlier
+    assert not (out / "previous").exists()
+    assert (out / "interrupted" / "ipopt.log").stat().st_size > 0
+
+
 @linux_proc.needs_proc
 def test_sigint_to_a_tuning_with_starts_in_processes(tmp_path, short_locomotion):
     """Ctrl-C (SIGINT to the process group) as the worker processes of the starts start:
@@ -405,5 +429,20 @@ def test_sigint_to_the_command(tmp_path):
     code, err = _run_on_a_pty_and_interrupt(cmd, b"t = ")  # the progress line: it runs
     assert code == EXIT_INTERRUPTED, err
     assert "Traceback" not in err and err.strip().endswith("interrupted")
+    m = _stopped_case(out, "drag_pid", 600.0, "interrupted at t = ", figures=False)
+    assert m["t_final"] > 0
+
+
+@pytest.mark.skipif(os.name != "posix", reason="needs a pseudo-terminal and SIGTERM")
+def test_sigterm_to_a_simulation_is_an_interrupt(tmp_path):
+    """SIGTERM while ``hopper-opt simulate`` runs: the run stops as on Ctrl-C, its partial
+    case written and marked interrupted, exit 143."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hopper_opt.cli", "simulate", str(ROOT / "problems/locomotion.yaml"),
+           "--case", "drag_pid", "--out", str(out), "--set", "simulation.horizon=600",
+           "--set", "outputs.figures=false"]  # fmt: skip
+    code, err = _run_on_a_pty_and_interrupt(cmd, b"t = ", sig=signal.SIGTERM)
+    assert code == EXIT_TERMINATED, err
+    assert "Traceback" not in err and err.strip().endswith("terminated")
     m = _stopped_case(out, "drag_pid", 600.0, "interrupted at t = ", figures=False)
     assert m["t_final"] > 0
