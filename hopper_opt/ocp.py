@@ -674,8 +674,9 @@ class MultiPhaseOcp:
         ``OcpOptions.compile_max_instructions`` SX instructions (codegen.FLAGS_LARGE; every
         mode's library at the same time, kept in the cache; interpreted with a warning where
         they cannot be).  Larger ones are interpreted: the compiler's time and memory grow
-        faster than the code (gcc -O1: ~2 s for the locomotion problem's 24k instructions,
-        about a minute and 2 GB for the 68k of the standing problem's 56 RK4 steps)."""
+        faster than the code (gcc -O1: 2-4 s for the locomotion problem's 24k instructions;
+        the standing problem's 68k and 136k, at 56 RK4 steps, made its first tuning take
+        124 s instead of 14 s, and constant angle's 252k took each compiler 2-3 GB)."""
         if kind not in self._interval_fns:
             made = {m: self._interval_derivative(m, kind) for m in self.system.modes}
             fns = {m: f for m, (f, _, _) in made.items()}
