@@ -24,6 +24,7 @@ import hashlib
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import tempfile
 import warnings
@@ -65,9 +66,13 @@ def c_compiler() -> list[str] | None:
     return None
 
 
+# the code generator's options: part of a library's name, as they change its code
+CODEGEN_OPTIONS = {"with_header": False}
+
+
 def c_code(f: ca.Function) -> str:
     """The self-contained C code of f (CasADi's code generator)."""
-    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    cg = ca.CodeGenerator(f"{f.name()}.c", dict(CODEGEN_OPTIONS))
     cg.add(f)
     return cg.dump()
 
@@ -90,12 +95,12 @@ def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> lis
     except RuntimeError as err:  # no home directory to put it in
         raise CompileError(f"no cache directory (set HOPPER_OPT_CACHE): {err}") from None
     libs, missing = [], {}
+    generator = repr(sorted(CODEGEN_OPTIONS.items()))
     for f in fs:
         # named by the function's serialization, which says all its C code does (and is
         # made 3x sooner than the code, which only a library to compile needs)
-        key = hashlib.sha256(
-            "\0".join([f.serialize(), " ".join(cc), " ".join(flags), ca.__version__]).encode()
-        ).hexdigest()[:24]
+        parts = [f.serialize(), " ".join(cc), " ".join(flags), ca.__version__, generator]
+        key = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
         lib = folder / f"{f.name()}_{key}.so"
         libs.append((f.name(), lib))
         if not lib.exists() and lib not in missing:
@@ -107,8 +112,20 @@ def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> lis
                 _build_all(cc, [(name, code, lib) for lib, (name, code) in missing.items()],
                            Path(tmp), tuple(flags))  # fmt: skip
         except OSError as err:  # a cache directory that cannot be written (permissions, space)
-            raise CompileError(f"cannot write the compiled library to {folder}: {err}") from None
-    return [ca.external(name, str(lib)) for name, lib in libs]
+            why = err.strerror or str(err)  # without the temporary names: one warning per cause
+            raise CompileError(f"cannot write the compiled library to {folder}: {why}") from None
+    return [_load(name, lib) for name, lib in libs]
+
+
+def _load(name: str, lib: Path) -> ca.Function:
+    """The function ``name`` of the library ``lib``; CompileError if it cannot be loaded (a
+    damaged cache entry)."""
+    try:
+        return ca.external(name, str(lib))
+    except RuntimeError as err:
+        why = str(err).strip().splitlines()[-1] if str(err).strip() else "unreadable"
+        raise CompileError(f"the cached library {lib} cannot be loaded ({why}); delete it to "
+                           "have it compiled again") from None  # fmt: skip
 
 
 def _build_all(
@@ -139,8 +156,11 @@ def _build_all(
             src, out = folder / f"{name}.c", folder / "lib.so"
             src.write_text(code)
             try:
+                # in a session of its own, so that the compiler's own children (cc1, as)
+                # can be ended with it
                 proc = subprocess.Popen([*cc, *flags, str(src), "-o", str(out), "-lm"],
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                        start_new_session=True)  # fmt: skip
             except OSError as err:
                 raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
             running.append((proc, name, out, lib))
@@ -148,9 +168,15 @@ def _build_all(
             finish(running[0])
             running.pop(0)
     finally:
-        for proc, *_ in running:  # an error on the way: no compiler is left running
-            proc.kill()
+        for proc, *_ in running:  # an error or an interrupt on the way: no compiler left running
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)  # the driver and what it started
+            except OSError:  # already gone
+                pass
             proc.wait()
+            for pipe in (proc.stdout, proc.stderr):
+                if pipe is not None:
+                    pipe.close()
     if failures:
         raise CompileError(failures[0])
 
@@ -166,8 +192,8 @@ def compiled_or_interpreted(fs: Sequence[ca.Function], setting: str, what: str,
     try:
         return compiled_all(fs, flags)
     except CompileError as err:
-        if str(err) not in _WARNED:
-            _WARNED.add(str(err))
+        if f"{setting}: {err}" not in _WARNED:  # once per setting and cause
+            _WARNED.add(f"{setting}: {err}")
             warnings.warn(f"{setting}: {err}; {what} run interpreted (slower; {setting}: false "
                           "says so without this warning)", RuntimeWarning, stacklevel=3)  # fmt: skip
         return list(fs)

@@ -8,10 +8,14 @@ agree to the last bit: grid states, event times and resets alike.
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 import sys
+import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
+import linux_proc
 import numpy as np
 import pytest
 
@@ -112,36 +116,68 @@ def test_one_failing_library_of_several_is_an_error_and_leaves_no_file(tmp_path,
     assert list(tmp_path.iterdir()) == []
 
 
-def test_an_interrupt_while_waiting_kills_every_compiler(tmp_path, monkeypatch):
-    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
-    monkeypatch.setattr(codegen, "c_compiler", lambda: ["cc"])
+@linux_proc.needs_proc
+def test_an_interrupt_while_waiting_kills_every_compiler_and_its_children(tmp_path, monkeypatch):
+    # a compiler driver runs its own programs (cc1, as): an interrupt ends them all, not only
+    # the driver, and leaves nothing in the cache
+    cache, pids = tmp_path / "cache", tmp_path / "pids"
+    pids.mkdir()
+    cc = tmp_path / "slow-cc"
+    cc.write_text(f'#!/bin/sh\nsleep 60 &\necho $! > "{pids}/$$"\nwait\n')
+    cc.chmod(0o755)
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(cache))
+    monkeypatch.setenv("CC", str(cc))
     monkeypatch.setattr(codegen.os, "cpu_count", lambda: 2)
     started = []
 
-    class Stuck:  # a compiler that is still running when Ctrl-C comes
-        returncode = None
-
+    class Interrupted(subprocess.Popen):  # Ctrl-C while waiting, once every child runs
         def __init__(self, *args, **kwargs):
-            self.killed = False
+            super().__init__(*args, **kwargs)
             started.append(self)
 
-        def communicate(self):
+        def communicate(self, *args, **kwargs):
+            t0 = time.monotonic()
+            while len(list(pids.iterdir())) < len(started) and time.monotonic() - t0 < 20:
+                time.sleep(0.02)
             raise KeyboardInterrupt
 
-        def poll(self):
-            return 0 if self.killed else None
-
-        def kill(self):
-            self.killed = True
-
-        def wait(self):
-            return 0
-
-    monkeypatch.setattr(codegen.subprocess, "Popen", Stuck)
+    monkeypatch.setattr(codegen.subprocess, "Popen", Interrupted)
     with pytest.raises(KeyboardInterrupt):
         compiled_all(_toys(3))
-    assert len(started) == 2 and all(p.killed for p in started)
-    assert list(tmp_path.iterdir()) == []
+    assert len(started) == 2  # at most one per core
+    grandchildren = [int(p.read_text()) for p in pids.iterdir()]
+    assert len(grandchildren) == 2
+    t0 = time.monotonic()
+    while any(map(linux_proc.alive, grandchildren)) and time.monotonic() - t0 < 10:
+        time.sleep(0.05)
+    assert not any(linux_proc.alive(pid) for pid in grandchildren + [p.pid for p in started])
+    assert list(cache.iterdir()) == []
+
+
+def test_a_damaged_library_in_the_cache_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    compiled(_toy())
+    (lib,) = tmp_path.glob("toy_square_*.so")
+    lib.write_bytes(b"")  # a truncated file, as a full disk could leave outside this cache
+    with pytest.raises(CompileError, match="cannot be loaded.*delete it"):
+        compiled(_toy())
+    monkeypatch.setattr(codegen, "_WARNED", set())
+    with pytest.warns(RuntimeWarning, match="simulation.compile: the cached library"):
+        (f,) = codegen.compiled_or_interpreted([_toy()], "simulation.compile", "it")
+    assert f.class_name() != "External"
+    lib.unlink()
+    assert compiled(_toy()).class_name() == "External"
+
+
+def test_one_warning_per_setting_and_cause(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(codegen, "_WARNED", set())
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        for setting in ("simulation.compile", "tune.compile", "simulation.compile"):
+            codegen.compiled_or_interpreted([_toy()], setting, "it")
+    assert [str(w.message).split(":")[0] for w in seen] == ["simulation.compile", "tune.compile"]
 
 
 def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch):
