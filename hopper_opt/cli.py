@@ -40,6 +40,7 @@ from .errors import (
     HopperOptError,
     ProblemFileError,
     exit_code_for_stop,
+    set_terminating,
 )
 
 PROBLEMS_DIR = Path("problems")
@@ -377,13 +378,16 @@ class _Sigterm:
     of the moment is called (a simulation's or a solve's flag, else KeyboardInterrupt), so
     that a command stops as it does on Ctrl-C (the interrupted case written, an earlier
     tuning put back, no C compiler left running, no temporary files left), and ends with
-    exit 143.  A second SIGTERM ends the process at once."""
+    exit 143, whatever the command then returns or raises (the KeyboardInterrupt can be
+    lost inside CasADi or turned into another error there: errors.terminating() tells the
+    command it is ending).  A second SIGTERM ends the process at once."""
 
     def __init__(self) -> None:
         self.received = False
         self.previous = None
 
     def __enter__(self) -> _Sigterm:
+        set_terminating(False)
         try:
             self.previous = signal.signal(signal.SIGTERM, self._handler)
         except ValueError:  # not the main thread: SIGTERM as it was
@@ -392,6 +396,7 @@ class _Sigterm:
 
     def _handler(self, signum, frame) -> None:
         self.received = True
+        set_terminating(True)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         on_sigint = signal.getsignal(signal.SIGINT)
         if callable(on_sigint):
@@ -400,6 +405,7 @@ class _Sigterm:
             raise KeyboardInterrupt
 
     def __exit__(self, *exc) -> None:
+        set_terminating(False)
         if self.previous is not None:
             signal.signal(signal.SIGTERM, self.previous)
 
@@ -410,6 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with _Sigterm() as term:
         try:
+            stopped = False
             try:
                 check_outputs(args)
                 code = int(args.func(args) or 0)
@@ -417,8 +424,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"error: {e}", file=sys.stderr)
                 code = e.exit_code
             except KeyboardInterrupt:
+                code, stopped = EXIT_INTERRUPTED, True
+            except Exception:
+                if not term.received:  # else an error that the interrupt made inside CasADi
+                    raise
+            if term.received:
+                code, stopped = EXIT_TERMINATED, True
+            if stopped:
                 print("\nterminated" if term.received else "\ninterrupted", file=sys.stderr)
-                code = EXIT_TERMINATED if term.received else EXIT_INTERRUPTED
             sys.stdout.flush()  # here rather than at exit, so that a closed pipe is caught below
             return code
         except BrokenPipeError:

@@ -51,6 +51,23 @@ EXIT_INTEGRATOR = 6  # a run stopped by an integrator failure
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + 15), handled as Ctrl-C is
 
+# set by the command line's SIGTERM handler (cli._Sigterm) for the command's duration: the
+# KeyboardInterrupt it raises can be lost inside CasADi, or turned into another error there,
+# so a command that ends (or fails) after it asks this and ends as interrupted
+_terminating = False
+
+
+def set_terminating(value: bool) -> None:
+    """Record whether SIGTERM has been received (cli._Sigterm)."""
+    global _terminating
+    _terminating = value
+
+
+def terminating() -> bool:
+    """Whether SIGTERM has been received during this command."""
+    return _terminating
+
+
 # stop_reason prefix (simulate.Simulator.run) -> exit code
 STOP_EXIT_CODES = (
     ("horizon", EXIT_OK),

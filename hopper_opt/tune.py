@@ -47,7 +47,7 @@ import numpy as np
 import yaml
 
 from .closed_loop import HybridSystem, monopod_system
-from .errors import ProblemFileError, SimulationError, TuningError
+from .errors import ProblemFileError, SimulationError, TuningError, terminating
 from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, OrbitBound, Phase
 from .problem import (
     MONOPOD_PARAMETERS,
@@ -1829,11 +1829,15 @@ def run_tune(args) -> int:
     try:
         began = time.perf_counter()
         report, out = _tune_and_write(args, pf, spec, path, outdir, sets)
+        if terminating():  # SIGTERM, its KeyboardInterrupt lost inside CasADi: as Ctrl-C
+            raise KeyboardInterrupt
     except BaseException as err:
         # refused input writes nothing; a crash keeps its logs to be looked at, and Ctrl-C
-        # keeps them in OUT/interrupted/, where they cannot pass for a tuning's
-        as_before = isinstance(err, (ProblemFileError, KeyboardInterrupt))
-        if isinstance(err, KeyboardInterrupt):
+        # (or SIGTERM, whatever error it made on the way) keeps them in OUT/interrupted/,
+        # where they cannot pass for a tuning's
+        interrupted = isinstance(err, KeyboardInterrupt) or terminating()
+        as_before = interrupted or isinstance(err, ProblemFileError)
+        if interrupted:
             kept = _keep_interrupted(
                 outdir, [p for p in _tune_results(outdir) if p.suffix == ".log"]
             )

@@ -35,6 +35,7 @@ import linux_proc
 import pytest
 
 import hopper_opt.cli as cli
+from hopper_opt import errors
 from hopper_opt.cli import main
 from hopper_opt.errors import (
     EXIT_CHATTERING,
@@ -386,6 +387,59 @@ def test_sigterm_to_a_tuning_is_an_interrupt(tmp_path, short_locomotion):
     assert {n: (out / n).read_text() for n in earlier} == earlier
     assert not (out / "previous").exists()
     assert (out / "interrupted" / "ipopt.log").stat().st_size > 0
+
+
+def _sigterm_lost_inside() -> None:
+    """SIGTERM to this process, its KeyboardInterrupt swallowed as CasADi can swallow it."""
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(2)  # the handler runs here
+    except KeyboardInterrupt:
+        pass
+
+
+@pytest.mark.parametrize("then", ["returns", "fails"])
+def test_a_sigterm_lost_inside_a_command_still_ends_it_as_terminated(then, monkeypatch, capsys):
+    def command(args):
+        _sigterm_lost_inside()
+        if then == "fails":  # the error the lost interrupt made (a CVODES right-hand side)
+            raise RuntimeError('CVode returned "CV_RHSFUNC_FAIL"')
+        return 0
+
+    monkeypatch.setattr(cli, "cmd_show", command)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["show", str(STANDING)]) == EXIT_TERMINATED
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip().endswith("terminated")
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert not errors.terminating()
+
+
+def test_a_tuning_failing_after_a_sigterm_puts_the_earlier_one_back(
+    tmp_path, short_locomotion, monkeypatch, capsys
+):
+    # the set-up's or the report's CasADi calls can turn SIGTERM's KeyboardInterrupt into
+    # another error: the tuning still ends as interrupted, the earlier one as it was
+    import hopper_opt.tune as T
+
+    out = tmp_path / "out"
+    out.mkdir()
+    earlier = {name: f"the earlier tuning's {name}\n" for name in ("tuned.yaml", "tune.json")}
+    for name, text in earlier.items():
+        (out / name).write_text(text)
+
+    def tune_and_write(args, pf, spec, path, outdir, sets):
+        (outdir / "ipopt.log").write_text("iterations up to the signal\n")
+        (outdir / "tune.json").write_text("{}")  # half a tuning
+        _sigterm_lost_inside()
+        raise RuntimeError('CVode returned "CV_RHSFUNC_FAIL"')
+
+    monkeypatch.setattr(T, "_tune_and_write", tune_and_write)
+    assert main(["tune", str(short_locomotion()), "--out", str(out)]) == EXIT_TERMINATED
+    assert capsys.readouterr().err.strip().endswith("terminated")
+    assert {n: (out / n).read_text() for n in earlier} == earlier
+    assert not (out / "previous").exists()
+    assert (out / "interrupted" / "ipopt.log").read_text() == "iterations up to the signal\n"
 
 
 @linux_proc.needs_proc
