@@ -40,7 +40,8 @@ from .errors import (
     HopperOptError,
     ProblemFileError,
     exit_code_for_stop,
-    set_terminating,
+    record_stop_signal,
+    stop_signal,
 )
 
 PROBLEMS_DIR = Path("problems")
@@ -373,30 +374,38 @@ def _stdout_to_devnull() -> None:
         os.close(devnull)
 
 
-class _Sigterm:
-    """SIGTERM (a batch system's time limit, ``kill``) taken as Ctrl-C: the SIGINT handler
-    of the moment is called (a simulation's or a solve's flag, else KeyboardInterrupt), so
-    that a command stops as it does on Ctrl-C (the interrupted case written, an earlier
-    tuning put back, no C compiler left running, no temporary files left), and ends with
-    exit 143, whatever the command then returns or raises (the KeyboardInterrupt can be
-    lost inside CasADi or turned into another error there: errors.terminating() tells the
-    command it is ending).  A second SIGTERM ends the process at once."""
+class _StopSignals:
+    """Ctrl-C (SIGINT) and SIGTERM (a batch system's time limit, ``kill``) for the command's
+    duration.  Ctrl-C raises KeyboardInterrupt, as Python's own handler does; SIGTERM calls
+    the SIGINT handler of the moment (a simulation's or a solve's flag, else that), so that a
+    command stops as it does on Ctrl-C (the interrupted case written, an earlier tuning put
+    back, no C compiler left running, no temporary files left).  Either is recorded
+    (errors.record_stop_signal): the KeyboardInterrupt can be lost inside CasADi, or turned
+    into another error there, and the command then ends as interrupted all the same, with
+    exit 130 (Ctrl-C) or 143 (SIGTERM).  A second SIGTERM ends the process at once."""
 
     def __init__(self) -> None:
-        self.received = False
-        self.previous = None
+        self.previous: dict[int, object] = {}
 
-    def __enter__(self) -> _Sigterm:
-        set_terminating(False)
-        try:
-            self.previous = signal.signal(signal.SIGTERM, self._handler)
-        except ValueError:  # not the main thread: SIGTERM as it was
-            self.previous = None
+    def __enter__(self) -> _StopSignals:
+        record_stop_signal(None)
+        for sig, handler in ((signal.SIGINT, self._on_sigint), (signal.SIGTERM, self._on_sigterm)):
+            try:
+                self.previous[sig] = signal.signal(sig, handler)
+            except ValueError:  # not the main thread: the signals as they were
+                pass
         return self
 
-    def _handler(self, signum, frame) -> None:
-        self.received = True
-        set_terminating(True)
+    @property
+    def received(self) -> str | None:
+        return stop_signal()
+
+    def _on_sigint(self, signum, frame) -> None:
+        record_stop_signal("SIGINT")
+        raise KeyboardInterrupt
+
+    def _on_sigterm(self, signum, frame) -> None:
+        record_stop_signal("SIGTERM")
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         on_sigint = signal.getsignal(signal.SIGINT)
         if callable(on_sigint):
@@ -405,16 +414,17 @@ class _Sigterm:
             raise KeyboardInterrupt
 
     def __exit__(self, *exc) -> None:
-        set_terminating(False)
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
+        record_stop_signal(None)
+        for sig, handler in self.previous.items():
+            if handler is not None:
+                signal.signal(sig, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command line; returns its exit code (errors.py: 2 input error, 3, 5, 6 a run that
     stopped, 4 a failed tuning, 130 interrupted, 143 terminated)."""
     args = build_parser().parse_args(argv)
-    with _Sigterm() as term:
+    with _StopSignals() as stop:
         try:
             stopped = False
             try:
@@ -426,12 +436,14 @@ def main(argv: list[str] | None = None) -> int:
             except KeyboardInterrupt:
                 code, stopped = EXIT_INTERRUPTED, True
             except Exception:
-                if not term.received:  # else an error that the interrupt made inside CasADi
+                if stop.received is None:  # else an error that the interrupt made inside CasADi
                     raise
-            if term.received:
-                code, stopped = EXIT_TERMINATED, True
+            if stop.received is not None:
+                stopped = True
             if stopped:
-                print("\nterminated" if term.received else "\ninterrupted", file=sys.stderr)
+                terminated = stop.received == "SIGTERM"
+                code = EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
+                print("\nterminated" if terminated else "\ninterrupted", file=sys.stderr)
             sys.stdout.flush()  # here rather than at exit, so that a closed pipe is caught below
             return code
         except BrokenPipeError:

@@ -51,21 +51,23 @@ EXIT_INTEGRATOR = 6  # a run stopped by an integrator failure
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + 15), handled as Ctrl-C is
 
-# set by the command line's SIGTERM handler (cli._Sigterm) for the command's duration: the
-# KeyboardInterrupt it raises can be lost inside CasADi, or turned into another error there,
-# so a command that ends (or fails) after it asks this and ends as interrupted
-_terminating = False
+# the signal that asked the command line to stop ("SIGINT" or "SIGTERM"), set by its handlers
+# (cli._StopSignals, simulate.SigintFlag) for the command's duration: the KeyboardInterrupt a
+# signal raises can be lost inside CasADi, or turned into another error there, so a command
+# that ends (or fails) after one asks this and ends as interrupted
+_stop_signal: str | None = None
 
 
-def set_terminating(value: bool) -> None:
-    """Record whether SIGTERM has been received (cli._Sigterm)."""
-    global _terminating
-    _terminating = value
+def record_stop_signal(name: str | None) -> None:
+    """Record the first stop signal received (None: forget it, at a command's start and end)."""
+    global _stop_signal
+    if name is None or _stop_signal is None:
+        _stop_signal = name
 
 
-def terminating() -> bool:
-    """Whether SIGTERM has been received during this command."""
-    return _terminating
+def stop_signal() -> str | None:
+    """The signal ("SIGINT", "SIGTERM") that asked this command to stop, if one did."""
+    return _stop_signal
 
 
 # stop_reason prefix (simulate.Simulator.run) -> exit code

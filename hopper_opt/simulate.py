@@ -43,7 +43,7 @@ import numpy as np
 
 from .closed_loop import HybridSystem
 from .codegen import compiled_or_interpreted
-from .errors import SimulationError
+from .errors import SimulationError, record_stop_signal
 
 SX = ca.SX
 
@@ -66,6 +66,7 @@ class SigintFlag:
             self.previous = signal.signal(signal.SIGINT, self._handler)
 
     def _handler(self, signum, frame) -> None:
+        record_stop_signal("SIGINT")  # for the command line, should this run not report it
         if self.raised:
             raise KeyboardInterrupt
         self.raised = True

@@ -47,7 +47,7 @@ import numpy as np
 import yaml
 
 from .closed_loop import HybridSystem, monopod_system
-from .errors import ProblemFileError, SimulationError, TuningError, terminating
+from .errors import ProblemFileError, SimulationError, TuningError, stop_signal
 from .ocp import MultiPhaseOcp, OcpOptions, OcpSolution, OrbitBound, Phase
 from .problem import (
     MONOPOD_PARAMETERS,
@@ -1829,13 +1829,13 @@ def run_tune(args) -> int:
     try:
         began = time.perf_counter()
         report, out = _tune_and_write(args, pf, spec, path, outdir, sets)
-        if terminating():  # SIGTERM, its KeyboardInterrupt lost inside CasADi: as Ctrl-C
+        if stop_signal():  # Ctrl-C or SIGTERM, its KeyboardInterrupt lost inside CasADi
             raise KeyboardInterrupt
     except BaseException as err:
         # refused input writes nothing; a crash keeps its logs to be looked at, and Ctrl-C
         # (or SIGTERM, whatever error it made on the way) keeps them in OUT/interrupted/,
         # where they cannot pass for a tuning's
-        interrupted = isinstance(err, KeyboardInterrupt) or terminating()
+        interrupted = isinstance(err, KeyboardInterrupt) or stop_signal() is not None
         as_before = interrupted or isinstance(err, ProblemFileError)
         if interrupted:
             kept = _keep_interrupted(

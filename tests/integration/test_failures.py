@@ -389,30 +389,34 @@ def test_sigterm_to_a_tuning_is_an_interrupt(tmp_path, short_locomotion):
     assert (out / "interrupted" / "ipopt.log").stat().st_size > 0
 
 
-def _sigterm_lost_inside() -> None:
-    """SIGTERM to this process, its KeyboardInterrupt swallowed as CasADi can swallow it."""
+def _signal_lost_inside(sig: int = signal.SIGTERM) -> None:
+    """sig to this process, its KeyboardInterrupt swallowed as CasADi can swallow it."""
     try:
-        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), sig)
         time.sleep(2)  # the handler runs here
     except KeyboardInterrupt:
         pass
 
 
+@pytest.mark.parametrize("sig, code, said", [(signal.SIGTERM, EXIT_TERMINATED, "terminated"),
+                                             (signal.SIGINT, EXIT_INTERRUPTED, "interrupted")])  # fmt: skip
 @pytest.mark.parametrize("then", ["returns", "fails"])
-def test_a_sigterm_lost_inside_a_command_still_ends_it_as_terminated(then, monkeypatch, capsys):
+def test_a_signal_lost_inside_a_command_still_ends_it_as_interrupted(
+    then, sig, code, said, monkeypatch, capsys
+):
     def command(args):
-        _sigterm_lost_inside()
+        _signal_lost_inside(sig)
         if then == "fails":  # the error the lost interrupt made (a CVODES right-hand side)
             raise RuntimeError('CVode returned "CV_RHSFUNC_FAIL"')
         return 0
 
     monkeypatch.setattr(cli, "cmd_show", command)
-    before = signal.getsignal(signal.SIGTERM)
-    assert main(["show", str(STANDING)]) == EXIT_TERMINATED
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    assert main(["show", str(STANDING)]) == code
     err = capsys.readouterr().err
-    assert "Traceback" not in err and err.strip().endswith("terminated")
-    assert signal.getsignal(signal.SIGTERM) is before
-    assert not errors.terminating()
+    assert "Traceback" not in err and err.strip().endswith(said)
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+    assert errors.stop_signal() is None
 
 
 def test_a_tuning_failing_after_a_sigterm_puts_the_earlier_one_back(
@@ -431,7 +435,7 @@ def test_a_tuning_failing_after_a_sigterm_puts_the_earlier_one_back(
     def tune_and_write(args, pf, spec, path, outdir, sets):
         (outdir / "ipopt.log").write_text("iterations up to the signal\n")
         (outdir / "tune.json").write_text("{}")  # half a tuning
-        _sigterm_lost_inside()
+        _signal_lost_inside()
         raise RuntimeError('CVode returned "CV_RHSFUNC_FAIL"')
 
     monkeypatch.setattr(T, "_tune_and_write", tune_and_write)
