@@ -434,13 +434,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"error: {e}", file=sys.stderr)
                 code = e.exit_code
             except KeyboardInterrupt:
-                code, stopped = EXIT_INTERRUPTED, True
+                stopped = True
             except Exception:
                 if stop.received is None:  # else an error that the interrupt made inside CasADi
                     raise
-            if stop.received is not None:
-                stopped = True
-            if stopped:
+            if stopped or stop.received is not None:
                 terminated = stop.received == "SIGTERM"
                 code = EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
                 print("\nterminated" if terminated else "\ninterrupted", file=sys.stderr)

@@ -680,8 +680,8 @@ class MultiPhaseOcp:
         if kind not in self._interval_fns:
             made = {m: self._interval_derivative(m, kind) for m in self.system.modes}
             fns = {m: f for m, (f, _, _) in made.items()}
-            small = [m for m, f in fns.items()
-                     if f.n_instructions() <= self.options.compile_max_instructions]  # fmt: skip
+            limit = self.options.compile_max_instructions
+            small = [m for m, f in fns.items() if f.n_instructions() <= limit]
             if self.options.compile and small:
                 native = compiled_or_interpreted([fns[m] for m in small], "tune.compile",
                                                  "the interval derivatives", FLAGS_LARGE)  # fmt: skip

@@ -1167,10 +1167,11 @@ def tune(problem_file, spec: TuneSpec, progress=None, note=None, jobs: int = 1,
         from .workers import default_jobs
 
         threads = default_jobs()
-    su = _setup(problem_file, spec, threads=threads if _start_workers(spec, jobs) <= 1 else 1)
+    in_workers = _start_workers(spec, jobs) > 1
+    su = _setup(problem_file, spec, threads=1 if in_workers else threads)
     prob, base, t0, t1, ocp, gait = su.prob, su.base, su.t0, su.t1, su.ocp, su.gait
     stab0, orbit, steps, lam = su.stab0, su.orbit, su.steps, su.lam
-    if _start_workers(spec, jobs) > 1 and ocp.exogenous and spec.compile:
+    if in_workers and ocp.exogenous and spec.compile:
         # the workers' derivatives compiled here, once, for all of them to load
         ocp.interval_functions("jac")
         if spec.ipopt.get("hessian_approximation", "exact") == "exact":
