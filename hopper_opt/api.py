@@ -221,13 +221,12 @@ class Simulation:
     def to_frame(self):
         """The trajectory (the columns of trajectory.csv, SI units): a pandas
         DataFrame if pandas is importable, else a dict of numpy arrays."""
-        from .results import trajectory_rows
+        from .results import trajectory_columns
 
-        cols, rows = trajectory_rows(self.result)
-        data = {}
-        for j, c in enumerate(cols):
-            col = [r[j] for r in rows]
-            data[c] = np.array(col, dtype=object if c == "phase" else float)
+        cols, columns = trajectory_columns(self.result)
+        data = {
+            c: np.array(v, dtype=object if c == "phase" else float) for c, v in zip(cols, columns)
+        }
         try:
             import pandas as pd
         except ImportError:

@@ -351,3 +351,35 @@ def test_reader_error_message_is_one_line(tmp_path):
 def test_set_value_errors_are_problem_file_errors():
     with pytest.raises(ProblemFileError):
         load_problem(GOOD, ["parameters.k=2001-13-01"])
+
+
+# ------------------------------------------------------------------ CSV writer by columns
+
+CELLS = st.one_of(st.text(max_size=6), st.sampled_from(["flight", "stance", "a,b", ' "q" ']))
+
+
+@PROPERTY
+@given(
+    floats=st.lists(
+        st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=1, max_size=8
+    ),
+    data=st.data(),
+)
+def test_csv_by_columns_is_the_row_writers_text(floats, data):
+    """csv_columns_text writes what the csv module's row writer (csv_text) does, and the
+    csv module reads the floats back exactly."""
+    import csv
+    import io
+
+    from hopper_opt.results import csv_columns_text, csv_text
+
+    n = len(floats)
+    names = data.draw(st.lists(CELLS, min_size=n, max_size=n))
+    ints = data.draw(st.lists(st.integers(-(10**12), 10**12), min_size=n, max_size=n))
+    cols = ("x", "name", "k")
+    text = csv_columns_text(cols, [np.array(floats), names, np.array(ints)])
+    assert text == csv_text(cols, [list(r) for r in zip(floats, names, ints)])
+    back = list(csv.reader(io.StringIO(text, newline="")))[1:]
+    assert [r[1] for r in back] == names
+    for r, x in zip(back, floats):
+        assert float(r[0]) == x if math.isfinite(x) else r[0] == "nan"
