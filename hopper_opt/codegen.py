@@ -15,7 +15,10 @@ run (and every worker of a sweep) loads it.  The cache is
 ``$HOPPER_OPT_CACHE``, else ``$XDG_CACHE_HOME/hopper-opt``, else
 ``~/.cache/hopper-opt``.  A library is written under a temporary name and
 renamed when complete, so a cache entry is never half-written, whatever runs
-at the same time.
+at the same time.  The temporary build folder carries the host and process id of
+its owner; a process killed while it compiled (a pool worker ended by its parent)
+leaves it behind, and the next compilation, or the pool's parent, removes it and
+ends the compilers still running in it (:func:`sweep_stale`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import os
 import shlex
 import shutil
 import signal
+import socket
 import subprocess
 import tempfile
 import warnings
@@ -108,7 +112,8 @@ def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> lis
     if missing:
         try:
             folder.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            sweep_stale(folder)
+            with tempfile.TemporaryDirectory(dir=folder, prefix=_tmp_prefix()) as tmp:
                 _build_all(cc, [(name, code, lib) for lib, (name, code) in missing.items()],
                            Path(tmp), tuple(flags))  # fmt: skip
         except OSError as err:  # a cache directory that cannot be written (permissions, space)
@@ -164,6 +169,7 @@ def _build_all(
             except OSError as err:
                 raise CompileError(f"cannot run the C compiler {cc[0]}: {err}") from None
             running.append((proc, name, out, lib))
+            (folder / COMPILER_PID).write_text(str(proc.pid))  # for sweep_stale
         while running:
             finish(running[0])
             running.pop(0)
@@ -179,6 +185,68 @@ def _build_all(
                     pipe.close()
     if failures:
         raise CompileError(failures[0])
+
+
+TMP_PREFIX = "tmp-"
+COMPILER_PID = "compiler.pid"  # in each library's build folder: its compiler's process id
+
+
+def _tmp_prefix(pid: int | None = None) -> str:
+    """The name start of a build folder of process ``pid`` (this one) on this host."""
+    return f"{TMP_PREFIX}{socket.gethostname()}-{os.getpid() if pid is None else pid}-"
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def _end_compiler(build: Path) -> None:
+    """SIGKILL the process group of the compiler that ran in the build folder ``build``, if it
+    still runs there: its command line (Linux's /proc) names the source in that folder, so
+    no other process is ever ended."""
+    try:
+        pid = int((build / COMPILER_PID).read_text())
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except (OSError, ValueError):  # no compiler started, it is gone, or no /proc
+        return
+    if str(build).encode() + b"/" in cmdline:
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+def sweep_stale(folder: Path | None = None) -> list[Path]:
+    """Remove the build folders in the cache ``folder`` (default :func:`cache_dir`) whose
+    owner, a process of this host, no longer runs (killed while it compiled), after ending
+    any compiler still running in them.  Returns the folders removed."""
+    folder = cache_dir() if folder is None else Path(folder)
+    mine = _tmp_prefix(0)[: -len("0-")]  # "tmp-<host>-"
+    removed = []
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        # "<pid>-<random>" after the prefix (the random part has no "-": another host whose
+        # name starts as this one's does not match)
+        rest = entry.name[len(mine) :].split("-")
+        if not entry.name.startswith(mine) or len(rest) != 2 or not rest[0].isdigit():
+            continue
+        if _running(int(rest[0])):
+            continue
+        for build in entry.glob("*"):
+            _end_compiler(build)
+        shutil.rmtree(entry, ignore_errors=True)
+        if not entry.exists():
+            removed.append(entry)
+    return removed
 
 
 _WARNED: set[str] = set()

@@ -70,6 +70,10 @@ def stop_pool(pool: ProcessPoolExecutor, futures) -> None:
         if p.is_alive():
             p.terminate()
     pool.shutdown(wait=True, cancel_futures=True)
+    if any(p.exitcode == -signal.SIGTERM for p in procs):
+        from .codegen import sweep_stale
+
+        sweep_stale()  # what a worker ended while it compiled left in the cache
 
 
 @contextmanager

@@ -8,6 +8,7 @@ agree to the last bit: grid states, event times and resets alike.
 from __future__ import annotations
 
 import dataclasses
+import os
 import subprocess
 import sys
 import time
@@ -214,3 +215,71 @@ def test_a_cache_that_cannot_be_written_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("HOPPER_OPT_CACHE", str(blocker / "cache"))
     with pytest.raises(CompileError, match="cannot write the compiled library"):
         compiled(_toy())
+
+
+def test_the_sweep_removes_build_folders_of_dead_owners_on_this_host_only(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a process id that no longer runs
+    ours = codegen._tmp_prefix()  # this process: still compiling
+    stale = tmp_path / f"{codegen._tmp_prefix(dead.pid)}abc_12"
+    other_host = tmp_path / f"tmp-{codegen.socket.gethostname()}-x-{dead.pid}-abc_12"
+    for folder in (stale / "0", tmp_path / f"{ours}live_1" / "0", other_host / "0"):
+        folder.mkdir(parents=True)
+        (folder / "f.c").write_text("int x;\n")
+    (tmp_path / "toy_1234.so").write_text("")
+    assert codegen.sweep_stale(tmp_path) == [stale]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted([f"{ours}live_1", other_host.name, "toy_1234.so"])
+
+
+@linux_proc.needs_proc
+def test_a_pool_worker_ended_while_it_compiles_leaves_no_folder_and_no_compiler(tmp_path):
+    # stop_pool ends the workers with SIGTERM, which runs none of their clean-up: their
+    # parent sweeps what they left, and ends the compilers they had started
+    cache, pids = tmp_path / "cache", tmp_path / "pids"
+    pids.mkdir()
+    cc = tmp_path / "slow-cc"
+    cc.write_text(f'#!/bin/sh\nsleep 60 &\necho $! > "{pids}/$$"\nwait\n')
+    cc.chmod(0o755)
+    script = tmp_path / "pool.py"
+    script.write_text(_COMPILING_POOL)
+    env = dict(os.environ, HOPPER_OPT_CACHE=str(cache), CC=str(cc))
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert out.stdout.strip() == "stopped", out.stderr
+    drivers = [int(p.name) for p in pids.iterdir()]
+    grandchildren = [int(p.read_text()) for p in pids.iterdir()]
+    assert len(drivers) == 1
+    t0 = time.monotonic()
+    while any(map(linux_proc.alive, drivers + grandchildren)) and time.monotonic() - t0 < 10:
+        time.sleep(0.05)
+    assert not any(map(linux_proc.alive, drivers + grandchildren))
+    assert list(cache.iterdir()) == []
+
+
+_COMPILING_POOL = """\
+import os, time
+from pathlib import Path
+import casadi as ca
+from hopper_opt import codegen
+from hopper_opt.errors import HopperOptError
+from hopper_opt.workers import run_pool
+
+def compile_slowly():
+    x = ca.SX.sym("x")
+    codegen.compiled(ca.Function("slow", [x], [2 * x]))
+
+def fail_while_compiling(cache, pids):
+    t0 = time.monotonic()
+    while not list(Path(pids).iterdir()) and time.monotonic() - t0 < 60:
+        time.sleep(0.05)
+    raise ValueError("an error elsewhere")
+
+if __name__ == "__main__":
+    try:
+        run_pool(2, [(compile_slowly,), (fail_while_compiling, os.environ["HOPPER_OPT_CACHE"],
+                 str(Path(os.environ["CC"]).parent / "pids"))], lambda i, r: None,
+                 HopperOptError("a worker died"))
+    except ValueError:
+        print("stopped")
+"""
