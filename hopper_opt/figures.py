@@ -110,9 +110,25 @@ def _label(name: str) -> str:
 
 
 def _mark_events(ax, res: CaseResult) -> None:
-    for e in res.run.events:
-        if e.name == "touchdown":
-            ax.axvline(e.t, color="0.85", lw=0.6, zorder=0)
+    """The touchdowns as vertical lines over the axes' height: one collection (a line
+    each took 2 ms to make and draw: 9 s for the 4400 touchdowns of a 300 s run), so that
+    ax.lines holds the data alone."""
+    t = [e.t for e in res.run.events if e.name == "touchdown"]
+    if t:
+        ax.vlines(t, 0, 1, transform=ax.get_xaxis_transform(), colors="0.85", lw=0.6, zorder=0)
+
+
+# matplotlib's "best" legend place costs ~4 us per plotted point and legend (1.2 s per
+# panel of a 300 s run at 1 ms); with more points than this the legend goes upper right
+BEST_LEGEND_POINTS = 50_000
+
+
+def legend(ax, **kwargs):
+    """ax.legend at the best place (the fewest plotted points under it), or in the upper
+    right corner for axes with more than BEST_LEGEND_POINTS points."""
+    n = sum(len(line.get_xdata()) for line in ax.lines)
+    kwargs.setdefault("loc", "best" if n <= BEST_LEGEND_POINTS else "upper right")
+    return ax.legend(**kwargs)
 
 
 def plot_time(results: dict[str, CaseResult], var: str, ax=None, events: bool = True):
@@ -126,7 +142,7 @@ def plot_time(results: dict[str, CaseResult], var: str, ax=None, events: bool = 
     ax.set_xlabel("time [s]")
     ax.set_ylabel(_label(var))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=8)
     return fig, ax
 
 
@@ -143,7 +159,7 @@ def plot_phase(results: dict[str, CaseResult], y: str, x: str, ax=None):
     ax.set_xlabel(_label(x))
     ax.set_ylabel(_label(y))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=8)
     return fig, ax
 
 
@@ -230,7 +246,7 @@ def plot_apex(results: dict[str, CaseResult]):
     for a in (a1, a2):
         a.grid(alpha=0.3)
         if target:
-            a.legend(fontsize=8)
+            legend(a, fontsize=8)
     if not target:  # a run shorter than its first stride
         a1.text(0.5, 0.5, "no complete stride", ha="center", va="center", transform=a1.transAxes)
     return fig, (a1, a2)
