@@ -103,7 +103,13 @@ def simulate_file(
         res = simulate_problem(prob, progress=prog)
         if prog is not None:  # the progress line: cleared on a terminal, ended in a file
             sys.stdout.write("\r\033[K" if sys.stdout.isatty() else "\n")
-        write_case(res, root / prob.case)
+        try:
+            write_case(res, root / prob.case)
+        except KeyboardInterrupt:
+            print(f"error: {pf.name}/{prob.case}: interrupted while its results were written: "
+                  f"{root / prob.case} is incomplete (no metrics.json); simulate it again",
+                  file=sys.stderr)  # fmt: skip
+            raise
         results[prob.case] = res
         m = res.metrics
         status = "ok" if res.ok else "STOPPED"

@@ -202,8 +202,7 @@ def json_text(obj: Any) -> str:
 
 
 # Every file a case folder can hold (what write_case writes, and animate's default GIF):
-# the names write_case removes when its run does not write them, so that a folder never
-# mixes two runs.  Anything else in the folder (a user's notes, stability/) is left alone.
+# the names write_case removes before it writes, so that a folder never mixes two runs.  Anything else in the folder (a user's notes, stability/) is left alone.
 CASE_FILES = (
     "trajectory.csv", "events.csv", "strides.csv", "overview.png", "animation.gif",
     "metrics.json",
@@ -220,15 +219,14 @@ def _remove_case_files(outdir: Path, names) -> None:
 def write_case(res: CaseResult, outdir: Path, figures: bool = True) -> list[Path]:
     """Write trajectory.csv, events.csv, metrics.json (and strides.csv, overview.png)
     to outdir, each whole.  The folder then holds this run's outputs only: an earlier
-    run's files of :data:`CASE_FILES` that this run does not write are removed, with
-    the earlier metrics.json, before anything is written (metrics.json comes last: its
-    presence marks a complete case folder)."""
+    run's files of :data:`CASE_FILES` are removed before anything is written, its
+    metrics.json first, and this run's metrics.json comes last: its presence marks a
+    complete case folder, and a folder whose writing was cut short (Ctrl-C) holds part of
+    this run's files only, without it."""
     outdir = Path(outdir)
     trajectory = res.problem.outputs.get("trajectory", True)
     overview = figures and res.problem.outputs.get("figures", True)
-    keep = {"events.csv", *(["trajectory.csv"] if trajectory else []),
-            *(["strides.csv"] if res.strides else []), *(["overview.png"] if overview else [])}  # fmt: skip
-    _remove_case_files(outdir, [n for n in CASE_FILES if n not in keep])
+    _remove_case_files(outdir, ["metrics.json", *CASE_FILES])
     written = []
     if trajectory:
         cols, data = trajectory_columns(res)

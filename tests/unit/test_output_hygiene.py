@@ -62,6 +62,28 @@ def test_a_run_without_strides_removes_the_strides_of_an_earlier_one(tmp_path):
     }
 
 
+def test_writing_cut_short_leaves_no_file_of_the_earlier_run(tmp_path, capsys, monkeypatch):
+    # Ctrl-C while a case folder is written: the earlier run's files are gone before the
+    # first new one is written, so the folder holds part of this run, without metrics.json
+    folder = tmp_path / "drag_pid"
+    assert _simulate(LOCOMOTION, "drag_pid", tmp_path, "simulation.horizon=0.6") == 0
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    from hopper_opt import figures
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(figures, "case_figures", interrupted)  # after the CSV files
+    capsys.readouterr()
+    assert _simulate(LOCOMOTION, "drag_pid", tmp_path, "simulation.horizon=0.6",
+                     "parameters.K_drag=8e-4") == 130  # fmt: skip
+    err = capsys.readouterr().err
+    assert f"{folder} is incomplete (no metrics.json)" in err
+    after = {p.name: p.read_bytes() for p in folder.iterdir()}
+    assert set(after) == {"trajectory.csv", "events.csv", "strides.csv"}
+    assert all(after[n] != before[n] for n in ("trajectory.csv", "strides.csv"))  # the new run's
+
+
 def test_a_folder_with_an_output_name_is_not_removed(tmp_path):
     folder = tmp_path / "reaction_wheel"
     (folder / "overview.png").mkdir(parents=True)  # not a file the project wrote
