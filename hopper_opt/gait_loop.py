@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import SimulationError
+from .errors import ProblemFileError, SimulationError
 from .gait import GaitController
 from .problem import Problem
-from .simulate import Event, SimulationResult, SimulationResultBuilder
+from .simulate import Event, SimulationResult, SimulationResultBuilder, StopRun
 
 APEX_KEYS = ("y_b", "z_b", "dy_b", "dz_b")
 
@@ -54,7 +54,13 @@ class GaitLoop:
         g = self.problem.parameters["g"]
         if s["dz_b"] > 0:  # the apex ahead, by the ballistic flight
             s = dict(s, z_b=s["z_b"] + s["dz_b"] ** 2 / (2 * g), dz_b=0.0)
-        return self._issue(0.0, s)
+        try:
+            return self._issue(0.0, s)
+        except ValueError as err:  # no stride possible from this start: the file's numbers
+            raise ProblemFileError(self.problem.source, "initial_state",
+                                   f"the gait planner has no first stride from it: {err} "
+                                   "(initial_state.z_b against parameters.rho_0, both in m)"
+                                   ) from None  # fmt: skip
 
     def on_apex(self, evt: Event, builder: SimulationResultBuilder) -> dict[str, float]:
         """The apex handler: the planner learns from the stride just ended (its loss estimate)
@@ -67,7 +73,11 @@ class GaitLoop:
                 self.commands[-1][1],
             )
         self._last_apex = apex
-        return self._issue(evt.t, apex)
+        try:
+            return self._issue(evt.t, apex)
+        except ValueError as err:  # an apex from which no stride is possible ends the run
+            raise StopRun(f"gait planner: no stride possible from the apex at t = {evt.t:.6g} s "
+                          f"({err})") from None  # fmt: skip
 
     def handlers(self) -> dict:
         """The event handlers of the simulator: the planner at each apex."""

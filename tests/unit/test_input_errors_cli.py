@@ -671,3 +671,34 @@ def test_a_bad_tune_value_of_a_set_is_named_as_that_set(
     key = assignment.split("=")[0]
     assert line.startswith(f"error: --set {key}: ") and says in line, line
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command", ["simulate", "tune", "stability"])
+def test_a_leg_in_the_wrong_unit_is_one_error_naming_the_start(tmp_path, capsys, command):
+    # rho_0: 19 (centimetres meant, metres read): no first stride is possible from the
+    # initial apex; the planner's reason, as a problem-file error, not a traceback
+    bad = tmp_path / "locomotion.yaml"
+    bad.write_text(LOCOMOTION.read_text().replace("rho_0: 0.19 m", "rho_0: 19"))
+    args = [command, str(bad), "--case", "drag_pid", "--out", str(tmp_path / "o")]
+    if command == "tune":
+        args.remove("--case"), args.remove("drag_pid")
+    assert main(args) == 2
+    line = _one_error(capsys)
+    assert line.startswith(f"error: {bad}: initial_state: the gait planner has no first stride")
+    assert "below the lowest touchdown height" in line and "parameters.rho_0" in line
+
+
+def test_an_apex_with_no_stride_possible_ends_the_run_with_the_reason():
+    from hopper_opt.gait_loop import GaitLoop
+    from hopper_opt.problem import load_problem
+    from hopper_opt.runner import _system, laws_of
+    from hopper_opt.simulate import Event, SimulationResultBuilder, StopRun
+
+    prob = load_problem(LOCOMOTION).cases["drag_pid"]
+    system = _system(prob.model, laws_of(prob))
+    x = system.state_vector({"z_b": 0.05, "dy_b": 1.5})  # an apex below any touchdown
+    evt = Event(t=1.25, name="apex", stride=3, x_pre=x, x_post=x, mode_before="flight",
+                mode_after="flight")  # fmt: skip
+    with pytest.raises(StopRun, match=r"^gait planner: no stride possible from the apex at "
+                                      r"t = 1.25 s \(apex height .* is below"):  # fmt: skip
+        GaitLoop(prob).on_apex(evt, SimulationResultBuilder(system=system, params={}))
