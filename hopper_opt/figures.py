@@ -252,6 +252,13 @@ def plot_apex(results: dict[str, CaseResult]):
     return fig, (a1, a2)
 
 
+def _positive(values) -> np.ndarray:
+    """values with the zeros (and anything not positive) as nan: left out of a log axis (an
+    exactly feasible start point, infeasibility 0, drew the axis down to 1e-300)."""
+    v = np.asarray(values, dtype=float)
+    return np.where(v > 0, v, np.nan)
+
+
 def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
                      solves: list[dict] | None = None, start: str = ""):  # fmt: skip
     """IPOPT's objective and infeasibility per iteration; returns (fig, (ax1, ax2)).
@@ -263,9 +270,9 @@ def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
     if axes is None:
         fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
     a1, a2 = axes
-    a1.semilogy(np.abs(history["objective"]) + 1e-300, ".-")
+    a1.semilogy(_positive(np.abs(history["objective"])), ".-")
     a1.set_ylabel("objective")
-    a2.semilogy(np.asarray(history["infeasibility"]) + 1e-300, ".-")
+    a2.semilogy(_positive(history["infeasibility"]), ".-")
     a2.set_ylabel("infeasibility")
     a2.set_xlabel("IPOPT iteration (every solve's iterate 0 included)")
     n = 0

@@ -43,3 +43,14 @@ def test_the_legend_of_many_points_goes_upper_right_without_a_search():
         fig.canvas.draw()  # placed and drawn
         plt.close(fig)
     assert codes == [0, 1]  # matplotlib's codes of "best" and "upper right"
+
+
+def test_a_zero_infeasibility_does_not_stretch_the_log_axis():
+    # IPOPT's iterate 0 of a feasible start has inf_pr = 0: left out, the axis spans the
+    # decades the solve went through (it ran down to 1e-300 when zeros were offset by it)
+    history = {"objective": [4.9, 1.2, 0.51, 0.0], "infeasibility": [0.0, 8.9, 1e-3, 2e-12]}
+    fig, (a1, a2) = figures.plot_convergence(history, "Solve_Succeeded")
+    assert 1e-14 < a2.get_ylim()[0] < 2e-12 and 8.9 < a2.get_ylim()[1] < 1e2
+    assert 1e-2 < a1.get_ylim()[0] < 0.51
+    assert len(a2.lines[0].get_xdata()) == 4  # every iterate keeps its place
+    plt.close(fig)
