@@ -33,11 +33,17 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import casadi as ca
 
 from .errors import SimulationError
+
+try:
+    import fcntl
+except ImportError:  # not on a POSIX system: no stale build folders are swept
+    fcntl = None
 
 FLAGS = ("-O2", "-fPIC", "-shared")
 # for large straight-line derivative code (the tuner's interval derivatives, 11k-24k
@@ -113,9 +119,9 @@ def compiled_all(fs: Sequence[ca.Function], flags: Sequence[str] = FLAGS) -> lis
         try:
             folder.mkdir(parents=True, exist_ok=True)
             sweep_stale(folder)
-            with tempfile.TemporaryDirectory(dir=folder, prefix=_tmp_prefix()) as tmp:
+            with _build_folder(folder) as tmp:
                 _build_all(cc, [(name, code, lib) for lib, (name, code) in missing.items()],
-                           Path(tmp), tuple(flags))  # fmt: skip
+                           tmp, tuple(flags))  # fmt: skip
         except OSError as err:  # a cache directory that cannot be written (permissions, space)
             why = err.strerror or str(err)  # without the temporary names: one warning per cause
             raise CompileError(f"cannot write the compiled library to {folder}: {why}") from None
@@ -189,11 +195,34 @@ def _build_all(
 
 TMP_PREFIX = "tmp-"
 COMPILER_PID = "compiler.pid"  # in each library's build folder: its compiler's process id
+OWNER_LOCK = "owner.lock"  # in a build folder: locked (flock) by its owner while it lives
 
 
 def _tmp_prefix(pid: int | None = None) -> str:
     """The name start of a build folder of process ``pid`` (this one) on this host."""
     return f"{TMP_PREFIX}{socket.gethostname()}-{os.getpid() if pid is None else pid}-"
+
+
+@contextmanager
+def _build_folder(folder: Path):
+    """A new build folder in the cache ``folder``, named by this host and process, its
+    OWNER_LOCK held until the folder is removed again (on leaving the block): the lock file
+    appears already locked (renamed into place once locked), and a process killed lets go of
+    it, so :func:`sweep_stale` can tell a stale folder from a live one whatever the process
+    ids say (another PID namespace with this host's name)."""
+    tmp = Path(tempfile.mkdtemp(dir=folder, prefix=_tmp_prefix()))
+    fd = None
+    try:
+        if fcntl is not None:
+            new = tmp / f".{OWNER_LOCK}"
+            fd = os.open(new, os.O_CREAT | os.O_RDWR, 0o600)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            os.replace(new, tmp / OWNER_LOCK)
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if fd is not None:
+            os.close(fd)  # (the lock with it)
 
 
 def _running(pid: int) -> bool:
@@ -222,30 +251,56 @@ def _end_compiler(build: Path) -> None:
             pass
 
 
+def _lock_of_stale(entry: Path, mine: str) -> int | None:
+    """A file descriptor holding the owner lock of the build folder ``entry`` if that folder
+    is stale: named by this host (``mine``: "tmp-<host>-") and a process that does not run
+    here, and its lock free (its owner gone, in whatever PID namespace); else None."""
+    # "<pid>-<random>" after the prefix (the random part has no "-": another host whose name
+    # starts as this one's does not match)
+    rest = entry.name[len(mine) :].split("-")
+    if not entry.name.startswith(mine) or len(rest) != 2 or not rest[0].isdigit():
+        return None
+    if fcntl is None or _running(int(rest[0])):
+        return None
+    try:
+        fd = os.open(entry / OWNER_LOCK, os.O_RDWR)
+    except OSError:  # no lock (yet, or any more): not known to be stale
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:  # held: its owner runs
+        os.close(fd)
+        return None
+    return fd
+
+
 def sweep_stale(folder: Path | None = None) -> list[Path]:
     """Remove the build folders in the cache ``folder`` (default :func:`cache_dir`) whose
-    owner, a process of this host, no longer runs (killed while it compiled), after ending
-    any compiler still running in them.  Returns the folders removed."""
-    folder = cache_dir() if folder is None else Path(folder)
-    mine = _tmp_prefix(0)[: -len("0-")]  # "tmp-<host>-"
-    removed = []
+    owner, a process of this host, no longer runs (killed while it compiled; its lock let
+    go), after ending any compiler still running in them.  Returns the folders removed;
+    never raises (what cannot be read or removed is left)."""
+    removed: list[Path] = []
     try:
+        folder = cache_dir() if folder is None else Path(folder)
+        mine = _tmp_prefix(0)[: -len("0-")]  # "tmp-<host>-"
         entries = list(folder.iterdir())
-    except OSError:
+    except (OSError, RuntimeError):  # no cache (or no home directory for one)
         return removed
     for entry in entries:
-        # "<pid>-<random>" after the prefix (the random part has no "-": another host whose
-        # name starts as this one's does not match)
-        rest = entry.name[len(mine) :].split("-")
-        if not entry.name.startswith(mine) or len(rest) != 2 or not rest[0].isdigit():
+        try:
+            fd = _lock_of_stale(entry, mine)
+            if fd is None:
+                continue
+            try:
+                for build in entry.iterdir():
+                    _end_compiler(build)
+                shutil.rmtree(entry, ignore_errors=True)
+            finally:
+                os.close(fd)
+            if not entry.exists():
+                removed.append(entry)
+        except OSError:  # removed meanwhile (another sweep), or not ours to read
             continue
-        if _running(int(rest[0])):
-            continue
-        for build in entry.glob("*"):
-            _end_compiler(build)
-        shutil.rmtree(entry, ignore_errors=True)
-        if not entry.exists():
-            removed.append(entry)
     return removed
 
 

@@ -17,6 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 
 from .results import atomic_savefig  # noqa: E402
 from .runner import CaseResult  # noqa: E402
@@ -109,13 +110,22 @@ def _label(name: str) -> str:
     return f"{lab} [{unit}]"
 
 
+def vertical_marks(ax, xs, **style) -> LineCollection:
+    """Vertical lines at the data abscissae ``xs`` over the axes' whole height, as one
+    collection that neither changes the data limits (matplotlib < 3.8's ``vlines`` in axes
+    coordinates stretched them to 0..1) nor joins ax.lines, which holds the data alone."""
+    marks = LineCollection([[(x, 0.0), (x, 1.0)] for x in xs],
+                           transform=ax.get_xaxis_transform(), **style)  # fmt: skip
+    ax.add_collection(marks, autolim=False)
+    return marks
+
+
 def _mark_events(ax, res: CaseResult) -> None:
     """The touchdowns as vertical lines over the axes' height: one collection (a line
-    each took 2 ms to make and draw: 9 s for the 4400 touchdowns of a 300 s run), so that
-    ax.lines holds the data alone."""
+    each took 2 ms to make and draw: 9 s for the 4400 touchdowns of a 300 s run)."""
     t = [e.t for e in res.run.events if e.name == "touchdown"]
     if t:
-        ax.vlines(t, 0, 1, transform=ax.get_xaxis_transform(), colors="0.85", lw=0.6, zorder=0)
+        vertical_marks(ax, t, colors="0.85", lw=0.6, zorder=0)
 
 
 # matplotlib's "best" legend place costs ~4 us per plotted point and legend (1.2 s per
@@ -278,9 +288,8 @@ def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
     n = 0
     for k, r in enumerate(solves or []):
         if k:
-            for a in (a1, a2):  # a collection, so that a.lines holds the data alone
-                a.vlines(n - 0.5, 0, 1, transform=a.get_xaxis_transform(), colors="0.5",
-                         linestyles="--", lw=0.8)  # fmt: skip
+            for a in (a1, a2):
+                vertical_marks(a, [n - 0.5], colors="0.5", linestyles="--", lw=0.8)
             a1.annotate(f"re-solve {k}", (n - 0.5, 1), xycoords=("data", "axes fraction"),
                         xytext=(-2, -3), textcoords="offset points", fontsize=7, color="0.35",
                         rotation=90, ha="right", va="top")  # fmt: skip

@@ -136,29 +136,36 @@ def csv_text(columns: tuple[str, ...], rows) -> str:
 
 
 def _column_text(values) -> list[str]:
-    """The CSV cells of one column, as csv_text writes them: a float column at once
-    (repr, round-trip exact; nan for a non-finite entry), others through a table of their
-    distinct values (phase names, event names)."""
-    arr = np.asarray(values)
-    if arr.dtype.kind == "f":
-        cells = list(map(repr, arr.astype(float).tolist()))
-        for i in np.flatnonzero(~np.isfinite(arr)):
+    """The CSV cells of one column of a table of two columns or more, as csv_text writes
+    them: a 1-D float array at once (repr, round-trip exact; nan for a non-finite entry),
+    any other column cell by cell (_fmt), each distinct text quoted once."""
+    if isinstance(values, np.ndarray) and values.ndim == 1 and values.dtype.kind == "f":
+        cells = list(map(repr, values.astype(float).tolist()))
+        for i in np.flatnonzero(~np.isfinite(values)):
             cells[i] = "nan"
         return cells
-    items = values.tolist() if hasattr(values, "tolist") else list(values)
-    # each quoted as csv_text would in a row of several cells ("v," less the comma)
-    text = {v: csv_text((), [[v, ""]])[1:-2] for v in set(items)}
-    return [text[v] for v in items]
+    quoted: dict[str, str] = {}
+    out = []
+    for v in values:
+        text = _fmt(v)
+        cell = quoted.get(text)
+        if cell is None:  # quoted as in a row of several cells ("text," less the comma)
+            cell = quoted[text] = csv_text((), [[text, ""]])[1:-2]
+        out.append(cell)
+    return out
 
 
 def csv_columns_text(columns: tuple[str, ...], data) -> str:
-    """csv_text of the table whose column j is ``data[j]`` (arrays of one length), the same
-    text 10x sooner for a long float table."""
+    """csv_text of the table whose column j is ``data[j]`` (1-D, all of one length), the
+    same text, byte for byte, in half the time for a long float table."""
     if len(data) != len(columns):
         raise ValueError(f"{len(data)} columns of data for {len(columns)} names")
+    if any(np.ndim(c) != 1 for c in data) or len({len(c) for c in data}) > 1:
+        raise ValueError("every column must be 1-D, all of one length")
+    if len(columns) < 2:  # (a row of one empty cell is written "")
+        return csv_text(columns, [list(r) for r in zip(*data)])
     cells = [_column_text(c) for c in data]
-    head = csv_text(columns, [])
-    return head + "".join(",".join(r) + "\n" for r in zip(*cells))
+    return csv_text(columns, []) + "".join(",".join(r) + "\n" for r in zip(*cells))
 
 
 def trajectory_columns(res: CaseResult) -> tuple[tuple[str, ...], list]:

@@ -73,7 +73,7 @@ def stop_pool(pool: ProcessPoolExecutor, futures) -> None:
     if any(p.exitcode == -signal.SIGTERM for p in procs):
         from .codegen import sweep_stale
 
-        sweep_stale()  # what a worker ended while it compiled left in the cache
+        sweep_stale()  # what a worker ended while it compiled left in the cache (never raises)
 
 
 @contextmanager

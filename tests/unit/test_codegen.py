@@ -218,18 +218,79 @@ def test_a_cache_that_cannot_be_written_is_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_the_sweep_removes_build_folders_of_dead_owners_on_this_host_only(tmp_path):
+    import fcntl
+
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()  # a process id that no longer runs
-    ours = codegen._tmp_prefix()  # this process: still compiling
-    stale = tmp_path / f"{codegen._tmp_prefix(dead.pid)}abc_12"
+    name = f"{codegen._tmp_prefix(dead.pid)}abc_12"
+    stale = tmp_path / name
+    live = tmp_path / f"{codegen._tmp_prefix()}live_1"  # this process: still compiling
     other_host = tmp_path / f"tmp-{codegen.socket.gethostname()}-x-{dead.pid}-abc_12"
-    for folder in (stale / "0", tmp_path / f"{ours}live_1" / "0", other_host / "0"):
-        folder.mkdir(parents=True)
-        (folder / "f.c").write_text("int x;\n")
+    # the same host name and a process id not running here, but its lock held: a live owner
+    # in another PID namespace
+    elsewhere = tmp_path / f"{codegen._tmp_prefix(dead.pid)}other_1"
+    no_lock = tmp_path / f"{codegen._tmp_prefix(dead.pid)}new_1"  # its lock not in place yet
+    for folder in (stale, live, other_host, elsewhere, no_lock):
+        (folder / "0").mkdir(parents=True)
+        (folder / "0" / "f.c").write_text("int x;\n")
+        if folder is not no_lock:
+            (folder / codegen.OWNER_LOCK).write_text("")
+    held = os.open(elsewhere / codegen.OWNER_LOCK, os.O_RDWR)
+    fcntl.flock(held, fcntl.LOCK_EX)
     (tmp_path / "toy_1234.so").write_text("")
-    assert codegen.sweep_stale(tmp_path) == [stale]
-    left = sorted(p.name for p in tmp_path.iterdir())
-    assert left == sorted([f"{ours}live_1", other_host.name, "toy_1234.so"])
+    try:
+        assert codegen.sweep_stale(tmp_path) == [stale]
+    finally:
+        os.close(held)
+    left = {p.name for p in tmp_path.iterdir()}
+    assert left == {live.name, other_host.name, elsewhere.name, no_lock.name, "toy_1234.so"}
+
+
+def test_the_sweep_never_raises(tmp_path, monkeypatch):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f"{codegen._tmp_prefix(dead.pid)}abc_12"
+    (stale / "0").mkdir(parents=True)
+    (stale / codegen.OWNER_LOCK).write_text("")
+
+    def raced(build):  # another sweep removes the folder meanwhile
+        import shutil
+
+        shutil.rmtree(stale)
+
+    monkeypatch.setattr(codegen, "_end_compiler", raced)
+    codegen.sweep_stale(tmp_path)
+    assert not stale.exists()
+    assert codegen.sweep_stale(tmp_path / "no such cache") == []
+
+    def no_home():
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(codegen, "cache_dir", no_home)
+    assert codegen.sweep_stale() == []
+
+
+def test_a_build_folder_holds_its_lock_while_it_compiles(tmp_path, monkeypatch):
+    import fcntl
+
+    seen = []
+    real = codegen._build_all
+
+    def check(cc, items, tmp, flags):
+        fd = os.open(tmp / codegen.OWNER_LOCK, os.O_RDWR)
+        with pytest.raises(BlockingIOError):
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held by its owner
+        os.close(fd)
+        seen.append(tmp.name)
+        return real(cc, items, tmp, flags)
+
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setattr(codegen, "_build_all", check)
+    if codegen.c_compiler() is None:
+        pytest.skip("no C compiler")
+    compiled(_toy())
+    assert len(seen) == 1 and seen[0].startswith(codegen._tmp_prefix())
+    assert [p.suffix for p in tmp_path.iterdir()] == [".so"]  # the folder gone after
 
 
 @linux_proc.needs_proc

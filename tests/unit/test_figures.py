@@ -30,7 +30,10 @@ def test_touchdowns_are_one_collection_and_the_lines_are_the_data():
     assert [s[0][0] for s in segments] == touchdowns
     assert all(s[0][1] == 0 and s[1][1] == 1 for s in segments)  # the axes' whole height
     assert len(ax.lines) == 1 and len(ax.lines[0].get_xdata()) == len(res.run.t)
+    bare, bx = figures.plot_time({"drag_pid": res}, "alpha", events=False)
+    assert ax.get_ylim() == bx.get_ylim()  # the marks leave the data limits alone
     plt.close(fig)
+    plt.close(bare)
 
 
 def test_the_legend_of_many_points_goes_upper_right_without_a_search():

@@ -383,3 +383,26 @@ def test_csv_by_columns_is_the_row_writers_text(floats, data):
     assert [r[1] for r in back] == names
     for r, x in zip(back, floats):
         assert float(r[0]) == x if math.isfinite(x) else r[0] == "nan"
+
+
+@pytest.mark.parametrize("columns, data", [
+    (("a", "b"), [np.array([True, False]), np.array([1.0, 2.0])]),  # numpy bools: 1.0, 0.0
+    (("a", "b"), [[0, 0.5], ["x", ""]]),  # a list of an int and a float
+    (("a", "b"), [np.array([0.0, -0.0], dtype=object), [1, 1.0]]),  # equal, not the same text
+    (("a", "b"), [[1, 1.0, True], ["", "a,b", 'q"']]),
+    (("a",), [["", "x"]]),  # a row of one empty cell
+    (("a", "b"), [np.array([1.5, np.nan], dtype=np.float32), np.array([5e-324, -0.0])]),
+    (("a", "b"), [np.array([], float), []]),
+])  # fmt: skip
+def test_csv_by_columns_matches_the_row_writer_on_odd_columns(columns, data):
+    from hopper_opt.results import csv_columns_text, csv_text
+
+    assert csv_columns_text(columns, data) == csv_text(columns, [list(r) for r in zip(*data)])
+
+
+@pytest.mark.parametrize("data", [[[1.0, 2.0], [1.0]], [np.zeros((2, 1)), [1, 2]]])
+def test_csv_by_columns_refuses_ragged_or_2d_columns(data):
+    from hopper_opt.results import csv_columns_text
+
+    with pytest.raises(ValueError, match="1-D, all of one length"):
+        csv_columns_text(("a", "b"), data)
