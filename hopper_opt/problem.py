@@ -188,10 +188,12 @@ def _number(src: str, path: str, value: Any, unit: str) -> float:
     return v
 
 
-def _section(src: str, path: str, data: Any, schema: dict, partial: bool = False) -> dict:
+def _section(src: str, path: str, data: Any, schema: dict, partial: bool = False,
+             also: tuple[str, ...] = ()) -> dict:  # fmt: skip
     """The values of one section checked against its schema (unit, default, check), with
     the defaults filled in; with ``partial`` (a fragment, e.g. a tuned file) only the keys
-    given, nothing required."""
+    given, nothing required.  ``also``: the section's keys read elsewhere (named in the
+    message of an unknown key, not in ``data`` here)."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -200,9 +202,8 @@ def _section(src: str, path: str, data: Any, schema: dict, partial: bool = False
         )
     unknown = [k for k in data if k not in schema]
     if unknown:
-        raise _err(
-            src, f"{path}.{unknown[0]}", f"unknown key; the keys of {path} are {', '.join(schema)}"
-        )
+        keys = ", ".join([*schema, *also])
+        raise _err(src, f"{path}.{unknown[0]}", f"unknown key; the keys of {path} are {keys}")
     out: dict[str, Any] = {}
     for key, (unit, default, check) in schema.items():
         kp = f"{path}.{key}"
@@ -389,7 +390,7 @@ def _validate_case(src: str, name: str, case: str, top: dict) -> Problem:
     if isinstance(sim_raw, dict) and "stiff_modes" in sim_raw:
         sim_raw = dict(sim_raw)
         stiff = _stiff_modes(src, "simulation.stiff_modes", sim_raw.pop("stiff_modes"), model)
-    sim = _section(src, "simulation", sim_raw, SIMULATION)
+    sim = _section(src, "simulation", sim_raw, SIMULATION, also=("stiff_modes",))
     sim["stiff_modes"] = stiff
     lo, hi = TOLERANCE_RANGE
     for key in ("reltol", "abstol"):

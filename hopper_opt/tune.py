@@ -194,8 +194,11 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
         if name in ("k_p", "k_d") and wheel["law"] == "none" and not structural:
             raise _err(src, path, f"case {case} has no wheel controller")
         spec = {} if spec is None else spec  # `k_p:` alone: the default bounds
-        if not isinstance(spec, dict) or [k for k in spec if k not in ("lower", "upper", "start")]:
+        if not isinstance(spec, dict):
             raise _err(src, path, "expected a mapping with lower, upper and start")
+        bad = [k for k in spec if k not in ("lower", "upper", "start")]
+        if bad:
+            raise _err(src, f"{path}.{bad[0]}", "unknown key; the keys are lower, upper, start")
         default = prob.parameters["K_drag"] if name == "K_drag" else wheel.get(name, 0.0)
         lo_d, hi_d = (1e-4, 1e-3) if name == "K_drag" else (0.0, None)
         lo = _number(src, path + ".lower", spec.get("lower", lo_d), UNITS[name])
@@ -258,7 +261,11 @@ def parse_tune(problem_file, src: str, case: str | None = None, structural: bool
                    "could never bind and the NLP would meet the kink of the saturation; give "
                    "tau_max <= tau_sat (or tau_sat 0, no saturation)")  # fmt: skip
     hz = _given(raw, "horizon")
-    if not isinstance(hz, dict) or len(hz) != 1 or next(iter(hz)) not in ("strides", "time"):
+    bad = [k for k in hz if k not in ("strides", "time")] if isinstance(hz, dict) else []
+    if bad:
+        raise _err(src, f"tune.horizon.{bad[0]}", "unknown key; the keys are strides, time "
+                   "(exactly one of {strides: N} or {time: T s})")  # fmt: skip
+    if not isinstance(hz, dict) or len(hz) != 1:
         raise _err(src, "tune.horizon", "expected exactly one of {strides: N} or {time: T s}")
     strides = time = None
     if "strides" in hz:

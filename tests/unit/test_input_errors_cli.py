@@ -369,6 +369,12 @@ def test_new_tuned_files_record_problem_and_sets(tmp_path, tuned_file):
     (["--set", "tune.resimulation=0"], ["tune.resimulation", "expected a mapping"]),
     (["--set", "tune.horizon=[]"], ["tune.horizon", "expected exactly one"]),
     (["--set", "tune.variables.k_p=0"], ["tune.variables.k_p", "expected a mapping"]),
+    # a misspelt key is named, with the keys there are
+    (["--set", "tune.variables.k_p={uper: 400}"],
+     ["tune.variables.k_p.uper: unknown key", "lower, upper, start"]),
+    (["--set", "tune.horizon={stride: 6}"], ["tune.horizon.stride: unknown key", "strides, time"]),
+    (["--set", "simulation.stiff_mode=[stance]"],
+     ["simulation.stiff_mode: unknown key", "state_limit, stiff_modes"]),
     (["--jobs", "0"], ["--jobs", "0: at least one process is needed"]),
 ])  # fmt: skip
 def test_bad_tune_sections_are_refused_up_front(tmp_path, capsys, no_work, args, words):
