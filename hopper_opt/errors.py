@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import sys
+
 
 class HopperOptError(Exception):
     """Base class of every error hopper-opt raises on purpose."""
@@ -87,3 +91,20 @@ def exit_code_for_stop(stop_reason: str) -> int:
         if stop_reason.startswith(prefix):
             return code
     return EXIT_STOPPED
+
+
+@contextlib.contextmanager
+def stderr_unless_interrupted():
+    """What the block writes to sys.stderr (CasADi's messages among it) held back and written
+    at its end, or dropped if it ends by an interrupt (KeyboardInterrupt, or any error while
+    a stop signal is recorded): a Ctrl-C inside a CVODES integration makes CasADi print the
+    failure and the function's inputs, a hundred lines that say nothing to fix."""
+    said = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(said):
+            yield
+    except BaseException as err:
+        if not (isinstance(err, KeyboardInterrupt) or stop_signal() is not None):
+            sys.stderr.write(said.getvalue())
+        raise
+    sys.stderr.write(said.getvalue())

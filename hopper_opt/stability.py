@@ -41,7 +41,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .errors import ProblemFileError, SimulationError
+from .errors import ProblemFileError, SimulationError, stderr_unless_interrupted, stop_signal
 from .gait_loop import GaitLoop
 from .problem import Problem
 from .simulate import Event, SimulationOptions, Simulator, StopRun
@@ -224,6 +224,8 @@ class ReturnMap:
             raise StopRun("next apex")
 
         run = self.sim.run(x0, "flight", params, handlers={"apex": stop})
+        if run.stop_reason.startswith("interrupted"):  # Ctrl-C: not a failure of the stride
+            raise KeyboardInterrupt
         if run.stop_reason != "next apex":
             raise SimulationError(f"the stride did not reach the next apex: {run.stop_reason}")
         evs = run.events
@@ -320,9 +322,13 @@ class ReturnMap:
                                       f"({n} {what}), got shape {D.shape}")  # fmt: skip
         key = tuple((m, gi) for m, gi, _ in st.segments)
         T = np.array([d for _, _, d in st.segments])
-        x, G, Xx, Xp, XT, Gx, Gp, GT = (
-            np.asarray(v) for v in self._chain(key, Dx, Dp)(st.x0, st.pvec, T)
-        )
+        try:
+            values = self._chain(key, Dx, Dp)(st.x0, st.pvec, T)
+        except RuntimeError as err:  # Ctrl-C inside CVODES comes back as its failure
+            if "KeyboardInterrupt" in str(err) or stop_signal() is not None:
+                raise KeyboardInterrupt from None
+            raise
+        x, G, Xx, Xp, XT, Gx, Gp, GT = (np.asarray(v) for v in values)
         if np.max(np.abs(G)) > 1e-6:
             raise SimulationError(
                 f"the guards are not zero at the simulated event times: {G.ravel()}"
@@ -447,6 +453,8 @@ def initial_apex(rmap: ReturnMap) -> tuple[np.ndarray, int, float]:
     sim = Simulator(rmap.system, prob.simulation)
     x0 = initial_vector(prob, rmap.system)
     run = sim.run(x0, prob.initial_phase, {}, handlers=loop.handlers(), on_start=loop.on_start)
+    if run.stop_reason.startswith("interrupted"):
+        raise KeyboardInterrupt
     apexes = [e for e in run.events if e.name == "apex"]
     if len(apexes) < 2:
         raise SimulationError(
@@ -471,8 +479,16 @@ def analyse(problem: Problem, newton_tol: float = 1e-10, max_newton: int = 15,
     coordinate (one that feeds nothing back, e.g. the plain wheel's speed)
     is held and its per-stride change reported as a drift.  The multipliers
     are the eigenvalues of dP/ds at the orbit (cyclic coordinates included:
-    each contributes a multiplier 1).
+    each contributes a multiplier 1).  Ctrl-C raises KeyboardInterrupt, without what
+    CasADi prints of the integration it cut short.
     """
+    with stderr_unless_interrupted():
+        return _analyse(problem, newton_tol, max_newton, fd_step, overrides, fd_check)
+
+
+def _analyse(problem: Problem, newton_tol: float, max_newton: int, fd_step: float,
+             overrides: dict[str, float] | None, fd_check: bool) -> StabilityReport:  # fmt: skip
+    """:func:`analyse`."""
     wall0 = time.perf_counter()
     rmap = ReturnMap(problem, overrides=overrides)
     s, n_apex, t_apex = initial_apex(rmap)

@@ -504,3 +504,52 @@ def test_sigterm_to_a_simulation_is_an_interrupt(tmp_path):
     assert "Traceback" not in err and err.strip().endswith("terminated")
     m = _stopped_case(out, "drag_pid", 600.0, "interrupted at t = ", figures=False)
     assert m["t_final"] > 0
+
+
+@pytest.mark.parametrize("how", ["error", "run"])
+def test_ctrl_c_inside_the_stability_analysis_is_an_interrupt_and_prints_nothing(
+    how, monkeypatch, capsys
+):
+    # Ctrl-C inside CVODES comes back as an integrator failure, CasADi printing the failing
+    # function's inputs first; inside a stride's simulation as an "interrupted" run: both
+    # are an interrupt, with nothing of CasADi's printed (before: 14-127 lines of inputs,
+    # or "error: the stride did not reach the next apex: interrupted at t = ...")
+    from hopper_opt import stability
+    from hopper_opt.problem import load_problem
+
+    prob = load_problem(ROOT / "problems" / "locomotion.yaml").cases["drag_pid"]
+    if how == "error":
+
+        def chain(self, key, Dx, Dp):
+            def cut(*args):
+                sys.stderr.write("rhs failed: KeyboardInterrupt\nInput 0 (x0): [0.25, ...]\n")
+                raise RuntimeError("Error in Function::call for 'stride_chain': KeyboardInterrupt")
+
+            return cut
+
+        monkeypatch.setattr(stability.ReturnMap, "_chain", chain)
+    else:
+        real = stability.Simulator.run
+
+        def run(self, *args, **kwargs):
+            res = real(self, *args, **kwargs)
+            if kwargs.get("on_start") is None:  # a stride's run (the case's own ran first)
+                res.stop_reason = "interrupted at t = 0.1 s"
+            return res
+
+        monkeypatch.setattr(stability.Simulator, "run", run)
+    capsys.readouterr()
+    with pytest.raises(KeyboardInterrupt):
+        stability.analyse(prob)
+    assert capsys.readouterr().err == ""
+
+
+def test_what_the_analysis_prints_is_kept_unless_interrupted(capsys):
+    from hopper_opt.errors import stderr_unless_interrupted
+
+    with stderr_unless_interrupted():
+        sys.stderr.write("a warning\n")
+    with pytest.raises(ValueError), stderr_unless_interrupted():
+        sys.stderr.write("before the error\n")
+        raise ValueError
+    assert capsys.readouterr().err == "a warning\nbefore the error\n"
