@@ -123,6 +123,12 @@ def simulate_file(
                        f"{m['t_final']:.3f} s simulated in {m['wall_time_s']:.3f} s, "
                        f"alpha_final {m['alpha_final']:.3g} rad, dbeta_final {m['dbeta_final']:.4g} rad/s "
                        f"-> {root / prob.case}")  # fmt: skip
+        if m.get("clipped_commands") and not getattr(args, "quiet", False):
+            g = prob.controllers["gait"]
+            print(f"note: {pf.name}/{prob.case}: {m['clipped_commands']} stride commands "
+                  "were clipped: the gait planner could not reach its targets (apex height "
+                  f"{g['apex_height']:g} m, apex speed {g['apex_speed']:g} m/s) from the apexes of "
+                  "the run (strides.csv)", file=sys.stderr)  # fmt: skip
         if not res.ok:
             print(f"error: {pf.name}/{prob.case}: stopped, {m['stop_reason']} (partial results, "
                   f"metrics.json has \"ok\": false) -> {root / prob.case}", file=sys.stderr)  # fmt: skip

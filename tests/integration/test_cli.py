@@ -142,3 +142,19 @@ def test_simulate_json_lines(tmp_path, capsys):
         "pd_wheel_speed_disturbed",
     ]
     assert all(r["ok"] and r["stop_reason"] == "horizon" for r in rows)
+
+
+@pytest.mark.parametrize("speed, clipped", [("1.5", False), ("50", True)])
+def test_clipped_stride_commands_are_said(tmp_path, capsys, speed, clipped):
+    # a target the planner cannot reach still runs (exit 0), and the command says so
+    code = main(["simulate", str(ROOT / "problems/locomotion.yaml"), "--case", "drag_pid",
+                 "--set", "simulation.horizon=2", "--set", f"controllers.gait.apex_speed={speed}",
+                 "--out", str(tmp_path)])  # fmt: skip
+    assert code == 0
+    metrics = json.loads((tmp_path / "drag_pid" / "metrics.json").read_text())
+    assert (metrics["clipped_commands"] > 0) is clipped
+    said = [ln for ln in capsys.readouterr().err.splitlines() if "stride commands" in ln]
+    assert said == ([f"note: locomotion/drag_pid: {metrics['clipped_commands']} stride commands "
+                     "were clipped: the gait planner could not reach its targets (apex height "
+                     "0.23 m, apex speed 50 m/s) from the apexes of the run (strides.csv)"]
+                    if clipped else [])  # fmt: skip
