@@ -141,12 +141,22 @@ def legend(ax, **kwargs):
     return ax.legend(**kwargs)
 
 
+OVERLAY_STYLES = ("-", "--", "-.", ":")
+
+
+def overlay_style(k: int) -> str:
+    """The line style of the k-th case of an overlay: solid, then dashed, dash-dotted, dotted,
+    so that a case that coincides with an earlier one (the drag wheel's body angle is the
+    plain wheel's in Fig. 5.7) still shows."""
+    return OVERLAY_STYLES[k % len(OVERLAY_STYLES)]
+
+
 def plot_time(results: dict[str, CaseResult], var: str, ax=None, events: bool = True):
     """One variable against time, one line per case; touchdowns marked."""
     fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(7, 3.4))
     scale = VARIABLES[var][2]
-    for case, res in results.items():
-        ax.plot(res.run.t, scale * series(res, var), lw=1.1, label=case)
+    for k, (case, res) in enumerate(results.items()):
+        ax.plot(res.run.t, scale * series(res, var), lw=1.1, ls=overlay_style(k), label=case)
     if events and len(results) == 1:
         _mark_events(ax, next(iter(results.values())))
     ax.set_xlabel("time [s]")
@@ -159,10 +169,9 @@ def plot_time(results: dict[str, CaseResult], var: str, ax=None, events: bool = 
 def plot_phase(results: dict[str, CaseResult], y: str, x: str, ax=None):
     """y against x (phase portrait, torque-speed plot), one line per case."""
     fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(5.2, 4.2))
-    for case, res in results.items():
-        ax.plot(
-            VARIABLES[x][2] * series(res, x), VARIABLES[y][2] * series(res, y), lw=0.9, label=case
-        )
+    for k, (case, res) in enumerate(results.items()):
+        ax.plot(VARIABLES[x][2] * series(res, x), VARIABLES[y][2] * series(res, y), lw=0.9,
+                ls=overlay_style(k), label=case)  # fmt: skip
         ax.plot(
             VARIABLES[x][2] * series(res, x)[-1], VARIABLES[y][2] * series(res, y)[-1], "o", ms=4
         )

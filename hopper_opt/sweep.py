@@ -647,6 +647,26 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- figure
 
 
+LABEL_GAP = 0.07  # of the axes' ranges: a point's label is left out nearer than this to another's
+
+
+def _label_points(order: list[int], px: list[float], py: list[float], ok: list[int]) -> list[int]:
+    """The points of the trade-off panel to label, taken in ``order`` (the front first), each
+    kept if it is at least LABEL_GAP of the data ranges from every point labelled before it
+    (the labels of the dense end of a curve overlapped); px, py: the coordinates of ``ok``."""
+    x, y = np.asarray(px, float), np.asarray(py, float)
+    xs, ys = (x - x.min()) / (np.ptp(x) or 1.0), (y - y.min()) / (np.ptp(y) or 1.0)
+    at = {i: k for k, i in enumerate(ok)}
+    kept: list[int] = []
+    for i in order:
+        if i not in at or i in kept:
+            continue
+        k = at[i]
+        if all(math.hypot(xs[k] - xs[at[j]], ys[k] - ys[at[j]]) >= LABEL_GAP for j in kept):
+            kept.append(i)
+    return kept
+
+
 def plot_sweep(
     axes: list[Axis],
     rows: list[dict[str, Any]],
@@ -722,7 +742,7 @@ def plot_sweep(
     tr = ax[3]
     ok = [i for i, r in enumerate(rows) if r.get("ok")
           and all(isinstance(r.get(c), float) for c in PARETO_OBJECTIVES)]  # fmt: skip
-    trade_title = "trade-off (labels: " + ", ".join(a.name for a in axes) + ")"
+    trade_title = "trade-off (labels: " + ", ".join(a.name for a in axes) + ", where they fit)"
     if ok:
         alpha = np.array([rows[i]["alpha_rms"] for i in ok])
         px = [rows[i]["drag_power_mean"] for i in ok]
@@ -739,7 +759,7 @@ def plot_sweep(
         fr = sorted(front, key=lambda i: rows[i]["drag_power_mean"])
         tr.plot([rows[i]["drag_power_mean"] for i in fr], [rows[i]["dbeta_peak"] for i in fr],
                 "o-", mfc="none", mec="k", color="k", ms=11, mew=1.5, lw=1, label="Pareto front")  # fmt: skip
-        for i in ok:
+        for i in _label_points([*front, *ok], px, py, ok):
             tr.annotate(", ".join(f"{rows[i][a.name]:.3g}" for a in axes),
                         (rows[i]["drag_power_mean"], rows[i]["dbeta_peak"]),
                         fontsize=6, xytext=(3, 3), textcoords="offset points")  # fmt: skip

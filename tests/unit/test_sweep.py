@@ -452,3 +452,16 @@ def test_an_error_every_case_shares_is_named_in_the_swept_case(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "--set parameters.m_b" in err and "(in case drag_pid)" in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_trade_off_labels_leave_out_the_crowded_points_but_not_the_front():
+    from hopper_opt.sweep import _label_points
+
+    # a curve whose end is dense: points 5-9 within 3 % of the ranges of each other
+    px = [570, 440, 370, 330, 300, 280, 262, 248, 236, 225]
+    py = [348, 255, 212, 184, 165, 151, 140, 131, 124, 117]
+    ok = list(range(10))
+    kept = _label_points([9, *ok], px, py, ok)
+    assert kept[0] == 9 and {0, 1, 2, 3}.issubset(kept)  # the front point, the spread ones
+    assert 8 not in kept and len(kept) < 10
+    assert _label_points(ok, [1.0, 1.0], [2.0, 2.0], [0, 1]) == [0]  # one place: one label
