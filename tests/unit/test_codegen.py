@@ -55,6 +55,11 @@ def test_compiled_run_is_the_interpreted_run_bit_for_bit(file, case, sim):
     np.testing.assert_array_equal(interp.t, comp.t)
     np.testing.assert_array_equal(interp.X, comp.X)
     assert [e.t for e in interp.events] == [e.t for e in comp.events]
+    # the outputs (torques, forces) by compiled C and by CasADi's interpreter: the same bits
+    assert comp.compile_outputs and not interp.compile_outputs
+    np.testing.assert_array_equal(interp.evaluate_outputs(), comp.evaluate_outputs())
+    rows = comp.t > 0.5
+    np.testing.assert_array_equal(interp.output("tau_rw", rows), comp.output("tau_rw", rows))
 
 
 @needs_cc
