@@ -213,7 +213,7 @@ def monopod_system(wheel_law: str, hip_law: str, smooth_eps: float = 0.0,
             "theta": kn["theta"],
             "tau_hip": tau_hip[mode],
             "tau_rw": tau_rw,
-            "tau_drag": ca.fabs(model.tau_drag()),
+            "tau_drag": model.tau_drag(),  # with the sign of the wheel's rate against the air
             "F_ground_y": sol["F_ground_y"],
             "F_ground_z": sol["F_ground_z"],
             "F_spring": kn["F_spring"],

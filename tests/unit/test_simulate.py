@@ -428,6 +428,22 @@ def test_constant_angle_drag_wheel_speed_bounded_at_drag_equilibrium():
     assert w == pytest.approx(-math.sqrt(tau / K), rel=1e-4)
 
 
+def test_the_drag_torque_column_is_signed_and_its_power_is_the_drag_energy():
+    # tau_drag = K_drag sgn(w) w^2 with w = alpha' + beta' (the wheel against the air): the
+    # integral of tau_drag*w over the run is the simulator's own E_drag, and w changes sign
+    # in forward running (a magnitude |tau_drag| would integrate to 5 % less)
+    cr = case("locomotion", "drag_pid")
+    run = cr.run
+    w = run.column("dalpha") + run.column("dbeta")
+    tau = run.outputs()["tau_drag"]
+    K = cr.problem.parameters["K_drag"]
+    np.testing.assert_allclose(tau, K * w * np.abs(w), rtol=1e-9, atol=1e-12)
+    assert (w < -1).any() and (w > 1).any()
+    power = tau * w
+    energy = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(run.t)))
+    assert energy == pytest.approx(cr.metrics["drag_energy"], rel=2e-3)
+
+
 def pendulum_mgr(p) -> tuple[float, float]:
     """m g rho (2.4)/(2.5) and I (2.3)."""
     m = p["m_rw"] + p["m_p"]
