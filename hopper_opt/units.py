@@ -1,6 +1,7 @@
 """Tiny unit parser for problem files: '30 deg', '4e-4 N m s^2', '1.5 m/s'.
 
-A unit is a product of factors with optional integer exponents (``^``),
+A unit is a product of factors with optional integer exponents (``^``), each a
+symbol of the table or N, J, W, Hz, m, s, g, rad with an SI prefix (n, u, m, k, M),
 separated by spaces or ``*``; a single ``/`` divides everything after it, which
 may be put in parentheses: ``N m/rad s`` and ``N m/(rad s)`` are one unit.
 Dimensions are exponents of (kg, m, s); rad is dimensionless, deg is pi/180 rad.
@@ -33,6 +34,22 @@ _UNITS: dict[str, tuple[float, tuple[int, int, int]]] = {
     "rpm": (2 * math.pi / 60.0, (0, 0, -1)),
 }
 
+# SI prefixes of the symbols that take one (mN, kN, mJ, kW, um, us, mrad, ...): a symbol of the
+# table itself (mm, ms, min, cm, kg) is never read as a prefixed one
+_PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "k": 1e3, "M": 1e6}
+_PREFIXABLE = ("N", "J", "W", "Hz", "m", "s", "g", "rad")
+
+
+def _symbol(sym: str) -> tuple[float, tuple[int, int, int]] | None:
+    """Scale and dimensions of one unit symbol, an SI prefix allowed; None if unknown."""
+    if sym in _UNITS:
+        return _UNITS[sym]
+    if len(sym) > 1 and sym[0] in _PREFIXES and sym[1:] in _PREFIXABLE:
+        scale, dims = _UNITS[sym[1:]]
+        return _PREFIXES[sym[0]] * scale, dims
+    return None
+
+
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _VALUE_RE = re.compile(rf"^\s*({_NUMBER})\s*(.*?)\s*$")
 
@@ -60,13 +77,16 @@ def parse_unit(text: str) -> tuple[float, tuple[int, int, int]]:
             if not tok:
                 continue
             sym, _, exp = tok.partition("^")
-            if sym not in _UNITS:
-                raise UnitError(f"unknown unit {sym!r} in {text!r}")
+            known = _symbol(sym)
+            if known is None:
+                raise UnitError(f"unknown unit {sym!r} in {text!r} (the units: "
+                                f"{', '.join(_UNITS)}, and {', '.join(_PREFIXABLE)} with a prefix "
+                                f"{', '.join(p for p in _PREFIXES if p != 'µ')})")  # fmt: skip
             try:
                 e = int(exp) if exp else 1
             except ValueError as err:
                 raise UnitError(f"exponent {exp!r} in {text!r} is not an integer") from err
-            s, d = _UNITS[sym]
+            s, d = known
             if abs(e) > 12:
                 raise UnitError(f"exponent {exp!r} in {text!r} is out of range")
             scale *= s ** (sign * e)
@@ -105,8 +125,8 @@ def to_si(value: float | int | str, expected: str) -> float:
     if _symbols(unit) & {"Hz"} and _symbols(expected) & _ANGLES:
         # rad is dimensionless, so Hz (1/s) would pass as rad/s: 1 rev/s read as 1 rad/s
         raise UnitError(f"unit {unit!r} for an angle rate is ambiguous (Hz counts cycles, not "
-                        f"radians): write rad/s, rpm or rev/s ({number:g} rev/s = "
-                        f"{2 * math.pi * number:.6g} rad/s)")  # fmt: skip
+                        f"radians): write rad/s, rpm or rev/s ({number * scale:g} rev/s = "
+                        f"{2 * math.pi * number * scale:.6g} rad/s)")  # fmt: skip
     return number * scale
 
 
@@ -114,5 +134,12 @@ _ANGLES = {"rad", "deg", "rev"}
 
 
 def _symbols(unit: str) -> set[str]:
-    """The unit symbols of a unit string, exponents dropped."""
-    return {tok.partition("^")[0] for tok in re.split(r"[\s*·/()]+", unit.strip()) if tok}
+    """The unit symbols of a unit string, exponents and SI prefixes dropped (kHz is Hz)."""
+    out = set()
+    for tok in re.split(r"[\s*·/()]+", unit.strip()):
+        sym = tok.partition("^")[0]
+        if sym and sym not in _UNITS and sym[1:] in _PREFIXABLE:
+            sym = sym[1:]
+        if sym:
+            out.add(sym)
+    return out

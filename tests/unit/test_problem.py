@@ -73,6 +73,24 @@ def test_units_converted():
         to_si("3 kg", "m")
 
 
+@pytest.mark.parametrize("text, expected, si", [
+    ("0.5 mN m", "N m", 5e-4), ("20 kN/m", "N/m", 2e4), ("36.9 mN m/A", None, None),
+    ("2 kJ", "J", 2e3), ("1.5 kW", "W", 1.5e3), ("250 um", "m", 2.5e-4), ("3 mrad", "rad", 3e-3),
+    ("500 g cm^2", "kg m^2", 5e-5), ("2 mm", "m", 2e-3), ("1 min", "s", 60.0),  # the table's own
+])  # fmt: skip
+def test_si_prefixes(text, expected, si):
+    if expected is None:  # (no ampere in problem files: an unknown unit, the prefixes named)
+        with pytest.raises(UnitError, match=r"unknown unit 'A'.*with a prefix n, u, m, k, M"):
+            to_si(text, "N m")
+        return
+    assert to_si(text, expected) == pytest.approx(si, rel=1e-15)
+
+
+def test_a_prefixed_hertz_is_refused_for_an_angle_rate_too():
+    with pytest.raises(UnitError, match=r"ambiguous.*\(1000 rev/s = 6283.19 rad/s\)"):
+        to_si("1 kHz", "rad/s")
+
+
 def test_hertz_is_refused_for_an_angle_rate():
     # rad is dimensionless, so Hz (1/s) has the dimension of rad/s: 10 Hz would have passed as
     # 10 rad/s, where 10 revolutions per second are 20 pi rad/s
