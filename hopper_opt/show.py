@@ -226,6 +226,7 @@ def resolve_origins(
 
         try:
             spec = parse_tune(pf, str(path), tuning=False)
+            parse_tune(pf, str(path))  # and what only tune asks (tau_max within tau_sat)
         except ProblemFileError as e:  # e.g. --set simulation.horizon shorter than tune's
             tune_error = str(e)
     assignments = [(tuple(k), v) for k, v in parse_set(sets)]

@@ -387,3 +387,20 @@ def test_show_a_case_value_marked_reconstructed(capsys):
     v = _show(capsys, str(ROOT / "problems/locomotion.yaml"), "--case", "drag_pid")["values"]
     assert v["parameters.K_drag"] | {} == {**v["parameters.K_drag"], "origin": "override",
                                            "via": "case drag_pid", "comment": "Sec. 5.4"}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "sat, error", [("0", None), ("20", None), ("10", "tune.criterion.tau_max")]
+)
+def test_show_says_what_tune_would_refuse(capsys, tmp_path, sat, error):
+    # a tuning-only check (the torque limit within the motor's saturation) is in tune_error
+    # too, as tune refuses the section (show said null where tune exited 2)
+    info = _show(capsys, str(ROOT / "problems/locomotion.yaml"), "--case", "drag_pid",
+                 "--set", f"controllers.wheel.tau_sat={sat}")  # fmt: skip
+    if error is None:
+        assert info["tune_error"] is None
+    else:
+        assert error in info["tune_error"] and "give tau_max <= tau_sat" in info["tune_error"]
+        assert main(["tune", str(ROOT / "problems/locomotion.yaml"), "--set",
+                     f"controllers.wheel.tau_sat={sat}", "--out", str(tmp_path / "t")]) == 2  # fmt: skip
+        assert "give tau_max <= tau_sat" in capsys.readouterr().err
