@@ -128,8 +128,9 @@ class GaitLoop:
     ) -> dict[str, Any]:
         """Apex regulation and wheel-speed growth over the last 5 strides."""
         g = self.problem.controllers["gait"]
+        clipped = int(sum(bool(getattr(c, "clipped", False)) for _, c in self.commands))
         if len(strides) < 5:
-            return {"apex_strides": len(strides)}
+            return {"apex_strides": len(strides), "clipped_commands": clipped}
         last = strides[-5:]
         h = np.array([s["apex_height"] for s in last])
         v = np.array([s["apex_speed"] for s in last])
@@ -151,7 +152,5 @@ class GaitLoop:
                 np.max(np.abs(h / g["apex_height"] - 1)) < 0.03
                 and np.max(np.abs(v / g["apex_speed"] - 1)) < 0.03
             ),
-            "clipped_commands": int(
-                sum(bool(getattr(c, "clipped", False)) for _, c in self.commands)
-            ),
+            "clipped_commands": clipped,
         }
