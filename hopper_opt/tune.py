@@ -1880,6 +1880,10 @@ def run_tune(args) -> int:
         if out.ok:
             print(f"  criterion {out.empirical['criterion']:.6g} (empirical) -> {out.resim['criterion_sim']:.6g} "
                   f"(tuned, re-simulated), {100 * report['improvement']:.1f} % lower -> {outdir}")  # fmt: skip
+        if report["active"]:  # the bounds and limits that hold the answer (tune.json: active)
+            held = [a.split(" (")[0] if a.startswith(("omega_max", "tau_max")) else a
+                    for a in report["active"]]  # fmt: skip
+            print(f"  at a bound or limit: {'; '.join(held)}")
         if len(out.starts) > 1:
             print(f"  {starts_summary(out.starts)}")
     if not getattr(args, "quiet", False):

@@ -19,14 +19,19 @@ from hopper_opt.tune import LIMIT_GAP, ROBUSTNESS, _set_aside, limit_peaks, pars
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_tune_then_compare(tmp_path, short_locomotion):
+def test_tune_then_compare(tmp_path, short_locomotion, capsys):
     prob = short_locomotion()
     out = tmp_path / "tune"
     out.mkdir()
     (out / "ipopt.9.log").write_text("a re-solve's log of an earlier run")
-    assert main(["tune", str(prob), "--out", str(out), "--quiet"]) == 0
+    assert main(["tune", str(prob), "--out", str(out)]) == 0
     assert not (out / "ipopt.9.log").exists()
     rep = json.loads((out / "tune.json").read_text())
+    # what holds the answer, said by the command as tune.json's "active" has it
+    said = [ln for ln in capsys.readouterr().out.splitlines() if "at a bound or limit" in ln]
+    assert rep["active"] and said == [
+        "  at a bound or limit: " + "; ".join(a.split(" (")[0] for a in rep["active"])
+    ]
     for key in ("status", "iterations", "objective", "infeasibility", "wall_time_s", "tuned",
                 "gradient", "active", "resimulation"):  # fmt: skip
         assert key in rep
