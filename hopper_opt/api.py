@@ -1,4 +1,4 @@
-"""A small Python API for notebooks: load, simulate, tune, compare.
+"""A small Python API for notebooks: load, simulate, tune, compare, stability.
 
 Example (tests/unit/test_api.py runs it, from the repository's root):
 
@@ -23,6 +23,9 @@ Example (tests/unit/test_api.py runs it, from the repository's root):
 True
 >>> print(c.table().splitlines()[0])
 # locomotion / drag_pid: empirical against tuned gains
+>>> s = ho.stability("problems/locomotion.yaml", tuned=t)   # its return map: ~3 s
+>>> round(s.spectral_radius, 3), s.report["case"]
+(1.026, 'drag_pid')
 
 Values are given by short names (``k_p``, ``K_drag``, ``horizon``, ...: see
 ``short_names``) or by key path (``**{"controllers.hip.k_p": 30}``, or
@@ -55,8 +58,8 @@ from .problem import (
 )  # fmt: skip
 from .runner import CaseResult, simulate_problem
 
-__all__ = ["load", "simulate", "tune", "compare", "short_names",
-           "HopperProblem", "Simulation", "Tuning", "Comparison"]  # fmt: skip
+__all__ = ["load", "simulate", "tune", "compare", "stability", "short_names",
+           "HopperProblem", "Simulation", "Tuning", "Comparison", "Stability"]  # fmt: skip
 
 CRITERION_KEYS = ("w_alpha", "w_omega", "w_tau", "w_drag", "omega_max", "tau_max")
 
@@ -511,3 +514,75 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
     report, results = T.compare_report(base.file.name, case, spec, emp.problem, tun.problem)
     sims = {label: Simulation(res) for label, res in results.items()}
     return Comparison(report=report, spec=spec, simulations=sims)
+
+
+@dataclass
+class Stability:
+    """The stride-to-stride analysis of a gait case, as ``hopper-opt stability``: ``report``
+    (stability.json's keys), ``spectral_radius``, ``multipliers``, ``plot()``, ``save()``."""
+
+    result: Any = field(repr=False)  # hopper_opt.stability.StabilityReport
+    problem: Problem = field(repr=False)
+
+    @property
+    def report(self) -> dict[str, Any]:
+        """What stability.json holds: the orbit, its Floquet multipliers, the FD check, ..."""
+        return self.result.data
+
+    @property
+    def spectral_radius(self) -> float:
+        """Largest modulus of the Floquet multipliers of the apex return map [-]."""
+        return float(self.result.data["spectral_radius"])
+
+    @property
+    def multipliers(self) -> np.ndarray:
+        """The Floquet multipliers (eigenvalues of dP/ds at the periodic orbit)."""
+        return np.asarray(self.result.multipliers)
+
+    def plot(self):
+        """The multipliers in the complex plane with the unit circle; (fig, ax)."""
+        from .stability import plot_multipliers
+
+        return plot_multipliers(self.result)
+
+    def save(self, outdir: str | Path) -> list[Path]:
+        """Write stability.json and stability.png to ``outdir``."""
+        from .results import atomic_write_text, check_out_dir, json_text
+        from .stability import _figure
+
+        out = Path(outdir)
+        check_out_dir(out, "save")
+        out.mkdir(parents=True, exist_ok=True)
+        _figure(self.result, out / "stability.png")
+        atomic_write_text(out / "stability.json", json_text(self.result.data))
+        return [out / "stability.png", out / "stability.json"]
+
+
+def stability(problem: HopperProblem | Problem | str | Path,
+              tuned: Tuning | dict | None = None, **values: Any) -> Stability:  # fmt: skip
+    """The apex return map of a gait case (a loaded problem, or a file's first case, with
+    overrides; ``tuned``: a Tuning, whose case and overrides a path of its own problem file
+    takes, or a dict of tuned values by short name, applied on top): its periodic orbit and
+    Floquet multipliers, as ``hopper-opt stability``."""
+    from .stability import analyse, check_gait_problem
+
+    if isinstance(tuned, Tuning):
+        if not tuned.ok:
+            raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message})")
+        own = tuned.problem
+        if not isinstance(problem, (HopperProblem, Problem)) and (
+            Path(problem).resolve() == own.path.resolve()
+        ):
+            problem = _load(own.path, tuned.spec.case, own.sets, True)
+        tuned = tuned.tuned
+    if tuned or values:
+        if isinstance(problem, Problem):
+            raise ProblemFileError(
+                "api", "stability", "overrides need a problem from hopper_opt.api.load"
+            )
+        problem = (problem if isinstance(problem, HopperProblem) else load(problem)).with_values(
+            **values, **(tuned or {})
+        )
+    prob = _as_problem(problem)
+    check_gait_problem(prob)
+    return Stability(analyse(prob), prob)

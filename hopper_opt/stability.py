@@ -639,12 +639,23 @@ def _blocks(J: np.ndarray, scale: np.ndarray, names: tuple[str, ...]) -> dict[st
 
 
 def _figure(report: StabilityReport, path: Path) -> None:
+    """stability.png: :func:`plot_multipliers`, written whole."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     from .results import atomic_savefig
+
+    fig, _ = plot_multipliers(report)
+    atomic_savefig(fig, path)
+    plt.close(fig)
+
+
+def plot_multipliers(report: StabilityReport):
+    """The Floquet multipliers of an analysis in the complex plane, with the unit circle
+    (outside it: unstable) and the drifts of the cyclic coordinates; (fig, ax)."""
+    import matplotlib.pyplot as plt
 
     d = report.data
     fig, ax = plt.subplots(figsize=(5.6, 5.2))
@@ -677,8 +688,7 @@ def _figure(report: StabilityReport, path: Path) -> None:
     ax.set_title(f"{d['problem']}/{d['case']}: Floquet multipliers\n{state}, spectral radius "
                  f"{d['spectral_radius']:.4f}{extra}", fontsize=9)  # fmt: skip
     fig.tight_layout()
-    atomic_savefig(fig, path)
-    plt.close(fig)
+    return fig, ax
 
 
 def run_stability(args) -> int:

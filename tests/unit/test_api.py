@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import doctest
+import json
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+import yaml  # noqa: E402
 
 import hopper_opt.api as ho  # noqa: E402
 from hopper_opt.errors import ProblemFileError  # noqa: E402
@@ -170,3 +172,22 @@ def test_plot_and_save_errors_are_one_line(example, tmp_path):
     with pytest.raises(ProblemFileError, match="exists and is not a folder"):
         sim.save(f)
     plt.close("all")
+
+
+def test_stability_is_the_commands(tmp_path):
+    # the shipped tuned gains' analysis, as `hopper-opt stability --tuned` wrote it
+    shipped = json.loads((ROOT / "results/locomotion/tune/stability/stability.json").read_text())
+    tuned = yaml.safe_load((ROOT / "results/locomotion/tune/tuned.yaml").read_text())
+    gains = {**tuned["controllers"]["wheel"], **tuned.get("parameters", {})}
+    gains = {k: v for k, v in gains.items() if k in ("k_p", "k_d", "k_i", "K_drag")}
+    s = ho.stability(ho.load(ROOT / "problems/locomotion.yaml", case="drag_pid"), tuned=gains)
+    assert s.spectral_radius == pytest.approx(shipped["spectral_radius"], rel=1e-6)
+    assert max(abs(s.multipliers)) == pytest.approx(s.spectral_radius, rel=1e-12)
+    written = s.save(tmp_path / "st")
+    assert {p.name for p in written} == {"stability.json", "stability.png"}
+    assert json.loads((tmp_path / "st" / "stability.json").read_text())["case"] == "drag_pid"
+    fig, ax = s.plot()
+    assert ax.get_xlabel() == "Re"
+    plt.close(fig)
+    with pytest.raises(ProblemFileError, match="stability needs a running gait"):
+        ho.stability(ROOT / "problems/standing.yaml")
