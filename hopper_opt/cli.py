@@ -39,6 +39,7 @@ from .errors import (
     EXIT_TERMINATED,
     HopperOptError,
     ProblemFileError,
+    command_running,
     exit_code_for_stop,
     record_stop_signal,
     stop_signal,
@@ -400,7 +401,7 @@ class _StopSignals:
         self.previous: dict[int, object] = {}
 
     def __enter__(self) -> _StopSignals:
-        record_stop_signal(None)
+        command_running(True)
         for sig, handler in ((signal.SIGINT, self._on_sigint), (signal.SIGTERM, self._on_sigterm)):
             try:
                 self.previous[sig] = signal.signal(sig, handler)
@@ -426,7 +427,7 @@ class _StopSignals:
             raise KeyboardInterrupt
 
     def __exit__(self, *exc) -> None:
-        record_stop_signal(None)
+        command_running(False)
         for sig, handler in self.previous.items():
             if handler is not None:
                 signal.signal(sig, handler)

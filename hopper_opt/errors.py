@@ -60,12 +60,23 @@ EXIT_TERMINATED = 143  # SIGTERM (128 + 15), handled as Ctrl-C is
 # signal raises can be lost inside CasADi, or turned into another error there, so a command
 # that ends (or fails) after one asks this and ends as interrupted
 _stop_signal: str | None = None
+_in_command = False  # a command of the command line runs (cli._StopSignals): signals recorded
+
+
+def command_running(running: bool) -> None:
+    """Whether a command of the command line runs: only then are stop signals recorded (a
+    Ctrl-C of an API call in a notebook would otherwise stay recorded, and turn a later real
+    failure into an interrupt).  The record is forgotten either way."""
+    global _in_command, _stop_signal
+    _in_command, _stop_signal = running, None
 
 
 def record_stop_signal(name: str | None) -> None:
-    """Record the first stop signal received (None: forget it, at a command's start and end)."""
+    """Record the first stop signal received while a command runs (None: forget it)."""
     global _stop_signal
-    if name is None or _stop_signal is None:
+    if name is None:
+        _stop_signal = None
+    elif _in_command and _stop_signal is None:
         _stop_signal = name
 
 

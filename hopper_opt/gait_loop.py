@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ProblemFileError, SimulationError
+from .errors import SimulationError
 from .gait import GaitController
 from .problem import Problem
 from .simulate import Event, SimulationResult, SimulationResultBuilder, StopRun
@@ -46,7 +46,8 @@ class GaitLoop:
         return {"gait.theta_td": float(cmd.theta_td), "gait.psi_td": float(cmd.psi_td)}
 
     def on_start(self, x: np.ndarray, builder: SimulationResultBuilder) -> dict[str, float]:
-        """Commands for the first stride from the ballistic apex ahead of the start."""
+        """Commands for the first stride from the ballistic apex ahead of the start; StopRun
+        if the planner has none (an apex below every touchdown height)."""
         names = builder.system.state_names
         s = self._apex(names, x)
         if self.problem.initial_phase != "flight":
@@ -56,11 +57,9 @@ class GaitLoop:
             s = dict(s, z_b=s["z_b"] + s["dz_b"] ** 2 / (2 * g), dz_b=0.0)
         try:
             return self._issue(0.0, s)
-        except ValueError as err:  # no stride possible from this start: the file's numbers
-            raise ProblemFileError(self.problem.source, "initial_state",
-                                   f"the gait planner has no first stride from it: {err} "
-                                   "(initial_state.z_b against parameters.rho_0, both in m)"
-                                   ) from None  # fmt: skip
+        except ValueError as err:  # no stride possible from this start: the run ends there
+            raise StopRun(f"gait planner: no first stride from the initial state ({err}; "
+                          "initial_state.z_b against parameters.rho_0, both in m)") from None  # fmt: skip
 
     def on_apex(self, evt: Event, builder: SimulationResultBuilder) -> dict[str, float]:
         """The apex handler: the planner learns from the stride just ended (its loss estimate)

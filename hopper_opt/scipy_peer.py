@@ -48,7 +48,7 @@ from scipy.integrate import solve_ivp
 
 from .models import MONOPOD_STATES
 from .problem import Problem
-from .simulate import Event
+from .simulate import Event, StopRun
 
 PEER_STATES = MONOPOD_STATES + ("int_alpha", "y_v")
 N_STATES = len(PEER_STATES)
@@ -302,15 +302,18 @@ def simulate_peer(
     t_grid = dt * np.arange(1, n_grid + 1)
     x = initial_state(problem)
     mode = problem.initial_phase
-    gait = None
+    gait, start_stop = None, None
     builder = SimpleNamespace(system=SimpleNamespace(state_names=PEER_STATES))
     if problem.controllers["hip"]["law"] == "gait":
         from .gait_loop import GaitLoop
 
         gait = GaitLoop(problem)
-        upd = gait.on_start(x, builder)
-        model.commands["theta_td"] = upd["gait.theta_td"]
-        model.commands["psi_td"] = upd["gait.psi_td"]
+        try:
+            upd = gait.on_start(x, builder)
+            model.commands["theta_td"] = upd["gait.theta_td"]
+            model.commands["psi_td"] = upd["gait.psi_td"]
+        except StopRun as s:  # no first stride: the run ends at its start, as the simulator's
+            start_stop = str(s)
     rhs = {
         m: (model.rhs_vectorized(m) if vectorized else model.rhs(m)) for m in ("flight", "stance")
     }
@@ -318,13 +321,13 @@ def simulate_peer(
     ts, xs = [np.zeros(1)], [x[:, None].copy()]
     events: list[tuple[float, str]] = []
     t = 0.0
-    stop = "horizon"
+    stop = "horizon" if start_stop is None else start_stop
     nfev = restarts = 0
     stride = 0
     armed = {g: fn(t, x) > ARM_EPS for g, fn in guards[mode]}
     t_planner = 0.0
     wall0 = time.perf_counter()
-    while t < T - 1e-12:
+    while start_stop is None and t < T - 1e-12:
         evs, names = [], []
         for g, fn in guards[mode]:
             if armed[g]:
@@ -373,7 +376,13 @@ def simulate_peer(
             tp = time.perf_counter()
             evt = Event(t=t, name=g, stride=stride, x_pre=x_pre, x_post=x,
                         mode_before=mode, mode_after=new_mode)  # fmt: skip
-            upd = gait.on_apex(evt, builder)
+            try:
+                upd = gait.on_apex(evt, builder)
+            except StopRun as s:  # an apex with no stride from it ends the run, as there
+                stop = str(s)
+                ts.append(np.array([t]))
+                xs.append(x[:, None].copy())
+                break
             model.commands["theta_td"] = upd["gait.theta_td"]
             model.commands["psi_td"] = upd["gait.psi_td"]
             t_planner += time.perf_counter() - tp

@@ -508,7 +508,8 @@ class Simulator:
 
         ``handlers`` map a guard name to a function called after that event;
         it may return parameter overrides (new stride commands) or raise
-        StopRun.  The result's stop_reason is 'horizon', 'fall (<guard>) at
+        StopRun, as ``on_start`` may before the first step (the result then holds the
+        initial row alone).  The result's stop_reason is 'horizon', 'fall (<guard>) at
         t = ...', 'chattering: ...', 'diverged ...' (an entry of system.mechanical beyond
         ``state_limit``, or a non-finite right-hand side), 'integrator failure at t = ...: <why>',
         'interrupted at t = ...' (Ctrl-C: the rows so far are returned) or
@@ -523,8 +524,12 @@ class Simulator:
         if mode0 not in sys.modes:
             raise SimulationError(f"mode {mode0!r} is not one of {sys.modes}")
         mode = sys.modes.index(mode0)
+        stop = "horizon"
         if on_start is not None:
-            upd = on_start(x, builder)
+            try:
+                upd = on_start(x, builder)
+            except StopRun as s:  # the run ends before it starts: its initial row alone
+                upd, stop = None, str(s)
             if upd:
                 builder.params.update(upd)
         pvec = sys.param_vector(builder.params)
@@ -535,7 +540,8 @@ class Simulator:
         pvecs = [pvec]
         rows.add(0.0, x, mode, 0, False)
         t, k_next = 0.0, 1  # k_next: index of the next grid point
-        stop = "horizon"
+        if stop != "horizon":
+            k_next = n_grid + 1  # (no integrator call)
         N = self.n_window
         wall0 = time.perf_counter()
         sigint = SigintFlag()

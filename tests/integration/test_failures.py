@@ -553,3 +553,16 @@ def test_what_the_analysis_prints_is_kept_unless_interrupted(capsys):
         sys.stderr.write("before the error\n")
         raise ValueError
     assert capsys.readouterr().err == "a warning\nbefore the error\n"
+
+
+def test_a_ctrl_c_outside_a_command_is_not_recorded():
+    # a Ctrl-C of an API call (a notebook's simulation) is that call's: left recorded, it
+    # would turn a later real failure into an interrupt (errors.stop_signal)
+    from hopper_opt.simulate import SigintFlag
+
+    flag = SigintFlag()
+    try:
+        flag._handler(signal.SIGINT, None)
+        assert flag.raised and errors.stop_signal() is None
+    finally:
+        flag.restore()

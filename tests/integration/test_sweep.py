@@ -213,3 +213,16 @@ def test_a_finer_grid_reuses_the_points_it_shares_whatever_their_writing(tmp_pat
         }
     meta = json.loads((tmp_path / "sweep.json").read_text())
     assert meta["points_run"] == 4 and meta["rows_outside_grid"] == 0 and meta["done"] == 7
+
+
+def test_a_point_with_no_first_stride_is_a_stopped_row(tmp_path):
+    # rho_0 = 19 m leaves the start apex below every touchdown height: that point's run stops
+    # at its start (a row with ok false and the planner's reason), the sweep goes on
+    out = tmp_path / "sw"
+    assert main(["sweep", LOCOMOTION, "--case", "drag_pid", "--set", "simulation.horizon=0.6",
+                 "--vary", "rho_0=0.19,19", "--jobs", "1", "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    with open(out / "sweep.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["ok"] for r in rows] == ["true", "false"]
+    assert rows[1]["stop_reason"].startswith("gait planner: no first stride from the initial state")
+    assert json.loads((out / "sweep.json").read_text())["complete"] is True

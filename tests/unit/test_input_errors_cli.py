@@ -679,19 +679,23 @@ def test_a_bad_tune_value_of_a_set_is_named_as_that_set(
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("command", ["simulate", "tune", "stability"])
-def test_a_leg_in_the_wrong_unit_is_one_error_naming_the_start(tmp_path, capsys, command):
+@pytest.mark.parametrize("command, code", [("simulate", 3), ("tune", 4), ("stability", 3)])
+def test_a_leg_in_the_wrong_unit_ends_the_run_at_its_start_with_the_reason(
+    tmp_path, capsys, command, code
+):
     # rho_0: 19 (centimetres meant, metres read): no first stride is possible from the
-    # initial apex; the planner's reason, as a problem-file error, not a traceback
+    # initial apex: the run stops at its start with the planner's reason (a stopped case, as
+    # a fall; a sweep's point of such a value is a row with ok false), not a traceback
     bad = tmp_path / "locomotion.yaml"
     bad.write_text(LOCOMOTION.read_text().replace("rho_0: 0.19 m", "rho_0: 19"))
-    args = [command, str(bad), "--case", "drag_pid", "--out", str(tmp_path / "o")]
-    if command == "tune":
-        args.remove("--case"), args.remove("drag_pid")
-    assert main(args) == 2
-    line = _one_error(capsys)
-    assert line.startswith(f"error: {bad}: initial_state: the gait planner has no first stride")
-    assert "below the lowest touchdown height" in line and "parameters.rho_0" in line
+    args = [command, str(bad), "--out", str(tmp_path / "o")]
+    if command != "tune":
+        args += ["--case", "drag_pid"]
+    assert main(args) == code
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert "gait planner: no first stride from the initial state (apex height 0.266" in err
+    assert "below the lowest touchdown height" in err and "parameters.rho_0" in err
 
 
 def test_an_apex_with_no_stride_possible_ends_the_run_with_the_reason():
