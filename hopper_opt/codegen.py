@@ -52,7 +52,13 @@ FLAGS_LARGE = ("-O1", "-fPIC", "-shared")
 
 
 class CompileError(SimulationError):
-    """A function could not be compiled (no C compiler, or the compiler failed)."""
+    """A function could not be compiled (no C compiler, or the compiler failed).  ``cause``:
+    the reason without what varies from function to function (its name), which the
+    fallback warns once for (default: the message)."""
+
+    def __init__(self, message: str, cause: str | None = None):
+        super().__init__(message)
+        self.cause = message if cause is None else cause
 
 
 def cache_dir() -> Path:
@@ -146,14 +152,15 @@ def _build_all(
     per core at a time, and rename each library that compiled to its ``lib``."""
     width = max(1, os.cpu_count() or 1)
     running: list[tuple[subprocess.Popen, str, Path, Path]] = []
-    failures: list[str] = []
+    failures: list[tuple[str, str]] = []  # (message, cause)
 
     def finish(job) -> None:
         proc, name, out, lib = job
         _, err = proc.communicate()
         if proc.returncode != 0:
             tail = "\n".join(err.strip().splitlines()[-5:])
-            failures.append(f"{cc[0]} failed on {name} ({proc.returncode}): {tail}")
+            failures.append((f"{cc[0]} failed on {name} ({proc.returncode}): {tail}",
+                             f"{cc[0]} fails (exit {proc.returncode})"))  # fmt: skip
         else:
             os.replace(out, lib)
 
@@ -190,7 +197,7 @@ def _build_all(
                 if pipe is not None:
                     pipe.close()
     if failures:
-        raise CompileError(failures[0])
+        raise CompileError(*failures[0])
 
 
 TMP_PREFIX = "tmp-"
@@ -315,8 +322,8 @@ def compiled_or_interpreted(fs: Sequence[ca.Function], setting: str, what: str,
     try:
         return compiled_all(fs, flags)
     except CompileError as err:
-        if f"{setting}: {err}" not in _WARNED:  # once per setting and cause
-            _WARNED.add(f"{setting}: {err}")
+        if f"{setting}: {err.cause}" not in _WARNED:  # once per setting and cause
+            _WARNED.add(f"{setting}: {err.cause}")
             warnings.warn(f"{setting}: {err}; {what} run interpreted (slower; {setting}: false "
                           "says so without this warning)", RuntimeWarning, stacklevel=3)  # fmt: skip
         return list(fs)

@@ -186,6 +186,18 @@ def test_one_warning_per_setting_and_cause(tmp_path, monkeypatch):
     assert [str(w.message).split(":")[0] for w in seen] == ["simulation.compile", "tune.compile"]
 
 
+def test_a_failing_compiler_warns_once_whatever_the_function(tmp_path, monkeypatch):
+    # its message names the function (which varies); the warning is once per setting and cause
+    monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")
+    monkeypatch.setattr(codegen, "_WARNED", set())
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        for f in _toys(3):
+            assert codegen.compiled_or_interpreted([f], "simulation.compile", "it") == [f]
+    assert len(seen) == 1 and "false failed on toy_power_0 (1)" in str(seen[0].message)
+
+
 def test_a_failing_compiler_is_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch):
     monkeypatch.setenv("HOPPER_OPT_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # exits 1 whatever it is given
