@@ -400,8 +400,14 @@ class _Rows:
         self.n += k
 
     def arrays(self):
+        """The rows so far: views of the buffers, or copies where the rows fill less than 90 %
+        of them (a run that stopped early, or one whose events grew the buffers), so that a
+        result does not keep a buffer sized for the whole horizon alive."""
         n = self.n
-        return self.t[:n], self.X[:n], self.mode[:n], self.p[:n], self.event[:n]
+        out = (self.t[:n], self.X[:n], self.mode[:n], self.p[:n], self.event[:n])
+        if n < 0.9 * self.t.size:
+            out = tuple(a.copy() for a in out)
+        return out
 
 
 class Simulator:

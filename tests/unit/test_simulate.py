@@ -570,3 +570,13 @@ def test_saturated_locomotion_matches_the_scipy_peer():
     x_peer = peer.x_final
     x_ours = np.array([ours.run.X[-1, ours.run.system.index(n)] for n in PEER_STATES])
     assert np.max(np.abs(x_ours - x_peer) / np.maximum(1, np.abs(x_peer))) < 1e-7
+
+
+def test_a_run_that_stops_early_keeps_no_buffer_for_the_whole_horizon():
+    # the row buffers are sized for the horizon: a result of far fewer rows is a copy
+    prob = load_problem(PROBLEMS / "standing.yaml",
+                        ["simulation.horizon=300", "parameters.m_b=60"]).cases["reaction_wheel"]  # fmt: skip
+    run = simulate_problem(prob).run
+    assert run.stop_reason.startswith("fall") and len(run.t) < 1000
+    for a in (run.t, run.X, run.mode, run.is_event):
+        assert a.base is None or a.base.nbytes <= 2 * a.nbytes
