@@ -289,9 +289,13 @@ def plot_convergence(history: dict[str, list[float]], status: str, axes=None,
     if axes is None:
         fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
     a1, a2 = axes
-    a1.semilogy(_positive(np.abs(history["objective"])), ".-")
+    for a, values in ((a1, np.abs(history["objective"])), (a2, history["infeasibility"])):
+        shown = _positive(values)
+        a.semilogy(shown, ".-")
+        if len(shown) and np.isnan(shown).all():  # nothing to draw on a log axis
+            a.text(0.5, 0.5, "0 at every iterate", ha="center", va="center",
+                   transform=a.transAxes, color="0.35")  # fmt: skip
     a1.set_ylabel("objective")
-    a2.semilogy(_positive(history["infeasibility"]), ".-")
     a2.set_ylabel("infeasibility")
     a2.set_xlabel("IPOPT iteration (every solve's iterate 0 included)")
     n = 0

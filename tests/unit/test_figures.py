@@ -57,3 +57,10 @@ def test_a_zero_infeasibility_does_not_stretch_the_log_axis():
     assert 1e-2 < a1.get_ylim()[0] < 0.51
     assert len(a2.lines[0].get_xdata()) == 4  # every iterate keeps its place
     plt.close(fig)
+
+
+def test_an_infeasibility_of_zero_throughout_is_said_not_drawn_empty():
+    fig, (a1, a2) = figures.plot_convergence({"objective": [1.0, 0.5], "infeasibility": [0.0, 0.0]},
+                                             "Solve_Succeeded")  # fmt: skip
+    assert [t.get_text() for t in a2.texts] == ["0 at every iterate"] and a1.texts == []
+    plt.close(fig)
