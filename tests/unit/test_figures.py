@@ -62,5 +62,5 @@ def test_a_zero_infeasibility_does_not_stretch_the_log_axis():
 def test_an_infeasibility_of_zero_throughout_is_said_not_drawn_empty():
     fig, (a1, a2) = figures.plot_convergence({"objective": [1.0, 0.5], "infeasibility": [0.0, 0.0]},
                                              "Solve_Succeeded")  # fmt: skip
-    assert [t.get_text() for t in a2.texts] == ["0 at every iterate"] and a1.texts == []
+    assert [t.get_text() for t in a2.texts] == ["0 at every iterate"] and len(a1.texts) == 0
     plt.close(fig)
