@@ -218,8 +218,9 @@ def _monopod_frames(fig, ax, tr, ev, sizes, times, rows):
     gap = 0.25 * leg
     ticks = np.arange(math.floor(y_lo / gap) * gap, y_hi + gap, gap)
     ax.axhline(0.0, color="0.25", lw=1.4, zorder=1)
-    ax.add_collection(LineCollection([[(y, 0.0), (y - 0.4 * gap, -0.4 * gap)] for y in ticks],
-                                     colors="0.55", lw=0.8, zorder=1))  # fmt: skip
+    hatch = LineCollection([[(y, 0.0), (y - 0.4 * gap, -0.4 * gap)] for y in ticks],
+                           colors="0.55", lw=0.8, zorder=1)  # fmt: skip
+    ax.add_collection(hatch)
     (box,) = ax.plot([], [], color="k", lw=1.4, zorder=3)
     wheel = plt.Circle((0, 0), 0.5 * r, fill=False, color="tab:red", lw=1.3, zorder=4)
     ax.add_patch(wheel)
@@ -256,7 +257,8 @@ def _monopod_frames(fig, ax, tr, ev, sizes, times, rows):
         label.set_text(f"t = {tf.format(times[k])} s  {phase[i]:<7s} stride {n_td}\n"
                        f"y_b = {yb[i]:6.3f} m  alpha = {math.degrees(alpha[i]):+6.2f} deg")  # fmt: skip
 
-    return draw
+    # what moves (the camera follows the body: the ground's hatch too), in drawing order
+    return draw, [hatch, spring, box, toe, wheel, mark, label]
 
 
 def _pendulum_frames(fig, ax, tr, sizes, times, rows):
@@ -305,7 +307,50 @@ def _pendulum_frames(fig, ax, tr, sizes, times, rows):
         label.set_text(f"t = {tf.format(times[k])} s\n"
                        f"theta - pi = {math.degrees(theta[i] - math.pi):+6.2f} deg")  # fmt: skip
 
-    return draw
+    return draw, [rod, wheel, mark, label]  # what moves, in drawing order
+
+
+def _frames(fig, ax, draw, moving: list, n: int) -> list:
+    """The n frames as RGB images: what does not move (axes, ground line, labels, title)
+    drawn once, then per frame only what moves, over a copy of that (blitting: a whole
+    figure drawn per frame spent most of its time on the tick labels' text)."""
+    from PIL import Image
+
+    for a in moving:
+        a.set_animated(True)
+    canvas = fig.canvas
+    draw(0)  # the limits of a frame (the camera's width: the axes' box, of equal aspect, is
+    canvas.draw()  # the one of every frame)
+    background = canvas.copy_from_bbox(fig.bbox)
+    size = canvas.get_width_height()
+    frames = []
+    for k in range(n):
+        draw(k)
+        canvas.restore_region(background)
+        for a in moving:
+            ax.draw_artist(a)
+        frames.append(Image.frombuffer("RGBA", size, canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+                      .convert("RGB"))  # fmt: skip
+    return frames
+
+
+def _gif_frames(frames: list) -> list:
+    """The RGB frames in one palette (white and black exactly, and the first frame's other
+    main colours), each mapped to it without dithering: the GIF writer's own palette per
+    frame took 24 ms a frame, 10 s of a 401-frame animation."""
+    from PIL import Image
+
+    first = frames[0].quantize(colors=254, method=Image.Quantize.MEDIANCUT)
+    found = (first.getpalette() or [])[: 3 * 254]
+    # white and black exactly; near-white and near-black entries left out (PIL maps to a
+    # palette in buckets of a few levels: the background came out 252 grey with them)
+    rgb = [tuple(found[i : i + 3]) for i in range(0, len(found), 3)]
+    rgb = [c for c in rgb if not (min(c) >= 247 or max(c) <= 8)]
+    colours = [255, 255, 255, 0, 0, 0] + [v for c in rgb for v in c]
+    colours += [0, 0, 0] * (256 - len(colours) // 3)
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(colours)
+    return [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
 
 
 def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> dict:
@@ -314,7 +359,6 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.animation import PillowWriter
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -372,23 +416,22 @@ def animate_case(folder: Path, out: Path, fps: int = 25, speed: float = 0.5) -> 
     times = frame_times(float(t[0]), float(t[-1]), fps, speed)
     rows = _rows_at(t, times)
     t_start = time.perf_counter()
-    fig, ax = plt.subplots(figsize=FIG_SIZE)
+    fig, ax = plt.subplots(figsize=FIG_SIZE, dpi=DPI)
     try:
         if model == "monopod":
-            draw = _monopod_frames(fig, ax, tr, ev, sizes, times, rows)
+            draw, moving = _monopod_frames(fig, ax, tr, ev, sizes, times, rows)
         else:
-            draw = _pendulum_frames(fig, ax, tr, sizes, times, rows)
-        ax.set_title(f"{folder.parent.name}/{folder.name}  ({speed:g} x real time)", fontsize=8)
+            draw, moving = _pendulum_frames(fig, ax, tr, sizes, times, rows)
+        where = folder.resolve()  # (a relative "case" folder has no parent name)
+        ax.set_title(f"{where.parent.name}/{where.name}  ({speed:g} x real time)", fontsize=8)
         fig.subplots_adjust(
             left=0.12, right=0.98, bottom=0.14 if model == "pendulum" else 0.04, top=0.92
         )
         out = Path(out)
+        frames = _gif_frames(_frames(fig, ax, draw, moving, times.size))
         with atomic_path(out, ".gif") as tmp:
-            writer = PillowWriter(fps=fps)
-            with writer.saving(fig, tmp, DPI):
-                for k in range(times.size):
-                    draw(k)
-                    writer.grab_frame()
+            frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                           duration=int(1000 / fps), loop=0)  # fmt: skip
     finally:
         plt.close(fig)
     return {"frames": int(times.size), "bytes": out.stat().st_size, "model": model,

@@ -404,3 +404,24 @@ def test_show_says_what_tune_would_refuse(capsys, tmp_path, sat, error):
         assert main(["tune", str(ROOT / "problems/locomotion.yaml"), "--set",
                      f"controllers.wheel.tau_sat={sat}", "--out", str(tmp_path / "t")]) == 2  # fmt: skip
         assert "give tau_max <= tau_sat" in capsys.readouterr().err
+
+
+def test_animate_draws_the_moving_parts_in_every_frame(standing_case, tmp_path):
+    # the frames are blitted (what does not move drawn once): every frame still shows the
+    # body box (black), the wheel (red) and the leg (blue) over an exactly white background,
+    # and the label changes from frame to frame
+    gif = tmp_path / "s.gif"
+    assert main(["animate", str(standing_case), "--out", str(gif), "--fps", "10", "--speed", "1",
+                 "--quiet"]) == 0  # fmt: skip
+    seen = []
+    with Image.open(gif) as im:
+        for k in range(im.n_frames):
+            im.seek(k)
+            a = np.asarray(im.convert("RGB")).astype(int)
+            seen.append(a)
+            assert tuple(a[5, 5]) == (255, 255, 255)
+            black = (a.max(axis=2) < 60).sum()
+            red = ((a[..., 0] > 150) & (a[..., 1] < 90) & (a[..., 2] < 90)).sum()
+            blue = ((a[..., 2] > 120) & (a[..., 0] < 90)).sum()
+            assert black > 200 and red > 20 and blue > 20, (k, black, red, blue)
+    assert all((seen[k] != seen[k + 1]).any() for k in range(len(seen) - 1))
