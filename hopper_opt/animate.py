@@ -281,7 +281,7 @@ def _pendulum_frames(fig, ax, tr, sizes, times, rows):
     wheel = plt.Circle((0, 0), r, fill=False, color="tab:red", lw=1.5, zorder=3)
     ax.add_patch(wheel)
     (mark,) = ax.plot([], [], color="tab:red", lw=1.5, zorder=3)
-    ax.plot([0], [0], "o", color="k", ms=4, zorder=4)
+    (pivot,) = ax.plot([0], [0], "o", color="k", ms=4, zorder=4)
     label = ax.text(
         0.98,
         0.04,
@@ -307,7 +307,8 @@ def _pendulum_frames(fig, ax, tr, sizes, times, rows):
         label.set_text(f"t = {tf.format(times[k])} s\n"
                        f"theta - pi = {math.degrees(theta[i] - math.pi):+6.2f} deg")  # fmt: skip
 
-    return draw, [rod, wheel, mark, label]  # what moves, in drawing order
+    # what moves, in drawing order (the pivot does not, but is drawn over the rod)
+    return draw, [rod, wheel, mark, pivot, label]
 
 
 def _frames(fig, ax, draw, moving: list, n: int) -> list:
