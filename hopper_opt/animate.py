@@ -314,9 +314,14 @@ def _pendulum_frames(fig, ax, tr, sizes, times, rows):
 def _frames(fig, ax, draw, moving: list, n: int) -> list:
     """The n frames as RGB images: what does not move (axes, ground line, labels, title)
     drawn once, then per frame only what moves, over a copy of that (blitting: a whole
-    figure drawn per frame spent most of its time on the tick labels' text)."""
-    from PIL import Image
+    figure drawn per frame spent most of its time on the tick labels' text); the moving
+    texts (the time and state label) are written by PIL with the same font, size, colour
+    and place (matplotlib's glyph rendering took 18 ms a frame for two lines)."""
+    from matplotlib.text import Text
+    from PIL import Image, ImageDraw
 
+    texts = [a for a in moving if isinstance(a, Text)]
+    shapes = [a for a in moving if not isinstance(a, Text)]
     for a in moving:
         a.set_animated(True)
     canvas = fig.canvas
@@ -324,15 +329,50 @@ def _frames(fig, ax, draw, moving: list, n: int) -> list:
     canvas.draw()  # the one of every frame)
     background = canvas.copy_from_bbox(fig.bbox)
     size = canvas.get_width_height()
+    writers = [_TextWriter(t, fig) for t in texts]
     frames = []
     for k in range(n):
         draw(k)
         canvas.restore_region(background)
-        for a in moving:
+        for a in shapes:
             ax.draw_artist(a)
-        frames.append(Image.frombuffer("RGBA", size, canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-                      .convert("RGB"))  # fmt: skip
+        im = Image.frombuffer("RGBA", size, canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        im = im.convert("RGB")
+        if writers:
+            pen = ImageDraw.Draw(im)
+            for w in writers:
+                w.write(pen)
+        frames.append(im)
     return frames
+
+
+class _TextWriter:
+    """Writes a matplotlib Text's current string onto a PIL image: its font file and size
+    in pixels, its colour, its anchor point and alignment (left/right, top/bottom), lines
+    1.2 font sizes apart as matplotlib's."""
+
+    def __init__(self, text, fig):
+        from matplotlib import colors
+        from matplotlib.font_manager import findfont
+        from PIL import ImageFont
+
+        self.text = text
+        self.px = text.get_fontsize() * fig.dpi / 72.0
+        self.font = ImageFont.truetype(findfont(text.get_fontproperties()), round(self.px))
+        self.fill = tuple(round(255 * c) for c in colors.to_rgb(text.get_color()))
+        x, y = text.get_transform().transform(text.get_position())
+        self.x, self.y = float(x), fig.bbox.height - float(y)  # (PIL: from the top)
+        self.ha, self.va = text.get_horizontalalignment(), text.get_verticalalignment()
+
+    def write(self, pen) -> None:
+        lines = self.text.get_text().split("\n")
+        step = 1.2 * self.px
+        top = self.y if self.va == "top" else self.y - step * (len(lines) - 1) - self.px
+        for i, line in enumerate(lines):
+            x = self.x
+            if self.ha == "right":
+                x -= pen.textlength(line, font=self.font)
+            pen.text((x, top + i * step), line, font=self.font, fill=self.fill, anchor="la")
 
 
 def _gif_frames(frames: list) -> list:
