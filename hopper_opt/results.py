@@ -209,10 +209,12 @@ def json_text(obj: Any) -> str:
 
 
 # Every file a case folder can hold (what write_case writes, and animate's default GIF):
-# the names write_case removes before it writes, so that a folder never mixes two runs.  Anything else in the folder (a user's notes, stability/) is left alone.
+# the names write_case removes before it writes, metrics.json first (its presence marks a
+# complete folder), so that a folder never mixes two runs.  Anything else in the folder (a
+# user's notes, stability/) is left alone.
 CASE_FILES = (
-    "trajectory.csv", "events.csv", "strides.csv", "overview.png", "animation.gif",
-    "metrics.json",
+    "metrics.json", "trajectory.csv", "events.csv", "strides.csv", "overview.png",
+    "animation.gif",
 )  # fmt: skip
 
 
@@ -233,7 +235,7 @@ def write_case(res: CaseResult, outdir: Path, figures: bool = True) -> list[Path
     outdir = Path(outdir)
     trajectory = res.problem.outputs.get("trajectory", True)
     overview = figures and res.problem.outputs.get("figures", True)
-    _remove_case_files(outdir, ["metrics.json", *CASE_FILES])
+    _remove_case_files(outdir, CASE_FILES)
     written = []
     if trajectory:
         cols, data = trajectory_columns(res)
