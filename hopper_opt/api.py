@@ -523,6 +523,10 @@ class Stability:
 
     result: Any = field(repr=False)  # hopper_opt.stability.StabilityReport
     problem: Problem = field(repr=False)
+    gains: str = "case"  # whose gains: "case", "tuning", "values" or the tuned file
+
+    def __post_init__(self) -> None:
+        self.result.data["gains"] = self.gains  # as the command's stability.json
 
     @property
     def report(self) -> dict[str, Any]:
@@ -559,30 +563,55 @@ class Stability:
 
 
 def stability(problem: HopperProblem | Problem | str | Path,
-              tuned: Tuning | dict | None = None, **values: Any) -> Stability:  # fmt: skip
-    """The apex return map of a gait case (a loaded problem, or a file's first case, with
-    overrides; ``tuned``: a Tuning, whose case and overrides a path of its own problem file
-    takes, or a dict of tuned values by short name, applied on top): its periodic orbit and
-    Floquet multipliers, as ``hopper-opt stability``."""
-    from .stability import analyse, check_gait_problem
+              tuned: Tuning | dict | str | Path | None = None, case: str | None = None,
+              **values: Any) -> Stability:  # fmt: skip
+    """The apex return map of a gait case: its periodic orbit and Floquet multipliers, as
+    ``hopper-opt stability``.  ``problem``: a loaded case or a problem file; ``tuned``: a
+    Tuning (its case, and its overrides when ``problem`` is its file's path), a tuned.yaml
+    or a dict of tuned values by short name; ``values``: overrides by short name or key
+    path, applied last.  The case: ``case``, else the tuned gains', else the loaded
+    problem's named case, else the command's (the tune section's case, else the only one)."""
+    from . import tune as T
+    from .stability import analyse, check_gait_problem, default_case
 
+    if isinstance(problem, Problem):
+        if tuned is not None or values or case is not None:
+            raise ProblemFileError("api", "stability", "tuned values, overrides and case= need "
+                                   "a problem from hopper_opt.api.load, or a path")  # fmt: skip
+        check_gait_problem(problem)
+        return Stability(analyse(problem), problem, "case")
+    base = problem if isinstance(problem, HopperProblem) else load(problem)
+    sets, gains, tuned_case, label = list(base.sets), [], None, "case"
     if isinstance(tuned, Tuning):
         if not tuned.ok:
-            raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message})")
-        own = tuned.problem
-        if not isinstance(problem, (HopperProblem, Problem)) and (
-            Path(problem).resolve() == own.path.resolve()
+            raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message}): "
+                                   "its values are no tuned gains to analyse")  # fmt: skip
+        if tuned.problem.file.name != base.file.name:
+            raise ProblemFileError("api", "tuned", f"tuned for problem {tuned.problem.file.name!r}, "
+                                   f"not {base.file.name!r}")  # fmt: skip
+        if (
+            not isinstance(problem, HopperProblem)
+            and base.path.resolve() == tuned.problem.path.resolve()
         ):
-            problem = _load(own.path, tuned.spec.case, own.sets, True)
-        tuned = tuned.tuned
-    if tuned or values:
-        if isinstance(problem, Problem):
+            sets = list(tuned.problem.sets)  # the tuning's own overrides
+        tuned_case, label = tuned.spec.case, "tuning"
+        gains = _sets("monopod", tuned.tuned)
+    elif isinstance(tuned, dict):
+        bad = [k for k in tuned if k not in T.SHORT]
+        if bad:
             raise ProblemFileError(
-                "api", "stability", "overrides need a problem from hopper_opt.api.load"
+                "api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}"
             )
-        problem = (problem if isinstance(problem, HopperProblem) else load(problem)).with_values(
-            **values, **(tuned or {})
-        )
-    prob = _as_problem(problem)
+        gains, label = _sets("monopod", tuned), "values"
+    elif tuned is not None:
+        tg = T.read_tuned(Path(tuned))  # ProblemFileError naming the file for a bad one
+        tuned_case, label = tg.case_in(base.file, case), str(tuned)
+        gains = tg.as_sets()
+    if case is not None and tuned_case is not None and case != tuned_case:
+        raise ProblemFileError("api", "case", f"tuned for case {tuned_case!r}, not {case!r}")
+    which = case or tuned_case or (base.case if base.case_given else None)
+    which = which or default_case(base.file, "case=")
+    sets += gains + _sets(base.problem.model, values)
+    prob = _load(base.path, which, tuple(sets), True).problem
     check_gait_problem(prob)
-    return Stability(analyse(prob), prob)
+    return Stability(analyse(prob), prob, label)

@@ -691,6 +691,19 @@ def plot_multipliers(report: StabilityReport):
     return fig, ax
 
 
+def default_case(pf, how: str) -> str:
+    """The case analysed when none is named: the tune section's case, else the file's only
+    one; ProblemFileError saying to name it (``how``: --case, or the API's case=) else."""
+    tune = next(iter(pf.cases.values())).tune
+    tune_case = tune.get("case") if isinstance(tune, dict) else None
+    if tune_case in pf.cases:
+        return tune_case
+    if len(pf.cases) == 1:
+        return next(iter(pf.cases))
+    raise ProblemFileError(pf.source, "cases",
+                           f"name the case with {how}: one of {', '.join(pf.cases)}")  # fmt: skip
+
+
 def run_stability(args) -> int:
     """`hopper-opt stability PROBLEM.yaml [--case NAME | --tuned FILE] [--out DIR]`."""
     from .problem import load_problem
@@ -705,17 +718,7 @@ def run_stability(args) -> int:
     else:
         pf = load_problem(Path(args.problem), args.set or [], case=case)
     check_tune_section(pf, args.problem, args.set)
-    if case is None:
-        tune = next(iter(pf.cases.values())).tune
-        tune_case = tune.get("case") if isinstance(tune, dict) else None
-        if tune_case in pf.cases:
-            case = tune_case
-        elif len(pf.cases) == 1:
-            case = next(iter(pf.cases))
-        else:
-            raise ProblemFileError(pf.source, "cases",
-                                   f"name the case with --case: one of {', '.join(pf.cases)}")  # fmt: skip
-    prob = pf.case(case)
+    prob = pf.case(case if case is not None else default_case(pf, "--case"))
     check_gait_problem(prob)
     # the tuned gains' analysis beside their tuned file (the rest of their tuning is there)
     if args.out:

@@ -191,3 +191,21 @@ def test_stability_is_the_commands(tmp_path):
     plt.close(fig)
     with pytest.raises(ProblemFileError, match="stability needs a running gait"):
         ho.stability(ROOT / "problems/standing.yaml")
+
+
+def test_stability_takes_the_commands_case_and_the_tuned_gains_case():
+    loco = ROOT / "problems/locomotion.yaml"
+    tuned_file = ROOT / "results/locomotion/tune/tuned.yaml"
+    shipped = json.loads((ROOT / "results/locomotion/tune/stability/stability.json").read_text())
+    # no case named: the command's (the tune section's drag_pid), not the file's first
+    assert ho.stability(loco).report["case"] == "drag_pid"
+    # a tuned.yaml: its case, whatever case the loaded problem defaulted to
+    s = ho.stability(ho.load(loco), tuned=tuned_file)
+    assert s.report["case"] == "drag_pid" and s.report["gains"] == str(tuned_file)
+    assert s.spectral_radius == pytest.approx(shipped["spectral_radius"], rel=1e-6)
+    with pytest.raises(
+        ProblemFileError, match="tuned for case 'drag_pid' of locomotion, not 'rw_pid'"
+    ):
+        ho.stability(loco, tuned=tuned_file, case="rw_pid")
+    with pytest.raises(ProblemFileError, match="unknown tuned value"):
+        ho.stability(loco, tuned={"horizon": 1})
