@@ -156,7 +156,9 @@ def plot_time(results: dict[str, CaseResult], var: str, ax=None, events: bool = 
     fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(7, 3.4))
     scale = VARIABLES[var][2]
     for k, (case, res) in enumerate(results.items()):
-        ax.plot(res.run.t, scale * series(res, var), lw=1.1, ls=overlay_style(k), label=case)
+        one = len(res.run.t) == 1  # a run stopped at its start: a point, not an empty line
+        ax.plot(res.run.t, scale * series(res, var), lw=1.1, ls=overlay_style(k), label=case,
+                marker="o" if one else None)  # fmt: skip
     if events and len(results) == 1:
         _mark_events(ax, next(iter(results.values())))
     ax.set_xlabel("time [s]")
@@ -375,7 +377,9 @@ def case_figures(res: CaseResult, outdir: Path) -> list[Path]:
     fig.align_ylabels(axes)
     for ax in axes[:-1]:
         ax.set_xlabel("")
-    fig.suptitle(f"{res.problem.name} / {res.problem.case}: {res.run.stop_reason}", fontsize=10)
+    title = f"{res.problem.name} / {res.problem.case}: {res.run.stop_reason}"
+    # wrapped to the figure's width (a stop reason can be a sentence)
+    fig.suptitle(textwrap.fill(title, int(11 * fig.get_figwidth())), fontsize=10)
     fig.tight_layout()
     path = Path(outdir) / "overview.png"
     atomic_savefig(fig, path)

@@ -64,3 +64,16 @@ def test_an_infeasibility_of_zero_throughout_is_said_not_drawn_empty():
                                              "Solve_Succeeded")  # fmt: skip
     assert [t.get_text() for t in a2.texts] == ["0 at every iterate"] and len(a1.texts) == 0
     plt.close(fig)
+
+
+def test_a_run_stopped_at_its_start_is_a_point_under_a_wrapped_title(tmp_path):
+    prob = load_problem(ROOT / "problems/locomotion.yaml", ["parameters.rho_0=19"]).cases[
+        "drag_pid"
+    ]
+    res = simulate_problem(prob)
+    assert len(res.run.t) == 1 and res.run.stop_reason.startswith("gait planner")
+    fig, ax = figures.plot_time({"drag_pid": res}, "alpha")
+    assert ax.lines[0].get_marker() == "o"
+    plt.close(fig)
+    (path,) = figures.case_figures(res, tmp_path)
+    assert path.exists()  # (the title's lines: checked by eye; here that it is drawn at all)
