@@ -336,6 +336,8 @@ def _frames(fig, ax, draw, moving: list, n: int) -> list:
         canvas.restore_region(background)
         for a in shapes:
             ax.draw_artist(a)
+        for spine in ax.spines.values():  # over what moves, as in a whole drawing
+            ax.draw_artist(spine)
         im = Image.frombuffer("RGBA", size, canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
         im = im.convert("RGB")
         if writers:

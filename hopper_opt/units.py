@@ -36,7 +36,7 @@ _UNITS: dict[str, tuple[float, tuple[int, int, int]]] = {
 
 # SI prefixes of the symbols that take one (mN, kN, mJ, kW, um, us, mrad, ...): a symbol of the
 # table itself (mm, ms, min, cm, kg) is never read as a prefixed one
-_PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "k": 1e3, "M": 1e6}
+_PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "μ": 1e-6, "m": 1e-3, "k": 1e3, "M": 1e6}
 _PREFIXABLE = ("N", "J", "W", "Hz", "m", "s", "g", "rad")
 
 
@@ -81,7 +81,7 @@ def parse_unit(text: str) -> tuple[float, tuple[int, int, int]]:
             if known is None:
                 raise UnitError(f"unknown unit {sym!r} in {text!r} (the units: "
                                 f"{', '.join(_UNITS)}, and {', '.join(_PREFIXABLE)} with a prefix "
-                                f"{', '.join(p for p in _PREFIXES if p != 'µ')})")  # fmt: skip
+                                f"{', '.join(p for p in _PREFIXES if p not in 'µμ')})")  # fmt: skip
             try:
                 e = int(exp) if exp else 1
             except ValueError as err:
