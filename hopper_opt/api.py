@@ -1,4 +1,4 @@
-"""A small Python API for notebooks: load, simulate, tune, compare, stability.
+"""A small Python API for notebooks: load, simulate, tune, compare, stability, sweep.
 
 Example (tests/unit/test_api.py runs it, from the repository's root):
 
@@ -58,8 +58,8 @@ from .problem import (
 )  # fmt: skip
 from .runner import CaseResult, simulate_problem
 
-__all__ = ["load", "simulate", "tune", "compare", "stability", "short_names",
-           "HopperProblem", "Simulation", "Tuning", "Comparison", "Stability"]  # fmt: skip
+__all__ = ["load", "simulate", "tune", "compare", "stability", "sweep", "short_names",
+           "HopperProblem", "Simulation", "Tuning", "Comparison", "Stability", "Sweep"]  # fmt: skip
 
 CRITERION_KEYS = ("w_alpha", "w_omega", "w_tau", "w_drag", "omega_max", "tau_max")
 
@@ -615,3 +615,50 @@ def stability(problem: HopperProblem | Problem | str | Path,
     prob = _load(base.path, which, tuple(sets), True).problem
     check_gait_problem(prob)
     return Stability(analyse(prob), prob, label)
+
+
+@dataclass
+class Sweep:
+    """A sweep, as ``hopper-opt sweep`` writes it: ``rows`` (sweep.csv, one dict per point, in
+    grid order), ``summary`` (sweep.json: bounded ranges, the Pareto front, times), ``out``
+    (the folder of sweep.csv, sweep.json and sweep.png)."""
+
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any] = field(repr=False)
+    out: Path
+
+    def to_frame(self):
+        """The rows: a pandas DataFrame if pandas is importable, else a dict of columns."""
+        cols = list(self.rows[0]) if self.rows else []
+        data = {c: [r.get(c) for r in self.rows] for c in cols}
+        try:
+            import pandas as pd
+        except ImportError:
+            return data
+        return pd.DataFrame(data)
+
+
+def sweep(problem: str | Path, vary: str | list[str], out: str | Path, *, case: str | None = None,
+          tune: bool = False, omega_max: float | str | None = None, jobs: int = 1,
+          **values: Any) -> Sweep:  # fmt: skip
+    """``hopper-opt sweep`` of a problem file: ``vary`` one or more ``NAME=LO:HI:N`` or
+    ``NAME=v1,v2,...`` (as ``--vary``), ``out`` its folder (a sweep.csv there of the same
+    sweep is resumed, as the command does), ``tune`` to tune at each point, ``omega_max`` the
+    wheel-speed limit of the front, ``jobs`` processes, ``values`` overrides by short name or
+    key path (as ``--set``).  ProblemFileError for bad input, before any point runs."""
+    import json
+    from argparse import Namespace
+
+    from .results import check_out_dir
+    from .sweep import CSV_NAME, JSON_NAME, read_table, run_sweep
+
+    path = Path(problem)
+    check_out_dir(Path(out), "out")
+    args = Namespace(problem=str(path), vary=[vary] if isinstance(vary, str) else list(vary),
+                     out=str(out), case=case, tune=tune, quiet=True, jobs=jobs, scheduler=None,
+                     omega_max=None if omega_max is None else str(omega_max),
+                     set=_sets(_model_of(path), values) if values else [])  # fmt: skip
+    run_sweep(args)
+    _, rows = read_table(Path(out) / CSV_NAME)
+    summary = json.loads((Path(out) / JSON_NAME).read_text())
+    return Sweep(rows=rows, summary=summary, out=Path(out))

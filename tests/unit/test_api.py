@@ -209,3 +209,25 @@ def test_stability_takes_the_commands_case_and_the_tuned_gains_case():
         ho.stability(loco, tuned=tuned_file, case="rw_pid")
     with pytest.raises(ProblemFileError, match="unknown tuned value"):
         ho.stability(loco, tuned={"horizon": 1})
+
+
+def test_sweep_is_the_commands(tmp_path):
+    from hopper_opt.cli import main
+
+    loco = ROOT / "problems/locomotion.yaml"
+    sw = ho.sweep(loco, "K_drag=1e-4,1e-3", tmp_path / "api", case="drag_pid", horizon=0.6)
+    assert main(["sweep", str(loco), "--vary", "K_drag=1e-4,1e-3", "--case", "drag_pid",
+                 "--set", "simulation.horizon=0.6", "--jobs", "1", "--quiet",
+                 "--out", str(tmp_path / "cli")]) == 0  # fmt: skip
+    cli = json.loads((tmp_path / "cli" / "sweep.json").read_text())
+    assert [r["K_drag"] for r in sw.rows] == [1e-4, 1e-3] and all(r["ok"] for r in sw.rows)
+    from hopper_opt.sweep import read_table
+
+    _, rows = read_table(tmp_path / "cli" / "sweep.csv")
+    timing = {"wall_time_s", "realtime_factor", "point_time_s"}
+    assert [{k: v for k, v in r.items() if k not in timing} for r in sw.rows] == [
+        {k: v for k, v in r.items() if k not in timing} for r in rows
+    ]
+    assert sw.summary["pareto"] == cli["pareto"] and (sw.out / "sweep.png").exists()
+    with pytest.raises(ProblemFileError, match="--vary"):
+        ho.sweep(loco, "K_drag=", tmp_path / "bad", case="drag_pid")
