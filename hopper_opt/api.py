@@ -466,6 +466,17 @@ class Comparison:
         return plot_time(results, var, ax=ax, events=False)
 
 
+def _check_tuning(tuned: Tuning, base: HopperProblem, what: str) -> None:
+    """ProblemFileError unless ``tuned`` succeeded, on the problem file of ``base``: its values
+    are then tuned gains to ``what`` (compare, analyse) there."""
+    if not tuned.ok:
+        raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message}): "
+                               f"its values are no tuned gains to {what}")  # fmt: skip
+    if tuned.problem.file.name != base.file.name:
+        raise ProblemFileError("api", "tuned", f"tuned for problem {tuned.problem.file.name!r}, "
+                               f"not {base.file.name!r}")  # fmt: skip
+
+
 def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Path,
             case: str | None = None) -> Comparison:  # fmt: skip
     """Simulate the empirical case and the tuned gains (a Tuning, a dict of
@@ -483,12 +494,7 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
         base = load(problem)
     spec = T.parse_tune(base.file, str(base.path), tuning=False)
     if isinstance(tuned, Tuning):
-        if not tuned.ok:
-            raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message}): "
-                                   "its values are no tuned gains to compare")  # fmt: skip
-        if tuned.problem.file.name != base.file.name:
-            raise ProblemFileError("api", "tuned", f"tuned for problem {tuned.problem.file.name!r}, "
-                                   f"not {base.file.name!r}")  # fmt: skip
+        _check_tuning(tuned, base, "compare")
         if case is not None and case != tuned.spec.case:
             raise ProblemFileError(
                 "api", "case", f"tuned for case {tuned.spec.case!r}, not {case!r}"
@@ -583,12 +589,7 @@ def stability(problem: HopperProblem | Problem | str | Path,
     base = problem if isinstance(problem, HopperProblem) else load(problem)
     sets, gains, tuned_case, label = list(base.sets), [], None, "case"
     if isinstance(tuned, Tuning):
-        if not tuned.ok:
-            raise ProblemFileError("api", "tuned", f"the tuning did not succeed ({tuned.message}): "
-                                   "its values are no tuned gains to analyse")  # fmt: skip
-        if tuned.problem.file.name != base.file.name:
-            raise ProblemFileError("api", "tuned", f"tuned for problem {tuned.problem.file.name!r}, "
-                                   f"not {base.file.name!r}")  # fmt: skip
+        _check_tuning(tuned, base, "analyse")
         if (
             not isinstance(problem, HopperProblem)
             and base.path.resolve() == tuned.problem.path.resolve()
