@@ -466,6 +466,17 @@ class Comparison:
         return plot_time(results, var, ax=ax, events=False)
 
 
+def _tuned_sets(tuned: dict[str, Any]) -> list[str]:
+    """The --set assignments of tuned values given by short name (k_p, k_d, k_i, K_drag);
+    ProblemFileError for any other name."""
+    from .tune import SHORT
+
+    bad = [k for k in tuned if k not in SHORT]
+    if bad:
+        raise ProblemFileError("api", bad[0], f"unknown tuned value; expected {', '.join(SHORT)}")
+    return _sets("monopod", tuned)
+
+
 def _check_tuning(tuned: Tuning, base: HopperProblem, what: str) -> None:
     """ProblemFileError unless ``tuned`` succeeded, on the problem file of ``base``: its values
     are then tuned gains to ``what`` (compare, analyse) there."""
@@ -504,12 +515,7 @@ def compare(problem: HopperProblem | str | Path, tuned: Tuning | dict | str | Pa
         gains = _sets("monopod", tuned.tuned)
         case = tuned.spec.case
     elif isinstance(tuned, dict):
-        bad = [k for k in tuned if k not in T.SHORT]
-        if bad:
-            raise ProblemFileError(
-                "api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}"
-            )
-        gains = _sets("monopod", tuned)
+        gains = _tuned_sets(tuned)
     else:
         tg = T.read_tuned(Path(tuned))  # ProblemFileError naming the file for a bad one
         case = tg.case_in(base.file, case)  # the case it was tuned for, or a clear refusal
@@ -557,15 +563,11 @@ class Stability:
 
     def save(self, outdir: str | Path) -> list[Path]:
         """Write stability.json and stability.png to ``outdir``."""
-        from .results import atomic_write_text, check_out_dir, json_text
-        from .stability import _figure
+        from .results import check_out_dir
+        from .stability import write_report
 
-        out = Path(outdir)
-        check_out_dir(out, "save")
-        out.mkdir(parents=True, exist_ok=True)
-        _figure(self.result, out / "stability.png")
-        atomic_write_text(out / "stability.json", json_text(self.result.data))
-        return [out / "stability.png", out / "stability.json"]
+        check_out_dir(Path(outdir), "save")
+        return write_report(self.result, Path(outdir))
 
 
 def stability(problem: HopperProblem | Problem | str | Path,
@@ -598,12 +600,7 @@ def stability(problem: HopperProblem | Problem | str | Path,
         tuned_case, label = tuned.spec.case, "tuning"
         gains = _sets("monopod", tuned.tuned)
     elif isinstance(tuned, dict):
-        bad = [k for k in tuned if k not in T.SHORT]
-        if bad:
-            raise ProblemFileError(
-                "api", bad[0], f"unknown tuned value; expected {', '.join(T.SHORT)}"
-            )
-        gains, label = _sets("monopod", tuned), "values"
+        gains, label = _tuned_sets(tuned), "values"
     elif tuned is not None:
         tg = T.read_tuned(Path(tuned))  # ProblemFileError naming the file for a bad one
         tuned_case, label = tg.case_in(base.file, case), str(tuned)

@@ -704,10 +704,19 @@ def default_case(pf, how: str) -> str:
                            f"name the case with {how}: one of {', '.join(pf.cases)}")  # fmt: skip
 
 
+def write_report(report: StabilityReport, out: Path) -> list[Path]:
+    """stability.png and stability.json (report.data) in the folder ``out``, each whole."""
+    from .results import atomic_write_text, json_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    _figure(report, out / "stability.png")
+    atomic_write_text(out / "stability.json", json_text(report.data))
+    return [out / "stability.png", out / "stability.json"]
+
+
 def run_stability(args) -> int:
     """`hopper-opt stability PROBLEM.yaml [--case NAME | --tuned FILE] [--out DIR]`."""
     from .problem import load_problem
-    from .results import atomic_write_text, json_text
     from .tune import check_tune_section
 
     case = args.case
@@ -732,9 +741,7 @@ def run_stability(args) -> int:
     report = analyse(prob)
     d = report.data
     d["gains"] = str(args.tuned) if args.tuned is not None else "case"
-    out.mkdir(parents=True, exist_ok=True)
-    _figure(report, out / "stability.png")
-    atomic_write_text(out / "stability.json", json_text(d))
+    write_report(report, out)
     if not getattr(args, "quiet", False):
         drift = {k: v for k, v in d["drift_per_stride"].items() if k not in LEFT_OUT}
         print(f"{pf.name}/{case}: {'periodic orbit' if d['periodic'] else 'no periodic orbit'}, "
