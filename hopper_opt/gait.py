@@ -1057,7 +1057,10 @@ class GaitController:
     rho_0 [m], g [m/s^2], k [N/m], d [N s/m]; targets apex_height [m] and
     apex_speed [m/s]; options loss_gain in (0, 1] (stride-to-stride update gain
     of the loss bias), xi_bounds (bounds of xi_td, within (0, 1]), psi_max [rad]
-    (|psi_td| bound, < pi/2), max_iterations of the psi/xi alternation.
+    (|psi_td| bound, < pi/2), max_iterations of the psi/xi alternation;
+    solver: the warm-started solve of the two equations as compiled code
+    (:class:`hopper_opt.gait_compiled.StrideSolver`), tried first, or None
+    (Python only).
 
     Use: ``cmd = ctl.commands(apex)`` at an apex, run the stride, then
     ``ctl.observe(apex, next_apex, cmd)``; apex states are (y_b, z_b, dy_b, dz_b)
@@ -1084,6 +1087,7 @@ class GaitController:
         xi_bounds: tuple[float, float] = (0.8, 1.0),
         psi_max: float = 1.2,
         max_iterations: int = 8,
+        solver=None,
     ) -> None:
         _check_positive(m=m, rho_0=rho_0, g=g, k=k, apex_height=apex_height)
         for name, value in (("m_t", m_t), ("d", d)):
@@ -1119,6 +1123,7 @@ class GaitController:
         self.c = self.scaling.c(d)
         self._loss_bias = 0.0  # dimensionless
         self._warm: _WarmStart | None = None
+        self.solver = solver
 
     @property
     def loss_bias(self) -> float:
@@ -1229,10 +1234,12 @@ class GaitController:
         Energy (3.28): dE = E* - E + E_loss (per unit mass, physical energies).
         xi_td from hip_work(xi_td) = dE in xi_bounds and psi_td from (3.36)
         (predicted next apex speed = target) on the running side, solved
-        together (reconstructed): Newton steps with Broyden updates on the two
-        residuals, started from the last commands (warm start, when
-        ``warm_start`` and the running side is unchanged) or else from the
-        neutral angle (3.34) and the energy solve there.  If that finds no
+        together (reconstructed).  From the last commands (warm start, when
+        ``warm_start`` and the running side is unchanged): first the compiled
+        Newton solve of ``solver`` if there is one, else (or if it finds no
+        interior root) Newton steps with Broyden updates on the two residuals;
+        then, if needed, the Broyden steps from Raibert's neutral-point angle
+        (cold start).  If that finds no
         interior root (a bound or a feasibility limit is active), the
         alternation of the two 1-D solves (brentq in xi_bounds; brentq, argmin
         of the square if there is no sign change, in psi) from the neutral
@@ -1325,13 +1332,30 @@ class GaitController:
                 and predict(psi, xi).feasible
             )
 
+        def compiled(psi: float, xi: float, times: tuple[float, ...]):
+            # the compiled Newton solve; its prediction serves the checks and the commands
+            fast = None
+            if self.solver is not None and times:
+                fast = self.solver.solve(psi, xi, times, (z, dy, dz, bias, z_t, dy_t, kap, c, mt))
+            if fast is None:
+                return None
+            cache[(fast.psi, fast.xi)] = ApexPrediction(
+                fast.z, fast.dy, fast.hip_work, fast.rate_integral, fast.energy_lo,
+                fast.touchdown_speed, True, fast.liftoff_times,
+            )  # fmt: skip
+            return fast.psi, fast.xi, fast.jac
+
         sol = None
         if warm is not None:
-            jac = warm.jac or _fd_jacobian(residuals, warm.psi, warm.xi)
-            sol = _broyden(residuals, warm.psi, warm.xi, jac)
+            sol = compiled(warm.psi, warm.xi, warm.liftoff_times)
+            if not interior(sol):
+                jac = warm.jac or _fd_jacobian(residuals, warm.psi, warm.xi)
+                sol = _broyden(residuals, warm.psi, warm.xi, jac)
         if not interior(sol):
             psi, xi = cold_start()
-            sol = _broyden(residuals, psi, xi, _fd_jacobian(residuals, psi, xi))
+            sol = compiled(psi, xi, predict(psi, xi).liftoff_times)
+            if not interior(sol):
+                sol = _broyden(residuals, psi, xi, _fd_jacobian(residuals, psi, xi))
         if interior(sol):
             psi, xi, jac = sol
             clip_e = clip_s = False

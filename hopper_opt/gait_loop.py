@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import SimulationError
 from .gait import GaitController
+from .gait_compiled import StrideSolver
 from .problem import Problem
 from .simulate import Event, SimulationResult, SimulationResultBuilder, StopRun
 
@@ -32,6 +33,7 @@ class GaitLoop:
         self.ctrl = GaitController(
             m=p["m_b"] + p["m_rw"], m_t=p["m_t"], rho_0=p["rho_0"], g=p["g"], k=p["k"], d=p["d"],
             apex_height=g["apex_height"], apex_speed=g["apex_speed"], loss_gain=g["loss_gain"],
+            solver=StrideSolver(compile=problem.simulation.compile),
         )  # fmt: skip
         self.commands: list[tuple[float, Any]] = []  # (time issued, StrideCommands)
         self._last_apex: dict[str, float] | None = None

@@ -563,3 +563,138 @@ def test_commands_need_few_stance_evaluations(monkeypatch):
         apex = nxt
     assert counts[0] <= 15 and max(counts) <= 12, counts
     assert max(counts[4:]) <= 5, counts
+
+
+# ----------------------------------------------------------------------------
+# The compiled stride solve (hopper_opt.gait_compiled)
+# ----------------------------------------------------------------------------
+
+
+def _solver(compile: bool = True):
+    from hopper_opt.gait_compiled import StrideSolver
+
+    return StrideSolver(compile=compile)
+
+
+def _params(ctl, apex):
+    z, dy, dz = ctl._apex_bar(apex)
+    s, P = ctl.scaling, ctl.params
+    return (z, dy, dz, ctl._loss_bias, s.length(P.apex_height), s.speed(P.apex_speed),
+            ctl.kappa, ctl.c, P.m_t / P.m)  # fmt: skip
+
+
+def test_stride_system_vanishes_at_the_python_root():
+    # The planner's equations written as CasADi expressions are the Python ones: at the
+    # Python solve's root (psi_td, xi_td and the stance map's liftoff times, each found by
+    # its own root solve to ~1e-13) every residual is zero and the prediction is the same.
+    from hopper_opt.gait_compiled import stride_system
+
+    ctl = _controller()
+    apex = np.array([0.0, 0.25, 1.3, 0.0])
+    cmd = ctl.commands(apex)
+    assert not cmd.clipped
+    q = _params(ctl, apex)
+    pr = predict_apex(ctl.kappa, cmd.psi_td, cmd.xi_td, *q[:3], c=ctl.c, loss=q[3],
+                      toe_mass=q[8])  # fmt: skip
+    out = stride_system()(ca_vector([cmd.psi_td, cmd.xi_td, *pr.liftoff_times]), ca_vector(q))
+    R, info = np.array(out[0]).ravel(), np.array(out[4]).ravel()
+    assert np.max(np.abs(R[:2])) < 1e-9  # the Python solve's tolerance, 1e-10 in (psi, xi)
+    assert np.max(np.abs(R[2:])) < 1e-9 * KAPPA  # F_s at the liftoff roots (t to ~1e-13)
+    z_next, dy_next, W, rate, e_lo, v_td = info[-6:]
+    for mine, theirs in ((z_next, pr.z), (dy_next, pr.dy), (W, pr.hip_work),
+                         (rate, pr.rate_integral), (e_lo, pr.energy_lo), (v_td, pr.touchdown_speed)):  # fmt: skip
+        assert mine == pytest.approx(theirs, rel=1e-13, abs=1e-14)  # same formulas, same order
+
+
+def ca_vector(values):
+    import casadi as ca
+
+    return ca.DM(list(values))
+
+
+def test_compiled_commands_agree_with_the_python_solve_along_the_closed_loop(monkeypatch):
+    # The same equations solved two ways: along the closed loop of the independent SLIP-T
+    # hopper the compiled Newton solve gives the Python solve's commands (both converge to
+    # ~1e-10), and after the cold start's first prediction no Python stance map runs.
+    real = gait.slipt_stance_map
+    calls = []
+    monkeypatch.setattr(gait, "slipt_stance_map", lambda *a, **k: calls.append(1) or real(*a, **k))
+    fast, slow = _controller(solver=_solver()), _controller()
+    apex = np.array([0.0, 0.266, 1.2281, 0.0])
+    for stride in range(12):
+        n0 = len(calls)
+        a = fast.commands(apex)
+        n_fast = len(calls) - n0
+        b = slow.commands(apex)
+        assert n_fast == (1 if stride == 0 else 0)
+        for name in ("psi_td", "xi_td", "theta_td"):
+            assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-9)
+        for name in ("dE_model", "E_loss_estimate", "predicted_apex_height", "predicted_apex_speed"):
+            assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-8, abs=1e-12)
+        assert a.clipped == b.clipped is False
+        nxt, _ = _hopper_stride(apex, a)
+        fast.observe(apex, nxt, a)
+        slow.observe(apex, nxt, a)
+        apex = nxt
+
+
+def test_compiled_solve_jacobian_is_the_derivative_of_the_planner_residuals():
+    # jac: the total derivatives of the two residuals with the liftoff times following;
+    # against central differences of the Python residuals (step 1e-6: error ~1e-9).
+    ctl = _controller()
+    apex = np.array([0.0, 0.25, 1.3, 0.0])
+    cmd = ctl.commands(apex)
+    q = _params(ctl, apex)
+    sol = _solver().solve(cmd.psi_td, cmd.xi_td, ctl._warm.liftoff_times, q)
+    assert sol is not None and sol.iterations <= 3  # started at the root
+    h = 1e-6
+    z, dy = q[0], q[1]
+    fd = []
+    for dpsi, dxi in ((h, 0.0), (0.0, h)):
+        rp, _ = ctl._stride_equations(sol.psi + dpsi, sol.xi + dxi, z, dy, q[3])
+        rm, _ = ctl._stride_equations(sol.psi - dpsi, sol.xi - dxi, z, dy, q[3])
+        fd.append((rp - rm) / (2 * h))
+    fd = np.array(fd).T.ravel()  # row-major: d r0/d psi, d r0/d xi, d r1/d psi, d r1/d xi
+    # the apex here has dz = 0, so e_gap is the same in both; the loss terms match
+    assert np.allclose(sol.jac, fd, rtol=1e-6, atol=1e-7)
+
+
+def test_compiled_solve_refuses_what_the_python_solve_would_not_take():
+    ctl = _controller()
+    apex = np.array([0.0, 0.25, 1.3, 0.0])
+    cmd = ctl.commands(apex)
+    q = _params(ctl, apex)
+    times = ctl._warm.liftoff_times
+    solver = _solver()
+    assert solver.solve(cmd.psi_td, cmd.xi_td, times[:2], q) is None  # not one time per pass
+    # Undamped, the spring force of the closed-form stance unloads again one period later
+    # (measured: Newton started 1 or 3 half-periods late converges to those roots, at
+    # 1.10 and 2.19 against 0.55); the Python stance map takes only the first unloading,
+    # so the compiled solve must refuse them.
+    undamped = GaitController(M, M_T, RHO0, G, K_SI, 0.0, Z_TARGET, V_TARGET)
+    cmd0 = undamped.commands(apex)
+    q0, times0 = _params(undamped, apex), undamped._warm.liftoff_times
+    half = math.pi / math.sqrt(KAPPA + 3 * 1.3**2)
+    for k in (1.0, 3.0):
+        late = tuple(t + k * half for t in times0)
+        assert solver.solve(cmd0.psi_td, cmd0.xi_td, late, q0) is None
+    assert solver.solve(cmd0.psi_td, cmd0.xi_td, times0, q0).liftoff_times == pytest.approx(
+        times0, abs=1e-9
+    )
+    # an overcritically damped stance has no liftoff by this model: undefined, refused
+    heavy = q[:7] + (50.0,) + q[8:]
+    assert solver.solve(cmd.psi_td, cmd.xi_td, times, heavy) is None
+    # energy to be removed (the clipped case above): the same commands as the Python solve
+    assert _controller(solver=solver).commands([0.0, 0.40, 2.2, 0.0]) == _controller().commands(
+        [0.0, 0.40, 2.2, 0.0]
+    )
+
+
+def test_compiled_and_interpreted_stride_solves_are_the_same_numbers():
+    ctl = _controller()
+    apex = np.array([0.0, 0.25, 1.3, 0.0])
+    cmd = ctl.commands(apex)
+    q = _params(ctl, apex)
+    start = (cmd.psi_td + 0.01, cmd.xi_td - 0.01, ctl._warm.liftoff_times, q)
+    a, b = _solver(True).solve(*start), _solver(False).solve(*start)
+    assert a is not None and a == b

@@ -580,3 +580,23 @@ def test_a_run_that_stops_early_keeps_no_buffer_for_the_whole_horizon():
     assert run.stop_reason.startswith("fall") and len(run.t) < 1000
     for a in (run.t, run.X, run.mode, run.is_event):
         assert a.base is None or a.base.nbytes <= 2 * a.nbytes
+
+
+def test_the_compiled_gait_planner_runs_the_python_planners_strides(monkeypatch):
+    # The planner's compiled Newton solve (gait_compiled) against its Python solve (no
+    # solver) in the closed loop: the same equations, so the same strides, apart from the
+    # solvers' tolerances (~1e-10; measured over 11 strides: psi_td 9.6e-11 rad, xi_td
+    # 3.6e-11, the final state 2.1e-10 relative).
+    import hopper_opt.gait_loop as gait_loop
+
+    prob = _with_simulation("locomotion", "drag_pid", horizon=3.0, reltol=1e-10, abstol=1e-10)
+    fast = simulate_problem(prob)
+    monkeypatch.setattr(gait_loop, "StrideSolver", lambda **kw: None)
+    slow = simulate_problem(prob)
+    assert [e.name for e in fast.run.events] == [e.name for e in slow.run.events]
+    assert len(fast.strides) == len(slow.strides) >= 10
+    for a, b in zip(fast.strides, slow.strides):
+        assert a["psi_td"] == pytest.approx(b["psi_td"], abs=1e-9)
+        assert a["xi_td"] == pytest.approx(b["xi_td"], abs=1e-9)
+    scale = np.maximum(1.0, np.abs(slow.run.X[-1]))
+    assert np.max(np.abs(fast.run.X[-1] - slow.run.X[-1]) / scale) < 1e-7
