@@ -1,6 +1,8 @@
 """Gait-level (apex) planner of Sec. 3.2: Ankarali's SLIP-T deadbeat controller.
 
-Numpy/SciPy only (no CasADi).  Everything inside is dimensionless (Table 3.4):
+Numpy/SciPy only (no CasADi; :mod:`hopper_opt.gait_compiled` makes the warm-started
+solve of :class:`GaitController` compiled code from the formulas here, which take
+``xp`` = math, numpy or casadi).  Everything inside is dimensionless (Table 3.4):
 m = rho_0 = g = 1, time unit lambda = sqrt(rho_0/g), speed unit sqrt(g*rho_0),
 energy unit m*g*rho_0, force unit m*g, torque unit m*g*rho_0.  The public
 :class:`GaitController` takes and returns SI values.
@@ -461,7 +463,7 @@ def _rest_length(psi, D: float, xp=np, curvature: bool = False):
     """Virtual leg length l(psi) at which the physical leg has rho = 1 (both toes on the ground).
 
     Returns (l, dl/dpsi), plus d2l/dpsi2 with curvature=True; xp = math for
-    floats, numpy for arrays (one formula for both).
+    floats, numpy for arrays, casadi for symbols (one formula for all).
     """
     c, s = xp.cos(psi), xp.sin(psi)
     root = xp.sqrt(1.0 - (D * c) ** 2)
@@ -516,7 +518,7 @@ class _Trajectory:
         self.kh, self.kc = q2 * (A * wd - B * sig), q2 * (A * sig + B * wd)
 
     def state(self, t, xp=np, rates=False):
-        """(xi, xi', psi) at t, with rates=True also (xi'', psi'); xp: math (float) or numpy."""
+        """(xi, xi', psi) at t, with rates=True also (xi'', psi'); xp: math (float), numpy or casadi."""
         e = xp.exp(-self.sig * t)
         wt = self.wd * t
         es, ec = e * xp.sin(wt), e * xp.cos(wt)

@@ -134,7 +134,8 @@ class StrideSolution:
     """A root of the stride system (dimensionless): commands, liftoff times, prediction.
 
     jac: the total derivatives of the two planner residuals in (psi_td, xi_td)
-    with the liftoff times following (row-major, as ``gait._broyden``'s).
+    with the liftoff times following (row-major, as ``gait._broyden``'s);
+    evaluations: of the system in this solve.
     """
 
     psi: float
@@ -147,7 +148,7 @@ class StrideSolution:
     rate_integral: float
     energy_lo: float
     touchdown_speed: float
-    iterations: int
+    evaluations: int
 
 
 _FUNCTIONS: dict[tuple[int, bool], ca.Function] = {}
@@ -216,12 +217,13 @@ class StrideSolver:
         if len(liftoff_times) != n:
             return None
         u, step, settle = self._u, self._step, self._settle
+        first = self.evaluations
         u[0], u[1], u[2:] = psi, xi, liftoff_times
         self._q[:] = q
         if not self._call():
             return None
         delta = np.zeros(2 + n)
-        for it in range(1, NEWTON_MAX_ITER + 1):
+        for _ in range(NEWTON_MAX_ITER):
             if max(map(abs, settle.tolist())) > SETTLE_TOL:
                 delta[:2] = 0.0
                 delta[2:] = settle
@@ -260,5 +262,5 @@ class StrideSolver:
             rate_integral=rate,
             energy_lo=e_lo,
             touchdown_speed=v_td,
-            iterations=it,
+            evaluations=self.evaluations - first,
         )

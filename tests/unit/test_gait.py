@@ -583,6 +583,12 @@ def _params(ctl, apex):
             ctl.kappa, ctl.c, P.m_t / P.m)  # fmt: skip
 
 
+def ca_vector(values):
+    import casadi as ca
+
+    return ca.DM(list(values))
+
+
 def test_stride_system_vanishes_at_the_python_root():
     # The planner's equations written as CasADi expressions are the Python ones: at the
     # Python solve's root (psi_td, xi_td and the stance map's liftoff times, each found by
@@ -606,12 +612,6 @@ def test_stride_system_vanishes_at_the_python_root():
         assert mine == pytest.approx(theirs, rel=1e-13, abs=1e-14)  # same formulas, same order
 
 
-def ca_vector(values):
-    import casadi as ca
-
-    return ca.DM(list(values))
-
-
 def test_compiled_commands_agree_with_the_python_solve_along_the_closed_loop(monkeypatch):
     # The same equations solved two ways: along the closed loop of the independent SLIP-T
     # hopper the compiled Newton solve gives the Python solve's commands (both converge to
@@ -629,7 +629,8 @@ def test_compiled_commands_agree_with_the_python_solve_along_the_closed_loop(mon
         assert n_fast == (1 if stride == 0 else 0)
         for name in ("psi_td", "xi_td", "theta_td"):
             assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-9)
-        for name in ("dE_model", "E_loss_estimate", "predicted_apex_height", "predicted_apex_speed"):
+        for name in ("dE_model", "E_loss_estimate", "predicted_apex_height",
+                     "predicted_apex_speed"):  # fmt: skip
             assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-8, abs=1e-12)
         assert a.clipped == b.clipped is False
         nxt, _ = _hopper_stride(apex, a)
@@ -646,7 +647,7 @@ def test_compiled_solve_jacobian_is_the_derivative_of_the_planner_residuals():
     cmd = ctl.commands(apex)
     q = _params(ctl, apex)
     sol = _solver().solve(cmd.psi_td, cmd.xi_td, ctl._warm.liftoff_times, q)
-    assert sol is not None and sol.iterations <= 3  # started at the root
+    assert sol is not None and sol.evaluations <= 3  # started at the root
     h = 1e-6
     z, dy = q[0], q[1]
     fd = []
