@@ -1217,13 +1217,16 @@ class GaitController:
         return out_si, (o_unit[:, None] * d) * q_unit[None, :]
 
     def _apex_bar(self, apex) -> tuple[float, float, float]:
-        a = np.asarray(apex, dtype=float).reshape(-1)
-        if a.size != 4 or not np.all(np.isfinite(a)):
+        try:  # (a tuple of 4 floats, in the loop: no array for them)
+            a = [float(v) for v in apex] if len(apex) == 4 else None
+        except (TypeError, ValueError):
+            a = None
+        if a is None or not all(map(math.isfinite, a)):
             raise ValueError(
                 f"apex must be 4 finite numbers (y_b, z_b, dy_b, dz_b) [SI], got {apex!r}"
             )
         s = self.scaling
-        return float(s.length(a[1])), float(s.speed(a[2])), float(s.speed(a[3]))
+        return s.length(a[1]), s.speed(a[2]), s.speed(a[3])
 
     def energy(self, apex) -> float:
         """Mechanical energy of the body m*(g*z + |v|^2/2) [J] at a state (y_b, z_b, dy_b, dz_b)."""
@@ -1347,18 +1350,18 @@ class GaitController:
             )  # fmt: skip
             return fast.psi, fast.xi, fast.jac
 
-        sol = None
-        if warm is not None:
-            sol = compiled(warm.psi, warm.xi, warm.liftoff_times)
+        def solved(psi: float, xi: float, times: tuple[float, ...], jac=None):
+            # an interior root from (psi, xi): compiled, else Broyden steps; or None
+            sol = compiled(psi, xi, times)
             if not interior(sol):
-                jac = warm.jac or _fd_jacobian(residuals, warm.psi, warm.xi)
-                sol = _broyden(residuals, warm.psi, warm.xi, jac)
-        if not interior(sol):
+                sol = _broyden(residuals, psi, xi, jac or _fd_jacobian(residuals, psi, xi))
+            return sol if interior(sol) else None
+
+        sol = solved(warm.psi, warm.xi, warm.liftoff_times, warm.jac) if warm else None
+        if sol is None:
             psi, xi = cold_start()
-            sol = compiled(psi, xi, predict(psi, xi).liftoff_times)
-            if not interior(sol):
-                sol = _broyden(residuals, psi, xi, _fd_jacobian(residuals, psi, xi))
-        if interior(sol):
+            sol = solved(psi, xi, predict(psi, xi).liftoff_times)
+        if sol is not None:
             psi, xi, jac = sol
             clip_e = clip_s = False
         else:

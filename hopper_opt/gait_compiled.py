@@ -12,8 +12,10 @@ Here the same formulas (``gait._Trajectory``, ``gait._rest_length``,
 ``gait._spring_force``, written once for floats, arrays and CasADi symbols) make
 one square system in (psi_td, xi_td, T_0, ..., T_n): the two planner residuals
 and the n + 1 liftoff equations.  Newton's method with its exact Jacobian
-(CasADi's automatic differentiation) solves it from the last stride's solution
-in 2-4 steps of a few microseconds each.  The solution is accepted only where
+(CasADi's automatic differentiation) solves it from the last stride's solution:
+2 evaluations of the system at a settled gait, up to 12 while the gait changes,
+9 us each compiled (an 8 s locomotion run: the planner's 30 apexes in about
+5 ms instead of 27 ms).  The solution is accepted only where
 the Python solve would have accepted the same root: every liftoff root inside
 the scan bracket that ``gait._liftoff_time`` checks, a feasible stance (leg
 compressing at touchdown, underdamped, positive liftoff kinetic energy) and an
@@ -218,7 +220,7 @@ class StrideSolver:
             return None
         u, step, settle = self._u, self._step, self._settle
         first = self.evaluations
-        u[0], u[1], u[2:] = psi, xi, liftoff_times
+        u[:] = (psi, xi, *liftoff_times)
         self._q[:] = q
         if not self._call():
             return None
@@ -241,21 +243,20 @@ class StrideSolver:
                 return None
         else:
             return None
-        info = self._info
+        x, info = u.tolist(), self._info.tolist()
         half = info[2 * n]
         for i in range(n):
-            T, fa, fb = u[2 + i], info[2 * i], info[2 * i + 1]
+            T, fa, fb = x[2 + i], info[2 * i], info[2 * i + 1]
             if not (0.4 * half <= T < 1.5 * half and fa > 0.0 >= fb):
                 return None
-        compression, damping, kin = info[2 * n + 1 : 2 * n + 4]
+        compression, damping, kin, z_next, dy_next, W, rate, e_lo, v_td = info[2 * n + 1 :]
         if not (compression < 0.0 and damping > 0.0 and kin > 0.0):
             return None
-        z_next, dy_next, W, rate, e_lo, v_td = (float(v) for v in info[2 * n + 4 :])
         return StrideSolution(
-            psi=float(u[0]),
-            xi=float(u[1]),
-            liftoff_times=tuple(float(t) for t in u[2:]),
-            jac=tuple(float(v) for v in self._jac),
+            psi=x[0],
+            xi=x[1],
+            liftoff_times=tuple(x[2:]),
+            jac=tuple(self._jac.tolist()),
             z=z_next,
             dy=dy_next,
             hip_work=W,
