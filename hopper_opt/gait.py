@@ -1344,10 +1344,7 @@ class GaitController:
                 fast = self.solver.solve(psi, xi, times, (z, dy, dz, bias, z_t, dy_t, kap, c, mt))
             if fast is None:
                 return None
-            cache[(fast.psi, fast.xi)] = ApexPrediction(
-                fast.z, fast.dy, fast.hip_work, fast.rate_integral, fast.energy_lo,
-                fast.touchdown_speed, True, fast.liftoff_times,
-            )  # fmt: skip
+            cache[(fast.psi, fast.xi)] = fast.prediction
             return fast.psi, fast.xi, fast.jac
 
         def solved(psi: float, xi: float, times: tuple[float, ...], jac=None):

@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from .codegen import compiled_or_interpreted
-from .gait import _GL_W, _GL_X, _rest_length, _spring_force, _Trajectory
+from .gait import _GL_W, _GL_X, ApexPrediction, _rest_length, _spring_force, _Trajectory
 
 SX = ca.SX
 
@@ -133,23 +133,18 @@ def stride_system(refinements: int = 2) -> ca.Function:
 
 @dataclass(frozen=True)
 class StrideSolution:
-    """A root of the stride system (dimensionless): commands, liftoff times, prediction.
+    """A root of the stride system (dimensionless): commands, the prediction there.
 
     jac: the total derivatives of the two planner residuals in (psi_td, xi_td)
     with the liftoff times following (row-major, as ``gait._broyden``'s);
-    evaluations: of the system in this solve.
+    prediction: :func:`gait.predict_apex` at the root (its liftoff times the
+    root's); evaluations: of the system in this solve.
     """
 
     psi: float
     xi: float
-    liftoff_times: tuple[float, ...]
     jac: tuple[float, float, float, float]
-    z: float
-    dy: float
-    hip_work: float
-    rate_integral: float
-    energy_lo: float
-    touchdown_speed: float
+    prediction: ApexPrediction
     evaluations: int
 
 
@@ -255,13 +250,7 @@ class StrideSolver:
         return StrideSolution(
             psi=x[0],
             xi=x[1],
-            liftoff_times=tuple(x[2:]),
             jac=tuple(self._jac.tolist()),
-            z=z_next,
-            dy=dy_next,
-            hip_work=W,
-            rate_integral=rate,
-            energy_lo=e_lo,
-            touchdown_speed=v_td,
+            prediction=ApexPrediction(z_next, dy_next, W, rate, e_lo, v_td, True, tuple(x[2:])),
             evaluations=self.evaluations - first,
         )

@@ -679,9 +679,8 @@ def test_compiled_solve_refuses_what_the_python_solve_would_not_take():
     for k in (1.0, 3.0):
         late = tuple(t + k * half for t in times0)
         assert solver.solve(cmd0.psi_td, cmd0.xi_td, late, q0) is None
-    assert solver.solve(cmd0.psi_td, cmd0.xi_td, times0, q0).liftoff_times == pytest.approx(
-        times0, abs=1e-9
-    )
+    first = solver.solve(cmd0.psi_td, cmd0.xi_td, times0, q0)
+    assert first.prediction.liftoff_times == pytest.approx(times0, abs=1e-9)
     # an overcritically damped stance has no liftoff by this model: undefined, refused
     heavy = q[:7] + (50.0,) + q[8:]
     assert solver.solve(cmd.psi_td, cmd.xi_td, times, heavy) is None
