@@ -164,7 +164,7 @@ class StrideSolver:
         if f is None:  # built once per process: ~0.1 s (loading a compiled one included)
             f = stride_system(refinements)
             if compile:
-                f = compiled_or_interpreted([f], "simulation.compile", "the gait planner")[0]
+                f = compiled_or_interpreted([f], "simulation.compile", "the gait planner's solves")[0]
             _FUNCTIONS[key] = f
         self.n = n = refinements + 1
         self.f = f
