@@ -164,7 +164,8 @@ class StrideSolver:
         if f is None:  # built once per process: ~0.1 s (loading a compiled one included)
             f = stride_system(refinements)
             if compile:
-                f = compiled_or_interpreted([f], "simulation.compile", "the gait planner's solves")[0]
+                what = "the gait planner's solves"
+                f = compiled_or_interpreted([f], "simulation.compile", what)[0]
             _FUNCTIONS[key] = f
         self.n = n = refinements + 1
         self.f = f
