@@ -14,7 +14,7 @@ one square system in (psi_td, xi_td, T_0, ..., T_n): the two planner residuals
 and the n + 1 liftoff equations.  Newton's method with its exact Jacobian
 (CasADi's automatic differentiation) solves it from the last stride's solution:
 2 evaluations of the system at a settled gait, up to 12 while the gait changes,
-9 us each compiled (an 8 s locomotion run: the planner's 30 apexes in about
+10 us each compiled (an 8 s locomotion run: the planner's 30 apexes in about
 5 ms instead of 27 ms).  The solution is accepted only where
 the Python solve would have accepted the same root: every liftoff root inside
 the scan bracket that ``gait._liftoff_time`` checks, a feasible stance (leg
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .codegen import compiled_or_interpreted
+from .codegen import FLAGS_LARGE, compiled_or_interpreted
 from .gait import _GL_W, _GL_X, ApexPrediction, _rest_length, _spring_force, _Trajectory
 
 SX = ca.SX
@@ -164,8 +164,10 @@ class StrideSolver:
         if f is None:  # built once per process: ~0.1 s (loading a compiled one included)
             f = stride_system(refinements)
             if compile:
+                # 15.5k instructions of straight-line code: gcc -O1 builds it in 4.9 s, -O2 in
+                # 6.6 s, for 10 us per evaluation against 9 us
                 what = "the gait planner's solves"
-                f = compiled_or_interpreted([f], "simulation.compile", what)[0]
+                f = compiled_or_interpreted([f], "simulation.compile", what, FLAGS_LARGE)[0]
             _FUNCTIONS[key] = f
         self.n = n = refinements + 1
         self.f = f
