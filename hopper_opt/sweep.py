@@ -647,22 +647,53 @@ def summarise(axes: list[Axis], rows: list[dict[str, Any]]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- figure
 
 
-LABEL_GAP = 0.07  # of the axes' ranges: a point's label is left out nearer than this to another's
+MARKER_PT = 2.8  # radius [pt] of a trade-off marker (s = 30 pt^2)
+RING_PT = 6.3  # radius [pt] of the Pareto front's ring (ms = 11, edge 1.5)
+LABEL_PT = 6  # font size of the trade-off labels
 
 
-def _label_points(order: list[int], px: list[float], py: list[float], ok: list[int]) -> list[int]:
-    """The points of the trade-off panel to label, taken in ``order`` (the front first), each
-    kept if it is at least LABEL_GAP of the data ranges from every point labelled before it
-    (the labels of the dense end of a curve overlapped); px, py: the coordinates of ``ok``."""
-    x, y = np.asarray(px, float), np.asarray(py, float)
-    xs, ys = (x - x.min()) / (np.ptp(x) or 1.0), (y - y.min()) / (np.ptp(y) or 1.0)
-    at = {i: k for k, i in enumerate(ok)}
-    kept: list[int] = []
-    for i in order:
-        if i not in at or i in kept:
-            continue
-        k = at[i]
-        if all(math.hypot(xs[k] - xs[at[j]], ys[k] - ys[at[j]]) >= LABEL_GAP for j in kept):
+def _label_where_free(ax, xy: np.ndarray, texts: list[str], order: list[int],
+                      radii: np.ndarray, always: int = 0) -> list[int]:  # fmt: skip
+    """Label the points xy (data coordinates) of ``ax``, taken in ``order``, each where
+    its text overlaps no marker (a disc of ``radii`` [pt] about each point, its own
+    included), no label placed before it and nothing outside the axes: beside the point
+    up-right, down-right, up-left or down-left, the first that is free; else it stays
+    unlabelled, but for the first ``always`` of the order, which take the first place
+    inside the axes that no label holds, over a neighbouring marker if need be.  Decided
+    on the drawn figure, after its layout.  Returns the labelled."""
+    fig = ax.figure
+    renderer = fig.canvas.get_renderer()
+    pt = fig.dpi / 72.0  # pixels per point
+    centres = ax.transData.transform(xy)
+    r_px = np.asarray(radii, float) * pt
+    frame = ax.get_window_extent(renderer)
+
+    def place(i: int, sx: int, sy: int):
+        gap = radii[i] / math.sqrt(2.0) + 1.0  # the label's corner 1 pt off its own marker
+        ann = ax.annotate(texts[i], xy[i], xytext=(sx * gap, sy * gap),
+                          textcoords="offset points", fontsize=LABEL_PT,
+                          ha="left" if sx > 0 else "right", va="bottom" if sy > 0 else "top")  # fmt: skip
+        return ann, ann.get_window_extent(renderer)
+
+    boxes, kept = [], []
+    for n, i in enumerate(order):
+        spot = None
+        for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            ann, bb = place(i, sx, sy)
+            inside = (bb.x0 >= frame.x0 and bb.x1 <= frame.x1
+                      and bb.y0 >= frame.y0 and bb.y1 <= frame.y1)  # fmt: skip
+            apart = not any(bb.overlaps(o) for o in boxes)
+            # distance from each marker's centre to the box
+            dx = np.maximum(0.0, np.maximum(bb.x0 - centres[:, 0], centres[:, 0] - bb.x1))
+            dy = np.maximum(0.0, np.maximum(bb.y0 - centres[:, 1], centres[:, 1] - bb.y1))
+            ann.remove()
+            if inside and apart and np.all(np.hypot(dx, dy) > r_px):
+                spot = (sx, sy)
+                break
+            if n < always and inside and apart and spot is None:
+                spot = (sx, sy)
+        if spot is not None:
+            boxes.append(place(i, *spot)[1])
             kept.append(i)
     return kept
 
@@ -759,11 +790,14 @@ def plot_sweep(
         fr = sorted(front, key=lambda i: rows[i]["drag_power_mean"])
         tr.plot([rows[i]["drag_power_mean"] for i in fr], [rows[i]["dbeta_peak"] for i in fr],
                 "o-", mfc="none", mec="k", color="k", ms=11, mew=1.5, lw=1, label="Pareto front")  # fmt: skip
-        for i in _label_points([*front, *ok], px, py, ok):
-            tr.annotate(", ".join(f"{rows[i][a.name]:.3g}" for a in axes),
-                        (rows[i]["drag_power_mean"], rows[i]["dbeta_peak"]),
-                        fontsize=6, xytext=(3, 3), textcoords="offset points")  # fmt: skip
+        # labelled once the layout is known: the front first, then along the sweep
+        order = sorted(range(len(ok)), key=lambda k: (ok[k] not in front, k))
+        labels = (np.column_stack([px, py]),
+                  [", ".join(f"{rows[i][a.name]:.3g}" for a in axes) for i in ok], order,
+                  np.array([RING_PT if i in front else MARKER_PT for i in ok]),
+                  len(front & set(ok)))  # fmt: skip
         tr.legend(fontsize=7)
+    tr.margins(0.1)  # room beside the outer points (the front's) for their labels
     tr.set_xlabel("mean drag power [W]")
     tr.set_ylabel("peak wheel speed [rad/s]")
     tr.set_title(trade_title, fontsize=9)
@@ -786,6 +820,8 @@ def plot_sweep(
             pax.legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    if ok:
+        _label_where_free(tr, *labels)
     return fig
 
 

@@ -454,14 +454,46 @@ def test_an_error_every_case_shares_is_named_in_the_swept_case(tmp_path, capsys)
     assert not (tmp_path / "out").exists()
 
 
-def test_trade_off_labels_leave_out_the_crowded_points_but_not_the_front():
-    from hopper_opt.sweep import _label_points
+def test_trade_off_labels_sit_on_no_marker_and_no_other_label():
+    import matplotlib
 
-    # a curve whose end is dense: points 5-9 within 3 % of the ranges of each other
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hopper_opt.sweep import MARKER_PT, RING_PT, _label_where_free
+
+    # a curve whose end is dense (the K_drag sweep's): points 5-9 within 3 % of the ranges
     px = [570, 440, 370, 330, 300, 280, 262, 248, 236, 225]
     py = [348, 255, 212, 184, 165, 151, 140, 131, 124, 117]
-    ok = list(range(10))
-    kept = _label_points([9, *ok], px, py, ok)
+    fig, ax = plt.subplots(figsize=(5, 3.3))
+    ax.scatter(px, py, s=30)
+    ax.margins(0.1)
+    fig.tight_layout()
+    xy = np.column_stack([px, py]).astype(float)
+    radii = np.array([MARKER_PT] * 9 + [RING_PT])  # the last point is the front, ringed
+    order = [9, *range(9)]
+    kept = _label_where_free(ax, xy, [f"{i}e-4" for i in range(10)], order, radii, always=1)
     assert kept[0] == 9 and {0, 1, 2, 3}.issubset(kept)  # the front point, the spread ones
-    assert 8 not in kept and len(kept) < 10
-    assert _label_points(ok, [1.0, 1.0], [2.0, 2.0], [0, 1]) == [0]  # one place: one label
+    # the geometry, measured on the drawn figure independently of the placement's own test
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(renderer) for t in ax.texts]
+    assert len(boxes) == len(kept)
+    centres = ax.transData.transform(xy)
+    frame = ax.get_window_extent(renderer)
+    for n, bb in enumerate(boxes):
+        assert frame.x0 <= bb.x0 and bb.x1 <= frame.x1 and frame.y0 <= bb.y0 and bb.y1 <= frame.y1
+        assert not any(bb.overlaps(other) for other in boxes[n + 1 :])
+        for (cx, cy), r in zip(centres, radii * fig.dpi / 72):
+            nearest = (min(max(cx, bb.x0), bb.x1), min(max(cy, bb.y0), bb.y1))
+            assert math.hypot(cx - nearest[0], cy - nearest[1]) > r  # off every marker
+    plt.close(fig)
+    # a crowded front point is labelled all the same, where no other label is
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.scatter([1.0, 1.001], [2.0, 2.001], s=30)
+    ax.set_xlim(0.0, 2.0)
+    ax.set_ylim(1.0, 3.0)  # the two markers on one spot: no free place beside either
+    fig.tight_layout()
+    two = np.array([[1.0, 2.0], [1.001, 2.001]])
+    assert _label_where_free(ax, two, ["a", "b"], [0, 1], np.array([RING_PT, MARKER_PT]), 1) == [0]
+    plt.close(fig)
