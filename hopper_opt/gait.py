@@ -1,6 +1,6 @@
 """Gait-level (apex) planner of Sec. 3.2: Ankarali's SLIP-T deadbeat controller.
 
-Numpy/SciPy only (no CasADi; :mod:`hopper_opt.gait_compiled` makes the warm-started
+Numpy/SciPy only (no CasADi; :mod:`hopper_opt.gait_compiled` makes the Newton
 solve of :class:`GaitController` compiled code from the formulas here, which take
 ``xp`` = math, numpy or casadi).  Everything inside is dimensionless (Table 3.4):
 m = rho_0 = g = 1, time unit lambda = sqrt(rho_0/g), speed unit sqrt(g*rho_0),
@@ -94,6 +94,10 @@ __all__ = [
     "virtual_toe_y",
     "touchdown_angle",
 ]
+
+# Unclipped stride commands solve both planner equations to this (dimensionless; the
+# solves' own tolerances leave ~1e-10, the psi/xi alternation's consistency check ~2e-6)
+UNSOLVED_TOL = 1e-5
 
 # Gauss-Legendre rule on [0, 1] (nodes, weights).
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(32)
@@ -1002,7 +1006,9 @@ class StrideCommands:
     the model predicts for (psi_td, xi_td) (differs from dE_required when
     clipped); E_loss_estimate [J]; predicted_apex_height [m] and
     predicted_apex_speed [m/s] of the next apex by the approximate return map;
-    clipped True if a bound or a feasibility limit was hit.
+    clipped True if a bound or a feasibility limit was hit, or if the solves ended away
+    from a root of the two equations (a residual above UNSOLVED_TOL: seen only far outside
+    the shipped problems, e.g. a toe of 5 kg of 7).
     """
 
     psi_td: float
@@ -1060,9 +1066,9 @@ class GaitController:
     apex_speed [m/s]; options loss_gain in (0, 1] (stride-to-stride update gain
     of the loss bias), xi_bounds (bounds of xi_td, within (0, 1]), psi_max [rad]
     (|psi_td| bound, < pi/2), max_iterations of the psi/xi alternation;
-    solver: the warm-started solve of the two equations as compiled code
-    (:class:`hopper_opt.gait_compiled.StrideSolver`), tried first, or None
-    (Python only).
+    solver: the Newton solve of the two equations as compiled code
+    (:class:`hopper_opt.gait_compiled.StrideSolver`), tried first from each
+    start, or None (Python only).
 
     Use: ``cmd = ctl.commands(apex)`` at an apex, run the stride, then
     ``ctl.observe(apex, next_apex, cmd)``; apex states are (y_b, z_b, dy_b, dz_b)
@@ -1217,7 +1223,9 @@ class GaitController:
         return out_si, (o_unit[:, None] * d) * q_unit[None, :]
 
     def _apex_bar(self, apex) -> tuple[float, float, float]:
-        try:  # (a tuple of 4 floats, in the loop: no array for them)
+        try:  # (a tuple of 4 floats in the loop: no array for them)
+            if not isinstance(apex, (tuple, list)):
+                apex = np.asarray(apex, dtype=float).reshape(-1).tolist()
             a = [float(v) for v in apex] if len(apex) == 4 else None
         except (TypeError, ValueError):
             a = None
@@ -1239,18 +1247,18 @@ class GaitController:
         Energy (3.28): dE = E* - E + E_loss (per unit mass, physical energies).
         xi_td from hip_work(xi_td) = dE in xi_bounds and psi_td from (3.36)
         (predicted next apex speed = target) on the running side, solved
-        together (reconstructed).  From the last commands (warm start, when
-        ``warm_start`` and the running side is unchanged): first the compiled
-        Newton solve of ``solver`` if there is one, else (or if it finds no
-        interior root) Newton steps with Broyden updates on the two residuals;
-        then, if needed, the Broyden steps from Raibert's neutral-point angle
-        (cold start).  If that finds no
-        interior root (a bound or a feasibility limit is active), the
+        together (reconstructed).  From each start, the last commands (warm
+        start, when ``warm_start`` and the running side is unchanged), then
+        Raibert's neutral-point angle (cold start): first the compiled Newton
+        solve of ``solver`` if there is one, else (or if it finds no interior
+        root) Newton steps with Broyden updates on the two residuals.  If that
+        finds no interior root (a bound or a feasibility limit is active), the
         alternation of the two 1-D solves (brentq in xi_bounds; brentq, argmin
         of the square if there is no sign change, in psi) from the neutral
         angle, secant-accelerated, gives the clipped commands.
-        Infeasible requests are clipped and flagged; ValueError only for an
-        apex from which no stride is possible (z_b not above xi_min*cos(psi_max)).
+        Infeasible requests are clipped and flagged, as is a result that is not
+        a root of both equations (UNSOLVED_TOL); ValueError only for an apex
+        from which no stride is possible (z_b not above xi_min*cos(psi_max)).
         """
         z, dy, dz = self._apex_bar(apex)
         P = self.params
@@ -1366,6 +1374,9 @@ class GaitController:
             jac = None
         pr = predict(psi, xi)
         clipped = bool(clip_e or clip_s or not pr.feasible)
+        if not clipped and not (abs(energy_residual(psi, xi)) <= UNSOLVED_TOL
+                                and abs(speed_residual(psi, xi)) <= UNSOLVED_TOL):  # fmt: skip
+            clipped = True  # the 1-D solves' fixed point is not a root of both equations
         self._warm = (
             None if clipped else _WarmStart(side, float(psi), float(xi), jac, pr.liftoff_times)
         )

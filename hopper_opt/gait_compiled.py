@@ -1,4 +1,4 @@
-"""The gait planner's warm-started stride solve as one CasADi Function (compiled to C).
+"""The gait planner's stride solve as one CasADi Function (compiled to C).
 
 At an apex the planner of :mod:`hopper_opt.gait` solves two equations in the
 stride commands u = (psi_td, xi_td): hip work = energy gap + loss estimate, and
@@ -10,18 +10,25 @@ closed-form trajectory.  In pure Python that is ~0.25 ms per evaluation and
 
 Here the same formulas (``gait._Trajectory``, ``gait._rest_length``,
 ``gait._spring_force``, written once for floats, arrays and CasADi symbols) make
-one square system in (psi_td, xi_td, T_0, ..., T_n): the two planner residuals
-and the n + 1 liftoff equations.  Newton's method with its exact Jacobian
-(CasADi's automatic differentiation) solves it from the last stride's solution:
+one square system in (psi_td, xi_td, T_0, ..., T_r), r = refinements: the two
+planner residuals and the r + 1 liftoff equations.  Newton's method with its
+exact Jacobian (CasADi's automatic differentiation) solves it from the last
+stride's solution (the warm start) or from the cold start's first guess:
 2 evaluations of the system at a settled gait, up to 12 while the gait changes,
 10 us each compiled (an 8 s locomotion run: the planner's 30 apexes in about
-5 ms instead of 27 ms).  The solution is accepted only where
-the Python solve would have accepted the same root: every liftoff root inside
-the scan bracket that ``gait._liftoff_time`` checks, a feasible stance (leg
-compressing at touchdown, underdamped, positive liftoff kinetic energy) and an
-interior root (the conditions of ``GaitController.commands``).  Otherwise the
-caller runs the Python solve.  Both solve the same equations; their commands
-agree to the solvers' tolerances (~1e-10).
+5 ms instead of 27 ms).  A root is accepted only if the Python stance map
+would take the same liftoff times (each inside the scan bracket that
+``gait._liftoff_time`` checks for a guessed root, between 0.4 and 1.5 pi/wd),
+the stance is feasible (leg compressing at touchdown, underdamped, positive
+liftoff kinetic energy) and the root is interior (the conditions of
+``GaitController.commands``); otherwise the caller runs the Python solve from
+the same start.  Where both converge they agree to the solvers' tolerances
+(~1e-10).  Where the Python solve's Broyden steps do not converge, Newton with
+the exact Jacobian may still find the interior root, and the commands are
+that root instead of the clipped result of the Python fallback (the
+alternation of 1-D solves); measured in 6 of 9,600 randomised apexes, all far
+outside the shipped problems (toe masses of 2-5 kg of 7, springs of 6 and
+25 kN/m).
 """
 
 from __future__ import annotations
@@ -51,10 +58,11 @@ PARAMS = ("z", "dy", "dz", "bias", "z_target", "dy_target", "kappa", "c", "toe_m
 def stride_system(refinements: int = 2) -> ca.Function:
     """The planner's stride equations and their Jacobian as one CasADi Function (dimensionless).
 
-    Inputs: u = (psi_td, xi_td, T_0..T_n) with n = ``refinements``, and the
-    parameters PARAMS (apex z, dy, dz; loss bias; targets z*, dy*; kappa, c; m_t/m).
-    Outputs: R (n + 3: energy residual W - (E* - E + E_loss), speed residual
-    dy_next - dy*, F_s(T_i) of each pass), the Newton step J^-1 R (J = dR/du),
+    Inputs: u = (psi_td, xi_td, T_0..T_r) with r = ``refinements`` (n = r + 1
+    passes), and the parameters PARAMS (apex z, dy, dz; loss bias; targets z*,
+    dy*; kappa, c; m_t/m).  Outputs: R (n + 2: energy residual
+    W - (E* - E + E_loss), speed residual dy_next - dy*, F_s(T_i) of each
+    pass), the Newton step J^-1 R (J = dR/du),
     the Newton step of the liftoff times alone (psi_td, xi_td held), ``jac`` the
     total derivatives of the two planner residuals in (psi_td, xi_td) with the
     liftoff equations held (row-major, as ``gait._broyden``'s), and ``info``: the bracket
@@ -86,15 +94,15 @@ def stride_system(refinements: int = 2) -> ca.Function:
     wd = ca.sqrt(w2 - sig * sig)
     l1 = slope_td * p
     half = math.pi / wd
-    step, t_scan = 0.1 * half, 0.4 * half
+    h_scan, t_scan = 0.1 * half, 0.4 * half  # gait._liftoff_time's scan
     liftoff, bracket = [], []
     for i in range(n):
         T = u[2 + i]
         traj = _Trajectory(psi, p, w2, sig, wd, xi, dxi, kappa, c, l1)
         liftoff.append(_spring_force(traj, T, D, kappa, c, ca)[0])
-        a = t_scan + step * ca.floor((T - t_scan) / step)
+        a = t_scan + h_scan * ca.floor((T - t_scan) / h_scan)
         bracket += [_spring_force(traj, a, D, kappa, c, ca)[0],
-                    _spring_force(traj, a + step, D, kappa, c, ca)[0]]  # fmt: skip
+                    _spring_force(traj, a + h_scan, D, kappa, c, ca)[0]]  # fmt: skip
         l1 = (_rest_length(traj.state(T, ca)[2], D, ca)[0] - xi) / T
     xi_lo, dxi_lo, psi_lo = traj.state(T, ca)
     dpsi_lo = p / (xi_lo * xi_lo)
@@ -152,7 +160,7 @@ _FUNCTIONS: dict[tuple[int, bool], ca.Function] = {}
 
 
 class StrideSolver:
-    """Newton on :func:`stride_system` from a warm start, compiled to C when possible.
+    """Newton on :func:`stride_system` from a start, compiled to C when possible.
 
     ``compile`` False (or no C compiler): CasADi's interpreter, the same numbers.
     ``evaluations`` counts the calls of the system (all solves).
@@ -184,15 +192,6 @@ class StrideSolver:
         for k, a in enumerate((self._R, self._step, self._settle, self._jac, self._info)):
             self.buf.set_res(k, memoryview(a))
         self.evaluations = 0
-
-    def evaluate(self, u, q) -> dict[str, np.ndarray]:
-        """The outputs of :func:`stride_system` at u, q (copies, by name)."""
-        self._u[:] = u
-        self._q[:] = q
-        self._call()
-        names = ("R", "step", "settle", "jac", "info")
-        arrays = (self._R, self._step, self._settle, self._jac, self._info)
-        return {k: a.copy() for k, a in zip(names, arrays)}
 
     def _call(self) -> bool:
         """Evaluate at the current u; True if the steps and the checks are all finite."""

@@ -684,13 +684,19 @@ def test_compiled_solve_refuses_what_the_python_solve_would_not_take():
     # an overcritically damped stance has no liftoff by this model: undefined, refused
     heavy = q[:7] + (50.0,) + q[8:]
     assert solver.solve(cmd.psi_td, cmd.xi_td, times, heavy) is None
-    # energy to be removed (the clipped case above): the same commands as the Python solve
+    # energy to be removed (test_commands_clip_when_energy_must_be_removed): the same
+    # commands as the Python solve
     assert _controller(solver=solver).commands([0.0, 0.40, 2.2, 0.0]) == _controller().commands(
         [0.0, 0.40, 2.2, 0.0]
     )
 
 
 def test_compiled_and_interpreted_stride_solves_are_the_same_numbers():
+    from hopper_opt.codegen import c_compiler
+
+    if c_compiler() is None:
+        pytest.skip("no C compiler: nothing compiled to compare with")
+    assert _solver(True).f.class_name() == "External" != _solver(False).f.class_name()
     ctl = _controller()
     apex = np.array([0.0, 0.25, 1.3, 0.0])
     cmd = ctl.commands(apex)
@@ -698,3 +704,37 @@ def test_compiled_and_interpreted_stride_solves_are_the_same_numbers():
     start = (cmd.psi_td + 0.01, cmd.xi_td - 0.01, ctl._warm.liftoff_times, q)
     a, b = _solver(True).solve(*start), _solver(False).solve(*start)
     assert a is not None and a == b
+
+
+def test_compiled_solve_finds_the_root_where_the_python_broyden_steps_fail():
+    # A corner far outside the shipped problems (a 5 kg toe of 7 kg, an undamped 6 kN/m
+    # spring, running backwards): from the cold start the Python solve's Broyden steps do
+    # not converge and its fallback, the alternation of 1-D solves, ends clipped; Newton
+    # with the exact Jacobian finds an interior root.  Truth: the Python equations vanish there.
+    kw = dict(m=7.0, m_t=5.0, rho_0=0.19, g=9.81, k=6000.0, d=0.0,
+              apex_height=0.18912703646693568, apex_speed=-0.04426274897443783)  # fmt: skip
+    apex = [0.0, 0.29401331040138196, -1.60833323537513, 0.0]
+    out = {}
+    for name, solver in (("compiled", _solver()), ("python", None)):
+        ctl = GaitController(**kw, solver=solver)
+        ctl.set_loss_bias(0.6073203502470392 * ctl.scaling.energy_unit)
+        cmd = ctl.commands(apex)
+        z, dy, _ = ctl._apex_bar(apex)
+        res, _ = ctl._stride_equations(cmd.psi_td, cmd.xi_td, z, dy, ctl._loss_bias)
+        out[name] = (cmd, res)
+    cmd, res = out["compiled"]
+    assert not cmd.clipped and np.max(np.abs(res)) < 1e-10
+    cmd, res = out["python"]
+    assert cmd.clipped and np.max(np.abs(res)) > 1e-3  # measured: speed residual -9.9e-3
+
+
+def test_commands_off_the_equations_are_flagged_clipped():
+    # Another such corner (a 5 kg toe, 25 kN/m, 200 N s/m): the alternation of 1-D solves
+    # ends at a fixed point whose prediction misses the target speed (1.73 against 2.10 m/s)
+    # and the energy; such commands are not a stride solution and say so.
+    ctl = GaitController(m=7.0, m_t=5.0, rho_0=0.19, g=9.81, k=25000.0, d=200.0,
+                         apex_height=0.20926305939783485, apex_speed=2.103545306094067)  # fmt: skip
+    ctl._loss_bias = -0.022911088550738833
+    cmd = ctl.commands([0.0, 0.24144958224833304, 2.337833888418963, 0.0], warm_start=False)
+    assert abs(cmd.predicted_apex_speed - 2.103545306094067) > 0.1
+    assert cmd.clipped and ctl._warm is None  # not a warm start for the next stride either

@@ -590,7 +590,17 @@ def test_the_compiled_gait_planner_runs_the_python_planners_strides(monkeypatch)
     import hopper_opt.gait_loop as gait_loop
 
     prob = _with_simulation("locomotion", "drag_pid", horizon=3.0, reltol=1e-10, abstol=1e-10)
+    solves = []
+
+    class Counted(gait_loop.StrideSolver):
+        def solve(self, *args):
+            sol = super().solve(*args)
+            solves.append(sol is not None)
+            return sol
+
+    monkeypatch.setattr(gait_loop, "StrideSolver", Counted)
     fast = simulate_problem(prob)
+    assert len(solves) >= 10 and all(solves)  # every stride's commands by the compiled solve
     monkeypatch.setattr(gait_loop, "StrideSolver", lambda **kw: None)
     slow = simulate_problem(prob)
     assert [e.name for e in fast.run.events] == [e.name for e in slow.run.events]
