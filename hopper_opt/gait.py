@@ -275,10 +275,13 @@ def polar_from_cartesian(
 
 
 def cartesian_from_polar(
-    r: float, a: float, rd: float, ad: float
+    r: float, a: float, rd: float, ad: float, xp=math
 ) -> tuple[float, float, float, float]:
-    """Inverse of :func:`polar_from_cartesian`: returns (dy, z, vy, vz) of the body relative to the pivot."""
-    s, c = math.sin(a), math.cos(a)
+    """Inverse of :func:`polar_from_cartesian`: returns (dy, z, vy, vz) of the body relative to the pivot.
+
+    xp = math for floats, casadi for symbols (one formula for both).
+    """
+    s, c = xp.sin(a), xp.cos(a)
     return -r * s, r * c, -rd * s - r * ad * c, rd * c - r * ad * s
 
 

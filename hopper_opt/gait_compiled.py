@@ -40,7 +40,15 @@ import casadi as ca
 import numpy as np
 
 from .codegen import FLAGS_LARGE, compiled_or_interpreted
-from .gait import _GL_W, _GL_X, ApexPrediction, _rest_length, _spring_force, _Trajectory
+from .gait import (
+    _GL_W,
+    _GL_X,
+    ApexPrediction,
+    _rest_length,
+    _spring_force,
+    _Trajectory,
+    cartesian_from_polar,
+)
 
 SX = ca.SX
 
@@ -111,11 +119,7 @@ def stride_system(refinements: int = 2) -> ca.Function:
     wq = T * ca.DM(_GL_W)
     W = ca.dot(wq, fq * ldq)
     rate = ca.dot(wq, rdq * rdq)
-    # gait.cartesian_from_polar at liftoff
-    sl, cl = ca.sin(psi_lo), ca.cos(psi_lo)
-    z_lo = xi_lo * cl
-    vy_lo = -dxi_lo * sl - xi_lo * dpsi_lo * cl
-    vz_lo = dxi_lo * cl - xi_lo * dpsi_lo * sl
+    _, z_lo, vy_lo, vz_lo = cartesian_from_polar(xi_lo, psi_lo, dxi_lo, dpsi_lo, ca)
     # gait.predict_apex: liftoff speed from the energy balance, direction from the stance
     v_td2 = dy_td * dy_td + dz_td * dz_td
     e_apex = z + 0.5 * (dy * dy + dz * dz)
